@@ -1,0 +1,31 @@
+"""granjax: a differentiable, vmap-batched 2D soft-disk DEM of vibrated granular matter.
+
+Units are CGS (cm, g, s) throughout. The model is eqs. (1)-(3) of C. Saluena,
+T. Poeschel and S. E. Esipov, Phys. Rev. E 59, 4422 (1999).
+"""
+import jax as _jax
+
+# float64 scenes need x64; float32 scenes cast every array explicitly.
+_jax.config.update("jax_enable_x64", True)
+
+__version__ = "0.1.0"
+
+from .scene import Config, Params, Scene, SceneError, make_scene, paper_scene, time_step_rule  # noqa: E402
+from .simulate import (  # noqa: E402
+    Ledger,
+    RunResult,
+    SimulationError,
+    State,
+    energies,
+    init_state,
+    observe,
+    rollout,
+    run,
+    step,
+)
+
+__all__ = [
+    "Config", "Params", "Scene", "SceneError", "make_scene", "paper_scene", "time_step_rule",
+    "Ledger", "RunResult", "SimulationError", "State", "energies", "init_state", "observe",
+    "rollout", "run", "step", "__version__",
+]

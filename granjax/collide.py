@@ -1,0 +1,143 @@
+"""Binary collisions under the scene's force law: restitution, contact time, compression.
+
+Users calibrate a material by its coefficient of restitution; :func:`collide`
+shoots two free disks at each other (no walls, no gravity) with the full
+granjax step and measures the outcome. Impact geometry: relative speed
+``speed`` at ``angle`` degrees from the line of centres (0 = head-on), in the
+centre-of-mass frame, no initial spin.
+
+Reported (all from the free-flight velocities just before and just after the
+contact, so they do not depend on where inside a step the contact ends):
+- ``restitution``: -(g' . n') / (g . n), g the relative velocity, n the unit
+  vector between the centres at the start (n) and at the end (n') of contact.
+- ``tangential_restitution``: v_t' / v_t for the contact-point tangential
+  velocity v_t = g . t + R_1 Omega_1 + R_2 Omega_2 (eq. 3); NaN when v_t = 0.
+- ``contact_time``: time during which xi > 0, with the start and end located by
+  linear interpolation of xi between steps.
+- ``max_compression``: the largest xi (parabolic interpolation around the peak).
+"""
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+import jax
+import numpy as np
+from jax import lax
+
+from .scene import (
+    PAPER_DENSITY,
+    PAPER_GAMMA_N,
+    PAPER_GAMMA_S,
+    PAPER_MU,
+    PAPER_YOUNGS,
+    SceneError,
+    hertz_contact_time,
+    make_scene,
+)
+from .simulate import init_state, step
+
+
+def _trajectory(config, params, state, n_steps):
+    def body(s, _):
+        s = step(config, params, s)
+        return s, (s.position, s.velocity, s.spin)
+
+    return lax.scan(body, state, None, length=n_steps)[1]
+
+
+_trajectory_jit = jax.jit(_trajectory, static_argnums=(0, 3))
+
+
+def collide(
+    radius1: float = 1.0,
+    radius2: float = 1.0,
+    speed: float = 100.0,
+    angle: float = 0.0,
+    *,
+    damping: bool = True,
+    friction: bool = True,
+    attractive: bool = False,
+    density: float = PAPER_DENSITY,
+    youngs: float = PAPER_YOUNGS,
+    gamma_n: float = PAPER_GAMMA_N,
+    gamma_s: float = PAPER_GAMMA_S,
+    mu: float = PAPER_MU,
+    steps_per_contact: float = 400.0,
+    dtype: str = "float64",
+) -> dict:
+    """Collide two free disks; return the measured outcome as a dict (see module doc)."""
+    for name, v in (("radius1", radius1), ("radius2", radius2), ("speed", speed)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise SceneError(f"{name} must be a positive number, got {v!r}")
+    if not (math.isfinite(angle) and -90.0 < angle < 90.0):
+        raise SceneError(f"angle must lie strictly between -90 and 90 degrees, got {angle!r}")
+    r1, r2 = float(radius1), float(radius2)
+    m1, m2 = density * math.pi * r1**2, density * math.pi * r2**2
+    theta = math.radians(angle)
+    # Relative velocity g = v1 - v2 points from disk 1 towards disk 2 (+x) at angle theta.
+    g = np.array([speed * math.cos(theta), speed * math.sin(theta)])
+    v1, v2 = g * m2 / (m1 + m2), -g * m1 / (m1 + m2)
+    gap = 1e-6 * (r1 + r2)
+    size = 20.0 * (r1 + r2)
+    centre = np.array([size / 2, size / 2])
+    pos = np.stack([centre - [0.5 * (r1 + r2 + gap), 0.0], centre + [0.5 * (r1 + r2 + gap), 0.0]])
+    scene = make_scene(
+        pos, [r1, r2], np.stack([v1, v2]), np.zeros(2),
+        density=density, box_side=size, walls=False, gravity=False,
+        friction=friction, attractive=attractive, youngs=youngs,
+        gamma_n=gamma_n if damping else 0.0, gamma_s=gamma_s, mu=mu,
+        steps_per_contact=steps_per_contact, dtype=dtype, neighbors="all_pairs",
+    )
+    m_eff, r_eff = m1 * m2 / (m1 + m2), r1 * r2 / (r1 + r2)
+    t_c = hertz_contact_time(m_eff, r_eff, speed * math.cos(theta), youngs)
+    dt = float(scene.params.dt)
+    n_steps = int(math.ceil(3.0 * t_c / dt)) + 10
+    xs, vs, ws = (np.asarray(a, np.float64) for a in _trajectory_jit(
+        scene.config, scene.params, init_state(scene), n_steps))
+    x0 = np.concatenate([pos[None], xs])
+    v0 = np.concatenate([np.stack([v1, v2])[None], vs])
+    w0 = np.concatenate([np.zeros((1, 2)), ws])
+    d = x0[:, 1] - x0[:, 0]
+    dist = np.linalg.norm(d, axis=-1)
+    xi = r1 + r2 - dist
+    inside = np.where(xi > 0)[0]
+    if len(inside) == 0:
+        raise SceneError("the disks never touched (internal error in the collision setup)")
+    a, b = inside[0], inside[-1]
+    if b == len(xi) - 1:
+        raise SceneError("the collision did not end within the simulated time")
+    t = np.arange(len(xi)) * dt
+    t_start = t[a - 1] + dt * (-xi[a - 1]) / (xi[a] - xi[a - 1])
+    t_end = t[b] + dt * xi[b] / (xi[b] - xi[b + 1])
+    k = int(np.argmax(xi))
+    peak = xi[k]
+    if 0 < k < len(xi) - 1:
+        y0, y1, y2 = xi[k - 1], xi[k], xi[k + 1]
+        denom = y0 - 2 * y1 + y2
+        if denom != 0:
+            peak = y1 - 0.125 * (y0 - y2) ** 2 / denom
+
+    def normal_and_tangent(i):
+        # n from disk 2 to disk 1, as in granjax.contact; t = (n_y, -n_x).
+        n = -d[i] / dist[i]
+        return n, np.array([n[1], -n[0]])
+
+    n_before, t_before = normal_and_tangent(a - 1)
+    n_after, t_after = normal_and_tangent(b + 1)
+    g_before, g_after = v0[a - 1, 0] - v0[a - 1, 1], v0[b + 1, 0] - v0[b + 1, 1]
+    vt_before = g_before @ t_before + r1 * w0[a - 1, 0] + r2 * w0[a - 1, 1]
+    vt_after = g_after @ t_after + r1 * w0[b + 1, 0] + r2 * w0[b + 1, 1]
+    return {
+        "radius1": r1,
+        "radius2": r2,
+        "speed": float(speed),
+        "angle": float(angle),
+        "damping": bool(damping),
+        "restitution": float(-(g_after @ n_after) / (g_before @ n_before)),
+        "tangential_restitution": float(vt_after / vt_before) if abs(vt_before) > 1e-12 * speed else float("nan"),
+        "contact_time": float(t_end - t_start),
+        "max_compression": float(peak),
+        "dt": dt,
+        "steps_in_contact": int(b - a + 1),
+    }

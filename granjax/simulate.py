@@ -1,0 +1,523 @@
+"""The step, the chunked rollout, energy accounting and blow-up checks.
+
+The step is a pure function ``step(config, params, state) -> state`` and reads as
+the paper's model: contact forces (eqs. 1-3) between grains and with the wall
+disks, the flat backstop behind the walls, gravity, and the inertial force of
+the shaken container frame; then one integrator update.
+
+Energy accounting is part of the state (:class:`Ledger`): the cumulative work
+the walls do on the grains in the lab frame (the paper's estimate (i)), the work
+of the inertial force in the container frame, and the dissipated work in
+contacts (estimate (ii)), split into normal damping and tangential friction,
+grain-grain and grain-wall. Rates are integrated with the trapezoidal rule.
+The balance  E_lab(t) - E_lab(0) = W_walls - D  holds to O(dt^2).
+
+Long runs go through :func:`run`: jitted chunks of ``lax.scan`` with host-side
+checks in between (neighbour-list overflow -> reallocate and redo the chunk;
+NaN, a disk centre inside another disk, or a disk outside the container ->
+:class:`SimulationError` naming the step and time, with the last good state).
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time as _time
+from typing import Any, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from . import neighbors as nb
+from ._pytree import pytree_dataclass
+from .contact import Material, disk_contact, plane_contact
+from .integrators import SCHEMES
+from .scene import Config, Params, Scene
+from .walls import (
+    BACKSTOP_NORMALS,
+    backstop_compression,
+    container_acceleration,
+    container_velocity,
+    wall_positions,
+)
+
+# Fault bits, set inside the jitted step and read on the host.
+FAULT_NONFINITE = 1
+FAULT_DEEP_OVERLAP = 2
+FAULT_OUTSIDE = 4
+_FAULT_TEXT = {
+    FAULT_NONFINITE: "a position or velocity became NaN or infinite",
+    FAULT_DEEP_OVERLAP: "two disks nearly passed through each other (compression above "
+    "Config.fault_overlap of their contact distance)",
+    FAULT_OUTSIDE: "a disk centre left the container",
+}
+
+
+class SimulationError(RuntimeError):
+    """A run went unstable. ``state`` is the last good state (end of step ``step - 1``)."""
+
+    def __init__(self, message, *, step, time, state, fault_code):
+        super().__init__(message)
+        self.step = step
+        self.time = time
+        self.state = state
+        self.fault_code = fault_code
+
+
+LEDGER_FIELDS = (
+    "wall_work",  # work of the walls on the grains, lab frame (estimate (i))
+    "inertial_work",  # work of the inertial force -m x'' e_x, container frame
+    "normal_gg",  # dissipated by normal damping, grain-grain
+    "tangential_gg",  # dissipated by shear friction, grain-grain
+    "normal_gw",  # dissipated by normal damping, grain-wall (wall disks and backstop)
+    "tangential_gw",  # dissipated by shear friction, grain-wall
+)
+
+
+@pytree_dataclass
+class Ledger:
+    """Cumulative works (erg), or their rates (erg/s). Always float64."""
+
+    wall_work: Any
+    inertial_work: Any
+    normal_gg: Any
+    tangential_gg: Any
+    normal_gw: Any
+    tangential_gw: Any
+
+    @property
+    def dissipated(self):
+        return self.normal_gg + self.tangential_gg + self.normal_gw + self.tangential_gw
+
+    @staticmethod
+    def zeros():
+        z = jnp.zeros((), jnp.float64)
+        return Ledger(*([z] * len(LEDGER_FIELDS)))
+
+
+@pytree_dataclass
+class State:
+    """Dynamic state of one scene. Positions and velocities in the container frame."""
+
+    position: Any  # (N, 2) cm
+    velocity: Any  # (N, 2) cm/s
+    spin: Any  # (N,) rad/s
+    accel: Any  # (N, 2) acceleration at the last force evaluation
+    spin_accel: Any  # (N,)
+    step: Any  # int32, steps taken; time = step * dt
+    nbrs: Any  # jax-md NeighborList, or the all-pairs index
+    work: Ledger  # cumulative works
+    rates: Ledger  # rates at the last force evaluation (for the trapezoid rule)
+    elastic_energy: Any  # stored in contacts at the last evaluation
+    max_overlap: Any  # largest xi / (R_i + R_j) seen so far
+    fault_code: Any  # int32 bit mask of FAULT_* seen so far
+    fault_step: Any  # int32, first step with a fault, -1 if none
+
+
+def material(params: Params) -> Material:
+    return Material(params.youngs, params.gamma_n, params.gamma_s, params.mu)
+
+
+def time_of(state: State, params: Params):
+    return state.step.astype(params.dt.dtype) * params.dt
+
+
+def _all_particles(config: Config, params: Params, position):
+    """Grain and wall-disk centres stacked, as the neighbour list sees them."""
+    if not config.walls:
+        return position
+    walls = wall_positions(params.box_side, config.wall_per_side).astype(position.dtype)
+    return jnp.concatenate([position, walls], 0)
+
+
+def contact_forces(config: Config, params: Params, position, velocity, spin, t, nbr_idx):
+    """Accelerations of all grains and the energy-bookkeeping rates at one instant.
+
+    Returns (accel (N,2), spin_accel (N,), aux dict).
+    """
+    n = config.n_grains
+    f = position.dtype
+    mat = material(params)
+    radius, mass = params.radius, params.mass
+    inv_mass = 1.0 / mass
+
+    # One table of every particle (grains, wall disks, one padding row) so that a
+    # single gather fetches each neighbour's data: x, y, vx, vy, spin, R, 1/m.
+    grain_rows = jnp.concatenate(
+        [position, velocity, spin[:, None], radius[:, None], inv_mass[:, None]], -1
+    )
+    pieces = [grain_rows]
+    if config.walls:
+        nw = config.n_wall
+        walls = wall_positions(params.box_side, config.wall_per_side).astype(f)
+        pieces.append(
+            jnp.concatenate(
+                [walls, jnp.zeros((nw, 3), f), jnp.full((nw, 1), params.wall_radius, f),
+                 jnp.zeros((nw, 1), f)], -1)
+        )
+    pad = jnp.zeros((1, 7), f).at[0, 0].set(-1e6).at[0, 5].set(1.0)
+    table = jnp.concatenate(pieces + [pad], 0)
+
+    j = nbr_idx
+    valid = j < config.n_total
+    other = table[j]  # (N, K, 7)
+    dr = position[:, None, :] - other[..., 0:2]
+    dv = velocity[:, None, :] - other[..., 2:4]
+    r_i = radius[:, None]
+    r_j = other[..., 5]
+    r_eff = r_i * r_j / (r_i + r_j)
+    m_eff = 1.0 / (inv_mass[:, None] + other[..., 6])
+    c = disk_contact(
+        dr, dv, spin[:, None], other[..., 4], r_i, r_j, r_eff, m_eff, valid, mat,
+        friction=config.friction, attractive=config.attractive,
+    )
+    force = jnp.sum(c.force, 1)
+    torque = jnp.sum(c.torque, 1)
+
+    is_wall = valid & (j >= n)
+    gg = jnp.where(is_wall, 0.0, 0.5)  # grain-grain pairs appear in two rows
+    gw = jnp.where(is_wall, 1.0, 0.0)
+    wall_force = jnp.sum(jnp.where(is_wall[..., None], c.force, 0.0), (0, 1))
+    normal_gg = jnp.sum(gg * c.normal_dissipation)
+    tangential_gg = jnp.sum(gg * c.tangential_dissipation)
+    normal_gw = jnp.sum(gw * c.normal_dissipation)
+    tangential_gw = jnp.sum(gw * c.tangential_dissipation)
+    elastic = jnp.sum((gg + gw) * c.elastic_energy)
+    # Depth of the deepest contact as a fraction of its contact distance R_i + R_j:
+    # 0 = touching, 0.5 = the centre of one of two equal disks on the other's rim,
+    # 1 = coincident centres.
+    overlap = jnp.max(c.compression / (r_i + r_j), initial=0.0)
+
+    if config.backstop:
+        normals = jnp.asarray(BACKSTOP_NORMALS, f)  # (4, 2) outward
+        xi_b = backstop_compression(position, radius, params.box_side)  # (N, 4)
+        xi_dot_b = velocity @ normals.T  # moving outward compresses
+        f_b, e_b, d_b = plane_contact(
+            xi_b, xi_dot_b, jnp.broadcast_to(r_i, xi_b.shape), mat, config.attractive
+        )
+        f_back = -(f_b @ normals)  # (N, 2), pushes inward
+        force = force + f_back
+        wall_force = wall_force + jnp.sum(f_back, 0)
+        normal_gw = normal_gw + jnp.sum(d_b)
+        elastic = elastic + jnp.sum(e_b)
+
+    accel = force * inv_mass[:, None]
+    drive_accel = -container_acceleration(t, params.amplitude, params.omega)
+    accel = accel + jnp.stack([drive_accel, jnp.zeros_like(drive_accel)])
+    if config.gravity:
+        accel = accel + jnp.stack([jnp.zeros_like(params.gravity), -params.gravity])
+    spin_accel = torque / params.inertia if config.friction else jnp.zeros_like(spin)
+
+    aux = dict(
+        wall_force=wall_force,
+        normal_gg=normal_gg,
+        tangential_gg=tangential_gg,
+        normal_gw=normal_gw,
+        tangential_gw=tangential_gw,
+        elastic=elastic,
+        overlap=overlap,
+    )
+    return accel, spin_accel, aux
+
+
+def _rates(params: Params, t, velocity, aux) -> Ledger:
+    """Power of walls (lab frame) and inertial force (container frame); dissipation rates."""
+    f64 = jnp.float64
+    drive_accel = -container_acceleration(t, params.amplitude, params.omega)
+    inertial = drive_accel * jnp.sum(params.mass * velocity[:, 0])
+    wall = aux["wall_force"][0] * container_velocity(t, params.amplitude, params.omega)
+    return Ledger(
+        wall_work=wall.astype(f64),
+        inertial_work=inertial.astype(f64),
+        normal_gg=aux["normal_gg"].astype(f64),
+        tangential_gg=aux["tangential_gg"].astype(f64),
+        normal_gw=aux["normal_gw"].astype(f64),
+        tangential_gw=aux["tangential_gw"].astype(f64),
+    )
+
+
+def _faults(config: Config, params: Params, position, velocity, overlap):
+    code = jnp.where(
+        jnp.all(jnp.isfinite(position)) & jnp.all(jnp.isfinite(velocity)), 0, FAULT_NONFINITE
+    )
+    code = code | jnp.where(overlap >= config.fault_overlap, FAULT_DEEP_OVERLAP, 0)
+    inside = jnp.all((position >= 0.0) & (position <= params.box_side))
+    code = code | jnp.where(inside, 0, FAULT_OUTSIDE)
+    return code.astype(jnp.int32)
+
+
+def step(config: Config, params: Params, state: State) -> State:
+    """Advance one time step (pure; jit, vmap and grad apply)."""
+    dt = params.dt
+    t = time_of(state, params)
+    advance = SCHEMES[config.integrator]
+    box = {}
+
+    def force_fn(x, v, w, t_eval):
+        # The list is kept valid before the forces are read (rebuilt if needed).
+        nbrs = nb.update(config, state.nbrs, lax.stop_gradient(_all_particles(config, params, x)))
+        box["nbrs"] = nbrs
+        return contact_forces(config, params, x, v, w, t_eval, nb.grain_rows(config, nbrs))
+
+    x1, v1, w1, a1, alpha1, aux = advance(
+        force_fn, state.position, state.velocity, state.spin, state.accel, state.spin_accel, t, dt
+    )
+    t1 = t + dt
+    rates = _rates(params, t1, v1, aux)
+    half_dt = 0.5 * dt.astype(jnp.float64)
+    work = jax.tree_util.tree_map(lambda w, r0, r1: w + half_dt * (r0 + r1), state.work, state.rates, rates)
+    code = _faults(config, params, x1, v1, aux["overlap"])
+    new_fault = (state.fault_code == 0) & (code != 0)
+    return State(
+        position=x1,
+        velocity=v1,
+        spin=w1,
+        accel=a1,
+        spin_accel=alpha1,
+        step=state.step + 1,
+        nbrs=box["nbrs"],
+        work=work,
+        rates=rates,
+        elastic_energy=aux["elastic"],
+        max_overlap=jnp.maximum(state.max_overlap, aux["overlap"]),
+        fault_code=state.fault_code | code,
+        fault_step=jnp.where(new_fault, state.step + 1, state.fault_step),
+    )
+
+
+def init_state(scene: Scene, *, extra_capacity: int = 0) -> State:
+    """The scene's initial state: neighbour list allocated, forces evaluated at t = 0."""
+    config, params = scene.config, scene.params
+    f = config.jnp_dtype
+    position = jnp.asarray(scene.position, f)
+    velocity = jnp.asarray(scene.velocity, f)
+    spin = jnp.asarray(scene.spin, f)
+    nbrs = nb.allocate(
+        config, float(params.box_side), _all_particles(config, params, position), extra_capacity
+    )
+    t0 = jnp.zeros((), f)
+    accel, spin_accel, aux = contact_forces(
+        config, params, position, velocity, spin, t0, nb.grain_rows(config, nbrs)
+    )
+    return State(
+        position=position,
+        velocity=velocity,
+        spin=spin,
+        accel=accel,
+        spin_accel=spin_accel,
+        step=jnp.zeros((), jnp.int32),
+        nbrs=nbrs,
+        work=Ledger.zeros(),
+        rates=_rates(params, t0, velocity, aux),
+        elastic_energy=aux["elastic"],
+        max_overlap=jnp.asarray(aux["overlap"], f),
+        fault_code=jnp.zeros((), jnp.int32),
+        fault_step=jnp.full((), -1, jnp.int32),
+    )
+
+
+# --- energies -----------------------------------------------------------------
+
+
+def energies(config: Config, params: Params, state: State) -> dict:
+    """Energies (erg) of a state. Kinetic energy in both frames."""
+    t = time_of(state, params)
+    m = params.mass
+    v = state.velocity
+    ke_cf = 0.5 * jnp.sum(m * jnp.sum(v * v, -1))
+    u = container_velocity(t, params.amplitude, params.omega)
+    v_lab = v + jnp.stack([u, jnp.zeros_like(u)])
+    ke_lab = 0.5 * jnp.sum(m * jnp.sum(v_lab * v_lab, -1))
+    rot = 0.5 * jnp.sum(params.inertia * state.spin**2)
+    pot = jnp.sum(m * params.gravity * state.position[:, 1]) if config.gravity else jnp.zeros_like(ke_cf)
+    return dict(
+        kinetic_lab=ke_lab,
+        kinetic=ke_cf,
+        rotational=rot,
+        potential=pot,
+        elastic=state.elastic_energy,
+        total_lab=ke_lab + rot + pot + state.elastic_energy,
+        total=ke_cf + rot + pot + state.elastic_energy,
+    )
+
+
+def observe(config: Config, params: Params, state: State) -> dict:
+    """One row of the time series: time, energies (float64) and cumulative works."""
+    row = {k: v.astype(jnp.float64) for k, v in energies(config, params, state).items()}
+    row["time"] = time_of(state, params).astype(jnp.float64)
+    row["sum_mv2"] = jnp.sum(params.mass * jnp.sum(state.velocity**2, -1)).astype(jnp.float64)
+    for name in LEDGER_FIELDS:
+        row[name] = getattr(state.work, name)
+    row["max_overlap"] = state.max_overlap.astype(jnp.float64)
+    return row
+
+
+# --- rollouts -------------------------------------------------------------------
+
+
+def rollout(config: Config, params: Params, state: State, n_steps: int) -> State:
+    """``n_steps`` steps in one ``lax.scan`` (pure; use under jit/grad/vmap)."""
+
+    def body(s, _):
+        return step(config, params, s), None
+
+    return lax.scan(body, state, None, length=n_steps)[0]
+
+
+@functools.lru_cache(maxsize=128)
+def _chunk_fn(config: Config, n_records: int, record_every: int):
+    def chunk(params, state):
+        def record(s, _):
+            s = rollout(config, params, s, record_every)
+            return s, observe(config, params, s)
+
+        return lax.scan(record, state, None, length=n_records)
+
+    return jax.jit(chunk)
+
+
+@dataclasses.dataclass
+class RunResult:
+    """What :func:`run` returns: the final state and the time series."""
+
+    scene: Scene
+    state: State
+    initial: dict  # observe() at the start
+    records: dict  # name -> (n_records,) float64 array
+    snapshots: dict  # "time", "position", "velocity", "spin": arrays per snapshot
+    steps: int
+    wall_seconds: float
+    reallocations: int
+
+    @property
+    def time(self):
+        return self.records["time"]
+
+    def summary(self) -> dict:
+        """Run averages: powers over the whole run and the energy balance residual."""
+        from .observables import run_summary
+
+        return run_summary(self)
+
+
+def _host_observe(config, params, state):
+    return {k: float(v) for k, v in jax.device_get(observe(config, params, state)).items()}
+
+
+def _fault_message(code: int) -> str:
+    return "; ".join(text for bit, text in _FAULT_TEXT.items() if code & bit)
+
+
+def run(
+    scene: Scene,
+    *,
+    steps: Optional[int] = None,
+    cycles: Optional[float] = None,
+    state: Optional[State] = None,
+    record_every: Optional[int] = None,
+    chunk_steps: Optional[int] = None,
+    snapshot_every_chunk: bool = False,
+    progress: bool = False,
+) -> RunResult:
+    """Run a scene for ``steps`` steps or ``cycles`` drive cycles, in jitted chunks.
+
+    Records a row of :func:`observe` every ``record_every`` steps (default: 20
+    per drive cycle, else every 50 steps). Chunks default to one drive cycle.
+    Between chunks the host checks the neighbour list (overflow: reallocate
+    with more room and redo the chunk) and the fault flags (raise
+    :class:`SimulationError` with the last good state).
+    """
+    from .scene import SceneError
+
+    config, params = scene.config, scene.params
+    if (steps is None) == (cycles is None):
+        raise SceneError("give exactly one of steps or cycles")
+    if cycles is not None:
+        if not scene.steps_per_cycle:
+            raise SceneError("cycles needs a driven scene with dt=None (a whole number of steps per cycle)")
+        if not (cycles > 0 and math.isfinite(cycles)):
+            raise SceneError(f"cycles must be positive, got {cycles}")
+        steps = int(round(cycles * scene.steps_per_cycle))
+    steps = int(steps)
+    if steps < 1:
+        raise SceneError(f"steps must be at least 1, got {steps}")
+    spc = scene.steps_per_cycle
+    if record_every is None:
+        record_every = spc // 20 if spc and spc % 20 == 0 else 50
+    record_every = max(1, min(int(record_every), steps))
+    if chunk_steps is None:
+        chunk_steps = spc if spc else 50 * record_every
+    records_per_chunk = max(1, int(chunk_steps) // record_every)
+    chunk_steps = records_per_chunk * record_every
+
+    if state is None:
+        state = init_state(scene)
+    initial = _host_observe(config, params, state)
+    rows, snaps = [], {"time": [], "position": [], "velocity": [], "spin": []}
+    done, reallocations = 0, 0
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=steps, unit="step", unit_scale=True, desc="granjax", leave=True)
+    t_start = _time.perf_counter()
+    try:
+        while done < steps:
+            n_rec = min(records_per_chunk, (steps - done) // record_every)
+            every = record_every
+            if n_rec == 0:  # a tail shorter than one record interval
+                n_rec, every = 1, steps - done
+            fn = _chunk_fn(config, n_rec, every)
+            new_state, rec = fn(params, state)
+            if nb.overflowed(config, new_state.nbrs):
+                # Never drop a contact: grow the list and redo this chunk.
+                reallocations += 1
+                extra = max(4, nb.capacity(config, state.nbrs) // 2) * reallocations
+                pos_all = _all_particles(config, params, state.position)
+                state = state.replace(
+                    nbrs=nb.allocate(config, float(params.box_side), pos_all, extra_capacity=extra)
+                )
+                continue
+            code = int(new_state.fault_code)
+            if code:
+                _raise_fault(config, params, state, new_state)
+            state = new_state
+            rows.append(jax.device_get(rec))
+            done += n_rec * every
+            if snapshot_every_chunk:
+                snaps["time"].append(float(time_of(state, params)))
+                snaps["position"].append(np.asarray(state.position))
+                snaps["velocity"].append(np.asarray(state.velocity))
+                snaps["spin"].append(np.asarray(state.spin))
+            if bar is not None:
+                bar.update(n_rec * every)
+                bar.set_postfix_str(f"t={float(time_of(state, params)):.4g} s")
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = _time.perf_counter() - t_start
+    records = {k: np.concatenate([np.atleast_1d(r[k]) for r in rows]) for k in rows[0]}
+    snapshots = {k: np.asarray(v) for k, v in snaps.items()} if snapshot_every_chunk else {}
+    return RunResult(scene, state, initial, records, snapshots, done, wall, reallocations)
+
+
+def _raise_fault(config, params, good: State, bad: State):
+    """Re-run from the chunk start to the step before the fault; raise with that state."""
+    first = int(bad.fault_step)
+    code = int(bad.fault_code)
+    n_good = first - 1 - int(good.step)
+    last_good = good
+    if n_good > 0:
+        last_good = jax.jit(rollout, static_argnums=(0, 3))(config, params, good, n_good)
+    t = first * float(params.dt)
+    raise SimulationError(
+        f"simulation unstable at step {first} (t = {t:.6g} s): {_fault_message(code)}. "
+        f"The last good state (step {first - 1}) is attached as .state; a smaller dt "
+        f"(or the automatic rule) usually cures this.",
+        step=first,
+        time=t,
+        state=last_good,
+        fault_code=code,
+    )

@@ -1,0 +1,71 @@
+"""Rough walls and the container's motion.
+
+Frame. granjax integrates the grains in the *container frame*: the walls are
+fixed there, so the neighbour list's box never moves, however large the drive
+amplitude A (A reaches L at low frequency). The price is the inertial force
+-m x''(t) on every grain, with x(t) = A sin(omega t) the container position in
+the lab. Lab velocities are v_lab = v + x'(t) e_x; the power the walls transmit
+to the grains in the lab frame is F_walls_x * x'(t).
+
+Rough wall (the paper: "disks of the same material fixed to the walls"). On each
+of the four sides, ``per_side`` disks of radius ``wall_radius`` sit with their
+centres on the side, spacing L / per_side (default: touching, spacing =
+2 wall_radius, 50 per side and 200 in all for L = 100). Behind the disks a flat
+*backstop* lies on the same line: a Hertz half-space of the same material that
+a grain meets only after it is pressed at least ~0.43 cm into two touching wall
+disks (smallest grain, R = 0.6). It stands for the solid container wall the disks
+are glued to, and makes escape through the wall impossible: its force grows
+without bound as a grain centre approaches the line.
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+
+def wall_positions(box_side, per_side: int):
+    """Centres of the 4*per_side wall disks, counter-clockwise from (0, 0).
+
+    ``box_side`` may be traced (gradients w.r.t. the container size flow
+    through the wall positions); ``per_side`` is static.
+    """
+    k = jnp.arange(per_side, dtype=jnp.result_type(box_side))
+    s = k * (box_side / per_side)
+    zero = jnp.zeros_like(s)
+    full = jnp.full_like(s, box_side)
+    bottom = jnp.stack([s, zero], -1)
+    right = jnp.stack([full, s], -1)
+    top = jnp.stack([box_side - s, full], -1)
+    left = jnp.stack([zero, box_side - s], -1)
+    return jnp.concatenate([bottom, right, top, left], 0)
+
+
+def container_position(t, amplitude, omega):
+    """x(t) = A sin(omega t), lab frame."""
+    return amplitude * jnp.sin(omega * t)
+
+
+def container_velocity(t, amplitude, omega):
+    """x'(t) = A omega cos(omega t)."""
+    return amplitude * omega * jnp.cos(omega * t)
+
+
+def container_acceleration(t, amplitude, omega):
+    """x''(t) = -A omega^2 sin(omega t); a grain feels -m x''(t) in the container frame."""
+    return -amplitude * omega**2 * jnp.sin(omega * t)
+
+
+def backstop_compression(position, radius, box_side):
+    """Compression of each grain against the four flat backstops, shape (N, 4).
+
+    Order: left (x = 0), right (x = L), bottom (y = 0), top (y = L). Values are
+    R - distance to the line, not clipped: positive means in contact.
+    """
+    x, y = position[:, 0], position[:, 1]
+    return jnp.stack(
+        [radius - x, radius - (box_side - x), radius - y, radius - (box_side - y)], -1
+    )
+
+
+# Outward normals of the four backstops, same order: the force on a grain is
+# -F_N * outward_normal.
+BACKSTOP_NORMALS = ((-1.0, 0.0), (1.0, 0.0), (0.0, -1.0), (0.0, 1.0))
