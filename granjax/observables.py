@@ -9,9 +9,7 @@ import math
 
 import numpy as np
 
-from .walls import container_velocity
 
-GRAVITY_DEFAULT = 981.0
 
 
 def balance_error(initial: dict, final: dict) -> float:
@@ -35,8 +33,8 @@ def run_summary(result) -> dict:
     init = result.initial
     final = {k: float(v[-1]) for k, v in rec.items()}
     duration = final["time"] - init["time"]
-    amplitude = float(p.amplitude)
-    omega = float(p.omega)
+    amplitude = float(scene.amplitude)
+    omega = 2 * math.pi * float(scene.frequency)
     g = float(p.gravity)
     dissipated = sum(final[k] - init[k] for k in ("normal_gg", "tangential_gg", "normal_gw", "tangential_gw"))
     parts = {k: (final[k] - init[k]) / duration for k in ("normal_gg", "tangential_gg", "normal_gw", "tangential_gw")}

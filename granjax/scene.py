@@ -145,6 +145,8 @@ class Scene:
     spin: np.ndarray  # (N,) angular velocity, rad/s
     steps_per_cycle: int = 0  # 0 when undriven; else a cycle is this many steps
     seed: Optional[int] = None
+    frequency: float = 0.0  # f in Hz, as asked (params.omega holds 2 pi f in the run's dtype)
+    amplitude: float = 0.0  # A in cm, as asked
 
     @property
     def n_grains(self) -> int:
@@ -444,6 +446,8 @@ def make_scene(
         spin=spin,
         steps_per_cycle=steps_per_cycle,
         seed=seed,
+        frequency=frequency,
+        amplitude=amplitude,
     )
 
 

@@ -1,0 +1,188 @@
+"""The ``granjax`` command: a thin layer over the library.
+
+    granjax run      simulate the paper's scene for a few drive cycles, write HDF5
+    granjax collide  a binary collision: restitution, contact time, compression
+    granjax bench    particle-steps per second of the paper scene, float32 and float64
+
+Arguments are checked before any compute (and before JAX is imported); a user
+mistake prints one line on stderr and exits with status 2; a simulation that
+goes unstable exits with status 3. No traceback for either.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+
+EXIT_USAGE = 2
+EXIT_UNSTABLE = 3
+
+
+class _UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, no usage dump
+        raise _UsageError(f"{self.prog}: {message} (see {self.prog} --help)")
+
+
+def _number(kind, *, positive=False, nonnegative=False, integer=False):
+    def parse(text):
+        try:
+            value = int(text) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {kind}, got {text!r}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"expected a finite {kind}, got {text!r}")
+        if positive and value <= 0:
+            raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+        if nonnegative and value < 0:
+            raise argparse.ArgumentTypeError(f"must not be negative, got {text}")
+        return value
+
+    return parse
+
+
+def _out_path(text):
+    folder = os.path.dirname(os.path.abspath(text))
+    if not os.path.isdir(folder):
+        raise argparse.ArgumentTypeError(f"folder {folder!r} does not exist")
+    if not text.endswith((".h5", ".hdf5")):
+        raise argparse.ArgumentTypeError(f"output must end in .h5 or .hdf5, got {text!r}")
+    return text
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="granjax", description="Vibrated granular materials: a 2D soft-disk DEM in JAX (CGS units).")
+    sub = p.add_subparsers(dest="command", parser_class=_Parser)
+
+    r = sub.add_parser("run", help="simulate the paper's scene", description=(
+        "Simulate the scene of Saluena, Poeschel and Esipov (1999): 500 disks, radii U[0.6, 1.4] cm, "
+        "box of side 100 cm with rough walls, shaken horizontally x(t) = A sin(2 pi f t)."))
+    r.add_argument("--frequency", type=_number("a frequency in Hz", positive=True), default=20.0,
+                   help="drive frequency f in Hz (default 20)")
+    drive = r.add_mutually_exclusive_group()
+    drive.add_argument("--velocity", type=_number("a velocity in cm/s", nonnegative=True),
+                       help="velocity amplitude A omega in cm/s (default 600)")
+    drive.add_argument("--amplitude", type=_number("an amplitude in cm", nonnegative=True),
+                       help="amplitude A in cm")
+    r.add_argument("--cycles", type=_number("a number of cycles", positive=True), default=5.0,
+                   help="drive cycles to simulate (default 5)")
+    r.add_argument("--seed", type=_number("an integer seed", integer=True, nonnegative=True), default=0)
+    r.add_argument("--dtype", choices=("float32", "float64"), default="float32")
+    r.add_argument("--grains", type=_number("a number of grains", integer=True, positive=True), default=500,
+                   help="number of grains (default 500, the paper's)")
+    r.add_argument("--dt", type=_number("a time step in s", positive=True),
+                   help="time step in s (default: automatic, t_c/50)")
+    r.add_argument("--out", type=_out_path, default="granjax-run.h5", help="HDF5 output (default granjax-run.h5)")
+    r.add_argument("--snapshots", action="store_true", help="store positions and velocities after every cycle")
+    r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    c = sub.add_parser("collide", help="a binary collision under the scene's force law")
+    c.add_argument("--radius1", type=_number("a radius in cm", positive=True), default=1.0)
+    c.add_argument("--radius2", type=_number("a radius in cm", positive=True), default=1.0)
+    c.add_argument("--speed", type=_number("a speed in cm/s", positive=True), default=100.0,
+                   help="relative impact speed in cm/s")
+    c.add_argument("--angle", type=_number("an angle in degrees"), default=0.0,
+                   help="angle between the relative velocity and the line of centres, degrees")
+    c.add_argument("--no-damping", action="store_true", help="switch off the normal damping (gamma_n = 0)")
+    c.add_argument("--json", action="store_true")
+
+    b = sub.add_parser("bench", help="particle-steps per second of the paper scene")
+    b.add_argument("--steps", type=_number("a number of steps", integer=True, positive=True), default=2000)
+    b.add_argument("--repeats", type=_number("a number of repeats", integer=True, positive=True), default=3)
+    b.add_argument("--json", action="store_true")
+    return p
+
+
+def _cmd_run(args):
+    from . import SimulationError, paper_scene, run
+    from .io import write_run
+
+    velocity = args.velocity if args.velocity is not None else (None if args.amplitude is not None else 600.0)
+    scene = paper_scene(frequency=args.frequency, velocity=velocity, amplitude=args.amplitude,
+                        seed=args.seed, dtype=args.dtype, n_grains=args.grains, dt=args.dt)
+    if args.dt is not None and not scene.steps_per_cycle:
+        steps = int(round(args.cycles * 2 * math.pi / float(scene.params.omega) / args.dt))
+        kw = dict(steps=max(steps, 1))
+    else:
+        kw = dict(cycles=args.cycles)
+    try:
+        result = run(scene, progress=not args.no_progress, snapshot_every_chunk=args.snapshots, **kw)
+    except SimulationError as e:
+        print(f"granjax run: {e}", file=sys.stderr)
+        return EXIT_UNSTABLE
+    write_run(args.out, result)
+    s = result.summary()
+    s["out"] = args.out
+    if args.json:
+        print(json.dumps(s))
+    else:
+        print(f"granjax run: f = {s['frequency']:g} Hz, A = {s['amplitude']:.4g} cm, "
+              f"A omega = {s['velocity']:.4g} cm/s, Gamma = {s['gamma']:.3g}")
+        print(f"  {s['steps']} steps of dt = {s['dt']:.3g} s ({s['simulated_time']:.4g} s simulated) "
+              f"in {s['wall_seconds']:.1f} s ({s['particle_steps_per_second']:.3g} particle-steps/s)")
+        print(f"  mean kinetic energy (lab) {s['kinetic_energy']:.4g} erg")
+        print(f"  wall power {s['wall_power']:.4g} erg/s, dissipation {s['dissipation_power']:.4g} erg/s, "
+              f"energy balance residual {s['balance_error']:.2e}")
+        print(f"  deepest contact xi/(R_i+R_j) = {s['max_overlap']:.3f}; written {args.out}")
+    return 0
+
+
+def _cmd_collide(args):
+    from .collide import collide
+
+    r = collide(args.radius1, args.radius2, args.speed, args.angle, damping=not args.no_damping)
+    if args.json:
+        print(json.dumps(r))
+    else:
+        for k in ("restitution", "tangential_restitution", "contact_time", "max_compression"):
+            print(f"{k:24s} {r[k]:.6g}")
+    return 0
+
+
+def _cmd_bench(args):
+    from .bench import benchmark
+
+    out = {}
+    for dtype in ("float32", "float64"):
+        r = benchmark(dtype, steps=args.steps, repeats=args.repeats)
+        out[dtype] = r["particle_steps_per_second"]
+        if not args.json:
+            print(f"{dtype}: {r['particle_steps_per_second']:.3g} particle-steps/s "
+                  f"({r['seconds_per_step'] * 1e6:.1f} us/step, 500 grains, median of {r['repeats']})")
+    if args.json:
+        print(json.dumps(out))
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        if args.command is None:
+            parser.print_help()
+            return EXIT_USAGE
+        if args.command == "collide" and not (-90 < args.angle < 90):
+            raise _UsageError("granjax collide: --angle must lie strictly between -90 and 90 degrees")
+    except _UsageError as e:
+        print(str(e), file=sys.stderr)
+        return EXIT_USAGE
+    from .scene import SceneError
+
+    try:
+        return {"run": _cmd_run, "collide": _cmd_collide, "bench": _cmd_bench}[args.command](args)
+    except SceneError as e:
+        print(f"granjax {args.command}: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"granjax {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
