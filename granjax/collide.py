@@ -9,7 +9,9 @@ centre-of-mass frame, no initial spin.
 Reported (all from the free-flight velocities just before and just after the
 contact, so they do not depend on where inside a step the contact ends):
 - ``restitution``: -(g' . n') / (g . n), g the relative velocity, n the unit
-  vector between the centres at the start (n) and at the end (n') of contact.
+  vector between the centres at the start (n) and at the end (n') of contact
+  (interpolated to the moment xi crosses 0: in an oblique impact the line of
+  centres keeps turning after the disks part).
 - ``tangential_restitution``: v_t' / v_t for the contact-point tangential
   velocity v_t = g . t + R_1 Omega_1 + R_2 Omega_2 (eq. 3); NaN when v_t = 0.
 - ``contact_time``: time during which xi > 0, with the start and end located by
@@ -118,13 +120,15 @@ def collide(
         if denom != 0:
             peak = y1 - 0.125 * (y0 - y2) ** 2 / denom
 
-    def normal_and_tangent(i):
-        # n from disk 2 to disk 1, as in granjax.contact; t = (n_y, -n_x).
-        n = -d[i] / dist[i]
+    def normal_and_tangent(i, frac):
+        # n from disk 2 to disk 1 (as in granjax.contact) at the moment the contact
+        # starts or ends, between steps i and i + 1; t = (n_y, -n_x).
+        di = d[i] + frac * (d[i + 1] - d[i])
+        n = -di / np.linalg.norm(di)
         return n, np.array([n[1], -n[0]])
 
-    n_before, t_before = normal_and_tangent(a - 1)
-    n_after, t_after = normal_and_tangent(b + 1)
+    n_before, t_before = normal_and_tangent(a - 1, (t_start - t[a - 1]) / dt)
+    n_after, t_after = normal_and_tangent(b, (t_end - t[b]) / dt)
     g_before, g_after = v0[a - 1, 0] - v0[a - 1, 1], v0[b + 1, 0] - v0[b + 1, 1]
     vt_before = g_before @ t_before + r1 * w0[a - 1, 0] + r2 * w0[a - 1, 1]
     vt_after = g_after @ t_after + r1 * w0[b + 1, 0] + r2 * w0[b + 1, 1]
