@@ -1,0 +1,55 @@
+"""Neighbour lists: the same forces as all pairs; overflow grows the list, never drops contacts."""
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+import granjax as gj
+from granjax import neighbors as nb
+from granjax import simulate as sim
+from granjax.scene import random_disks
+
+from conftest import TOL
+
+
+def settled_pile(neighbors="list", dtype="float64", n=200, box=40.0, steps=3000, **kw):
+    pos, rad = random_disks(n, (0.6, 1.4), box, 1.05, 11)
+    vel = np.random.default_rng(2).normal(0, 200.0, (n, 2))
+    scene = gj.make_scene(pos, rad, vel, box_side=box, dtype=dtype, neighbors=neighbors,
+                          frequency=20.0, amplitude=2.0, **kw)
+    return scene
+
+
+def test_list_forces_equal_all_pairs_on_dense_moving_pile():
+    scene = settled_pile()
+    state = gj.run(scene, steps=3000).state  # dense pile at the bottom, still moving
+    cfg, p = scene.config, scene.params
+    cfg_all = dataclasses.replace(cfg, neighbors="all_pairs")
+    t = sim.time_of(state, p)
+    args = (state.position, state.velocity, state.spin, t)
+    a1, w1, aux1 = sim.contact_forces(cfg, p, *args, nb.grain_rows(cfg, state.nbrs))
+    a2, w2, aux2 = sim.contact_forces(cfg_all, p, *args, nb.all_pairs_index(cfg_all))
+    # a dense pile: many grains touch something
+    touching = np.sum(np.abs(np.asarray(a1) - np.asarray(sim.contact_forces(
+        cfg, p, *args, np.full_like(nb.grain_rows(cfg, state.nbrs), cfg.n_total))[0])).sum(1) > 0)
+    assert touching > 0.3 * cfg.n_grains
+    tol = TOL["float64"]["forces"]
+    scale = np.max(np.abs(a2))
+    assert np.max(np.abs(np.asarray(a1) - np.asarray(a2))) < tol * scale
+    assert np.max(np.abs(np.asarray(w1) - np.asarray(w2))) < tol * np.max(np.abs(w2))
+    for k in ("normal_gg", "tangential_gg", "normal_gw", "tangential_gw", "elastic"):
+        assert float(aux1[k]) == pytest.approx(float(aux2[k]), rel=1e-9, abs=1e-9 * abs(float(aux2["elastic"])))
+
+
+def test_overflow_is_detected_and_run_matches_all_pairs():
+    """A list allocated with no spare room overflows as the gas collapses into a pile;
+    run() reallocates and redoes the chunk, and the trajectory equals all pairs."""
+    tight = settled_pile()
+    tight = tight.replace(config=dataclasses.replace(tight.config, capacity_multiplier=1.0))
+    ref = settled_pile(neighbors="all_pairs")
+    r1 = gj.run(tight, steps=2000, record_every=100)
+    r2 = gj.run(ref, steps=2000, record_every=100)
+    assert r1.reallocations >= 1
+    np.testing.assert_allclose(np.asarray(r1.state.position), np.asarray(r2.state.position), atol=1e-8)
+    np.testing.assert_allclose(r1.records["total_lab"], r2.records["total_lab"], rtol=1e-9)
