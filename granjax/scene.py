@@ -68,6 +68,9 @@ class Config:
       skin: neighbour-list skin (cm); the list is rebuilt when a disk has moved
         more than skin/2 since the last build.
       capacity_multiplier: spare neighbour slots at allocation.
+      backstop_stiffness: the flat backstop is this many times stiffer than the
+        grains (Y* and gamma_n scaled alike): it stands for the rigid container
+        wall behind the wall disks (see :mod:`granjax.walls`).
       fault_overlap: a run stops when a compression xi exceeds this fraction of
         the contact distance R_i + R_j (0.9: centres within a tenth of it, the
         disks about to pass through each other). In this soft material the
@@ -90,6 +93,7 @@ class Config:
     skin: float = 0.5
     capacity_multiplier: float = 1.5
     fault_overlap: float = 0.9
+    backstop_stiffness: float = 100.0
 
     @property
     def walls(self) -> bool:

@@ -194,8 +194,10 @@ def contact_forces(config: Config, params: Params, position, velocity, spin, t, 
         normals = jnp.asarray(BACKSTOP_NORMALS, f)  # (4, 2) outward
         xi_b = backstop_compression(position, radius, params.box_side)  # (N, 4)
         xi_dot_b = velocity @ normals.T  # moving outward compresses
+        stiff = config.backstop_stiffness
+        backstop_material = Material(stiff * mat.youngs, stiff * mat.gamma_n, mat.gamma_s, mat.mu)
         f_b, e_b, d_b = plane_contact(
-            xi_b, xi_dot_b, jnp.broadcast_to(r_i, xi_b.shape), mat, config.attractive
+            xi_b, xi_dot_b, jnp.broadcast_to(r_i, xi_b.shape), backstop_material, config.attractive
         )
         f_back = -(f_b @ normals)  # (N, 2), pushes inward
         force = force + f_back

@@ -11,11 +11,18 @@ Rough wall (the paper: "disks of the same material fixed to the walls"). On each
 of the four sides, ``per_side`` disks of radius ``wall_radius`` sit with their
 centres on the side, spacing L / per_side (default: touching, spacing =
 2 wall_radius, 50 per side and 200 in all for L = 100). Behind the disks a flat
-*backstop* lies on the same line: a Hertz half-space of the same material that
-a grain meets only after it is pressed at least ~0.43 cm into two touching wall
-disks (smallest grain, R = 0.6). It stands for the solid container wall the disks
-are glued to, and makes escape through the wall impossible: its force grows
-without bound as a grain centre approaches the line.
+*backstop* lies on the same line: a Hertz half-space, ``Config.backstop_stiffness``
+(default 100) times stiffer than the grains, that a grain meets only after it is
+pressed at least ~0.43 cm into two touching wall disks (smallest grain, R = 0.6).
+It stands for the rigid container wall the disks are glued to. Why it is needed
+and why so stiff: a grain of R = 0.6 shot at 4000 cm/s (2 A omega at the paper's
+strongest drive) into the crevice between two wall disks carries 1.8e7 erg;
+squeezing through the wall disks and a backstop of the grains' own stiffness
+stores only ~1e7 erg, and it escapes (measured). At 100 times the stiffness a
+grain at 6000 cm/s stops with its centre ~0.3 cm before the line, and the
+backstop's contact stays inside Verlet's stability bound at the automatic dt
+(omega dt < 0.6). Backstop contacts are rare events; their work is counted as
+grain-wall work like any other.
 """
 from __future__ import annotations
 

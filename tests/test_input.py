@@ -1,0 +1,74 @@
+"""Bad input is refused before any compute; a run that blows up stops with a clear error."""
+import math
+
+import numpy as np
+import pytest
+
+import granjax as gj
+from granjax import SceneError, SimulationError
+
+
+def two_disks(**kw):
+    pos = kw.pop("pos", [[10.0, 10.0], [20.0, 10.0]])
+    rad = kw.pop("rad", [1.0, 1.0])
+    return gj.make_scene(pos, rad, box_side=kw.pop("box_side", 30.0), **kw)
+
+
+@pytest.mark.parametrize("kw,match", [
+    (dict(rad=[1.0, -1.0]), "radii must be positive"),
+    (dict(rad=[1.0, 0.0]), "radii must be positive"),
+    (dict(mass=[1.0, 0.0]), "masses must be positive"),
+    (dict(pos=[[10.0, 10.0], [11.0, 10.0]]), "overlap"),
+    (dict(pos=[[10.0, 10.0], [29.5, 10.0]]), "outside the container"),
+    (dict(pos=[[10.0, 10.0], [1.5, 10.0]]), "overlaps wall disk"),
+    (dict(pos=[[10.0, np.nan], [20.0, 10.0]]), "NaN"),
+    (dict(youngs=float("nan")), "finite"),
+    (dict(youngs=-1.0), "positive"),
+    (dict(gamma_n=-5.0), "non-negative"),
+    (dict(mu=-0.1), "non-negative"),
+    (dict(gamma_s=float("inf")), "finite"),
+    (dict(dt=1e-2), "stability bound"),
+    (dict(dtype="float16"), "dtype"),
+    (dict(box_side=0.0), "positive"),
+])
+def test_bad_scene_input_is_refused(kw, match):
+    with pytest.raises(SceneError, match=match):
+        two_disks(**kw)
+
+
+def test_fill_that_cannot_be_placed():
+    with pytest.raises(SceneError, match="cannot place"):
+        gj.paper_scene(n_grains=5000)
+
+
+def test_paper_scene_input_checks():
+    with pytest.raises(SceneError):
+        gj.paper_scene(frequency=-1.0)
+    with pytest.raises(SceneError):
+        gj.paper_scene(velocity=float("nan"))
+    with pytest.raises(SceneError):
+        gj.paper_scene(n_grains=0)
+
+
+def test_run_needs_steps_or_cycles():
+    s = two_disks()
+    with pytest.raises(SceneError):
+        gj.run(s)
+    with pytest.raises(SceneError, match="driven"):
+        gj.run(s, cycles=2)
+
+
+def test_forced_unstable_dt_stops_with_step_time_and_last_good_state():
+    """dt far above the bound, forced: the run raises, naming step and time, and hands
+    back the last good state (finite, one step before the fault)."""
+    pos = [[10.0, 10.0], [12.2, 10.0]]
+    vel = [[500.0, 0.0], [-500.0, 0.0]]
+    s = gj.make_scene(pos, [1.0, 1.0], vel, box_side=30.0, walls=False, gravity=False, dt=3e-3,
+                      allow_unstable_dt=True, dtype="float64")
+    with pytest.raises(SimulationError) as info:
+        gj.run(s, steps=200, record_every=1)
+    e = info.value
+    assert f"step {e.step}" in str(e) and "t = " in str(e)
+    assert int(e.state.step) == e.step - 1
+    assert np.all(np.isfinite(np.asarray(e.state.position)))
+    assert e.time == pytest.approx(e.step * 3e-3)
