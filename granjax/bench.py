@@ -15,7 +15,7 @@ import jax
 import numpy as np
 
 from .scene import paper_scene
-from .neighbors import allocate, capacity, overflowed
+from .neighbors import grown, overflowed
 from .simulate import _all_particles, init_state, rollout
 
 
@@ -36,9 +36,8 @@ def benchmark(dtype: str = "float32", *, steps: int = 2000, repeats: int = 3, n_
         jax.block_until_ready(new.position)
         elapsed = time.perf_counter() - t0
         if overflowed(cfg, new.nbrs):  # grow the list and time this repeat again
-            state = state.replace(nbrs=allocate(
-                cfg, float(params.box_side), _all_particles(cfg, params, state.position),
-                extra_capacity=capacity(cfg, state.nbrs) // 2))
+            state = state.replace(nbrs=grown(
+                cfg, params, new.nbrs, _all_particles(cfg, params, state.position), 1))
             jax.block_until_ready(fn(cfg, params, state, steps).position)  # compile, untimed
             continue
         if int(new.fault_code):

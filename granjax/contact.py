@@ -1,8 +1,8 @@
 """The force of one contact, eqs. (1)-(3) of Saluena, Poeschel and Esipov (1999).
 
-Every function here is written for one contact and broadcasts over any leading
-shape (the simulator calls it on an (N, K) block of neighbour slots at once).
-Vectors carry a trailing axis of length 2.
+Every function here is written for one contact and broadcasts over any shape
+(the simulator calls it on the whole pair list at once). Vectors are passed as
+separate x and y components.
 
 Conventions (CGS: cm, g, s).
 - ``n`` is the unit vector from disk j to disk i; compression
@@ -10,8 +10,9 @@ Conventions (CGS: cm, g, s).
 - ``t`` = (n_y, -n_x) is the shear direction n^S; with it the relative velocity
   of the contact point is eq. (3):
   v_rel = (v_i - v_j) . t + R_i Omega_i + R_j Omega_j.
-- The force on i is F_N n - F_S t; the torque on i is -R_i F_S (and on j,
-  -R_j F_S): friction opposes slip at the contact point, for i and for j.
+- The force on i is F_N n - F_S t and on j its opposite; the torque on i is
+  -R_i F_S and on j -R_j F_S: friction opposes slip at the contact point, for
+  i and for j.
 
 Normal force, eq. (1), viscoelastic Hertz (Brilliantov et al. 1996):
     F_N = sqrt(R_eff) * (Y* (2/3) xi^{3/2} + gamma_n sqrt(xi) dxi/dt),
@@ -59,8 +60,9 @@ class Material(NamedTuple):
 
 
 class ContactResult(NamedTuple):
-    force: jax.Array  # (..., 2) force on disk i
-    torque: jax.Array  # (...) torque on disk i
+    fx: jax.Array  # force on disk i, x component (disk j feels -F)
+    fy: jax.Array
+    shear_force: jax.Array  # F_S; the torque on i is -R_i F_S and on j is -R_j F_S
     normal_force: jax.Array  # F_N (after clipping)
     compression: jax.Array  # xi, zero where not touching
     elastic_energy: jax.Array  # (4/15) Y* sqrt(R_eff) xi^{5/2}
@@ -91,13 +93,14 @@ def elastic_energy(xi, r_eff, material: Material):
 
 
 def disk_contact(
-    dr,
-    dv,
+    dx,
+    dy,
+    dvx,
+    dvy,
     spin_i,
     spin_j,
     radius_i,
     radius_j,
-    r_eff,
     m_eff,
     valid,
     material: Material,
@@ -105,41 +108,40 @@ def disk_contact(
     friction: bool = True,
     attractive: bool = False,
 ) -> ContactResult:
-    """Force and torque on disk i from disk j, with its energy bookkeeping.
+    """Force on disk i from disk j, with its energy bookkeeping.
 
-    dr = r_i - r_j, dv = v_i - v_j; ``valid`` masks empty neighbour slots.
-    Wall disks enter as disks with infinite mass (m_eff = m_i) and no spin.
+    (dx, dy) = r_i - r_j and (dvx, dvy) = v_i - v_j, as separate component
+    arrays (faster on CPUs than a trailing axis of 2); ``valid`` masks empty
+    slots. Wall disks enter as disks of infinite mass (m_eff = m_i), no spin.
     """
-    d2 = jnp.sum(dr * dr, -1)
-    d2 = jnp.where(valid, d2, 1.0)  # empty slots: no division by zero
+    d2 = jnp.where(valid, dx * dx + dy * dy, 1.0)  # empty slots: no division by zero
     dist = jnp.sqrt(d2)
-    n = dr / dist[..., None]
+    nx, ny = dx / dist, dy / dist
     xi_raw = radius_i + radius_j - dist
     touching = valid & (xi_raw > 0)
     xi = jnp.where(touching, xi_raw, 0.0)
-    xi_dot = -jnp.sum(dv * n, -1)
+    xi_dot = -(dvx * nx + dvy * ny)
+    r_eff = radius_i * radius_j / (radius_i + radius_j)
 
-    f_n, f_el = normal_force(xi, xi_dot, r_eff, material, attractive)
+    f_n, f_el = normal_force(xi, xi_dot, r_eff, material, attractive)  # eq. (1)
     f_n = jnp.where(touching, f_n, 0.0)
     f_el = jnp.where(touching, f_el, 0.0)
-    force = f_n[..., None] * n
     # Work bookkeeping: d(KE + U)/dt = -(F_N - F_el) xi_dot - F_S v_rel.
     normal_dissipation = (f_n - f_el) * xi_dot
 
     if friction:
-        t = jnp.stack([n[..., 1], -n[..., 0]], -1)
-        v_rel = jnp.sum(dv * t, -1) + radius_i * spin_i + radius_j * spin_j  # eq. (3)
-        f_s = jnp.where(touching, shear_force(v_rel, f_n, m_eff, material), 0.0)
-        force = force - f_s[..., None] * t
-        torque = -radius_i * f_s
+        # shear direction t = (n_y, -n_x); eq. (3)
+        v_rel = dvx * ny - dvy * nx + radius_i * spin_i + radius_j * spin_j
+        f_s = jnp.where(touching, shear_force(v_rel, f_n, m_eff, material), 0.0)  # eq. (2)
         tangential_dissipation = f_s * v_rel
     else:
-        torque = jnp.zeros_like(f_n)
-        tangential_dissipation = jnp.zeros_like(f_n)
+        f_s = jnp.zeros_like(f_n)
+        tangential_dissipation = f_s
 
     return ContactResult(
-        force=force,
-        torque=torque,
+        fx=f_n * nx - f_s * ny,  # F_N n - F_S t
+        fy=f_n * ny + f_s * nx,
+        shear_force=f_s,
         normal_force=f_n,
         compression=xi,
         elastic_energy=jnp.where(touching, elastic_energy(xi, r_eff, material), 0.0),

@@ -1,18 +1,31 @@
-"""Neighbour search: jax-md cell/neighbour lists, or all pairs for small scenes.
+"""Neighbour search: a jax-md neighbour list feeding a compact list of pairs.
 
-One list covers grains and wall disks together (wall disks are fixed in the
-container frame, see :mod:`granjax.walls`). Rows of wall disks are masked out
-(walls need no forces), so each grain row lists the grains *and* wall disks
-within ``cutoff + skin``. The list is jax-md's Dense format: an (N_total, K)
-index array whose empty slots hold N_total. The simulator reads the first
-N_grains rows.
+Two levels, because on a CPU the force kernel's cost grows with the number of
+slots it visits and jax-md's rebuild costs about 1 ms for the paper scene:
 
-Validity: jax-md rebuilds the list (inside the jitted step, with ``lax.cond``)
-whenever a disk has moved more than skin/2 since the last build, so no pair
-closer than the contact distance is ever missing. When a rebuild needs more
-slots than were allocated, jax-md sets ``did_buffer_overflow``; the host checks
-it after every chunk, reallocates with more room and redoes the chunk (see
-:func:`granjax.simulate.run`). Contacts are never silently dropped.
+1. ``coarse``: a jax-md Dense neighbour list (cell list inside) over grains *and*
+   wall disks, with cutoff ``max(R_i + R_j) + skin`` and its own extra skin
+   ``coarse_skin - skin``; jax-md rebuilds it (``lax.cond`` inside the jitted
+   step) when a disk has moved more than ``(coarse_skin - skin) / 2`` since its
+   last build. Rows of wall disks are masked out (walls need no forces).
+2. ``i, j``: each pair once (i a grain; j a grain with j > i, or a wall disk),
+   kept when |r_i - r_j| < R_i + R_j + skin. It is rebuilt from ``coarse`` (a
+   cheap compaction) when a grain has moved more than ``skin / 2`` since the
+   last pair build.
+
+Why no contact is ever missed: at a pair build every pair within
+R_i + R_j + skin is in ``coarse`` (jax-md's guarantee with the cutoff above),
+so it is in the pair list; until the next pair build no grain moves more than
+skin/2, so a pair left out (farther than R_i + R_j + skin) cannot touch.
+Wall disks never move (container frame, see :mod:`granjax.walls`).
+
+Capacity: the jax-md list and the pair list have fixed sizes. When a rebuild
+needs more room, jax-md sets ``did_buffer_overflow`` and the pair build sets
+``overflow``; the host checks both after every chunk, reallocates with more
+room and redoes the chunk (:func:`granjax.simulate.run`).
+
+``neighbors="all_pairs"`` lists every grain-grain and grain-wall pair once and
+never updates: for small scenes (collisions, tests).
 
 jax-md's package ``__init__`` imports its neural-network modules (flax, e3nn,
 jraph), which costs about 7 s; :func:`jax_md_modules` imports only the
@@ -25,10 +38,13 @@ import importlib
 import importlib.util
 import sys
 import types
+from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
+from ._pytree import pytree_dataclass
 from .scene import Config
 
 
@@ -60,9 +76,20 @@ def jax_md_modules():
     return partition, space
 
 
+@pytree_dataclass
+class Neighbors:
+    """The neighbour structure carried in the simulation state."""
+
+    coarse: Any  # jax-md NeighborList (None for all_pairs)
+    i: Any  # (P,) int32, a grain; empty slots hold n_grains
+    j: Any  # (P,) int32, a grain > i or a wall disk (>= n_grains); empty slots hold n_total
+    reference: Any  # (N, 2) grain positions at the last pair build
+    overflow: Any  # bool: a pair build needed more than P slots
+
+
 def list_margin(config: Config) -> float:
-    """Offset between container coordinates and the list's box [0, L + 2 margin)."""
-    return config.cutoff + config.skin
+    """Offset between container coordinates and jax-md's box [0, L + 2 margin)."""
+    return config.cutoff + config.coarse_skin
 
 
 @functools.lru_cache(maxsize=64)
@@ -80,54 +107,119 @@ def neighbor_fns(config: Config, box_side: float):
     return partition.neighbor_list(
         displacement,
         box,
-        r_cutoff=config.cutoff,
-        dr_threshold=config.skin,
+        r_cutoff=config.cutoff + config.skin,
+        dr_threshold=config.coarse_skin - config.skin,
         capacity_multiplier=config.capacity_multiplier,
         custom_mask_function=mask_wall_rows,
         format=partition.NeighborListFormat.Dense,
     )
 
 
-def all_pairs_index(config: Config):
-    """(N, N_total - 1) index of every other particle: the 'all_pairs' mode."""
+def _radii_all(config: Config, radius, wall_radius):
+    if not config.walls:
+        return radius
+    return jnp.concatenate([radius, jnp.full((config.n_wall,), wall_radius, radius.dtype)])
+
+
+def _candidate_pairs(config: Config, coarse_idx):
+    """(i, j) candidates from the jax-md rows of the grains, j > i."""
+    n = config.n_grains
+    j = coarse_idx[:n]
+    i = jnp.broadcast_to(jnp.arange(n, dtype=j.dtype)[:, None], j.shape)
+    return i.ravel(), j.ravel()
+
+
+def _compact(config: Config, i, j, keep, capacity: int):
+    slot = jnp.cumsum(keep.astype(jnp.int32)) - 1
+    count = jnp.sum(keep.astype(jnp.int32))
+    target = jnp.where(keep, slot, capacity)  # dropped when out of range
+    pi = jnp.full((capacity,), config.n_grains, jnp.int32).at[target].set(i.astype(jnp.int32), mode="drop")
+    pj = jnp.full((capacity,), config.n_total, jnp.int32).at[target].set(j.astype(jnp.int32), mode="drop")
+    return pi, pj, count
+
+
+def _pair_keep(config: Config, i, j, positions_all, radii_all):
+    """Keep (i, j) when j > i is a real particle within R_i + R_j + skin."""
+    n_total = config.n_total
+    jc = jnp.minimum(j, n_total - 1)
+    d = positions_all[i] - positions_all[jc]
+    reach = radii_all[i] + radii_all[jc] + config.skin
+    return (j < n_total) & (j > i) & (jnp.sum(d * d, -1) < reach * reach)
+
+
+def build_pairs(config: Config, coarse, positions_all, radii_all, capacity: int):
+    """Compact the pair list from the jax-md list; returns (i, j, overflow)."""
+    i, j = _candidate_pairs(config, coarse.idx)
+    keep = _pair_keep(config, i, j, positions_all, radii_all)
+    pi, pj, count = _compact(config, i, j, keep, capacity)
+    return pi, pj, count > capacity
+
+
+def _all_pairs(config: Config):
     n, n_total = config.n_grains, config.n_total
-    idx = np.array([[j for j in range(n_total) if j != i] for i in range(n)], dtype=np.int32)
-    if idx.shape[1] == 0:  # a single disk and no walls
-        idx = np.full((n, 1), n_total, dtype=np.int32)
-    return jnp.asarray(idx)
+    i, j = np.triu_indices(n_total, 1)
+    keep = i < n  # no wall-wall pairs
+    i, j = i[keep], j[keep]
+    if len(i) == 0:  # a single disk and no walls
+        i, j = np.array([n]), np.array([n_total])
+    return jnp.asarray(i, jnp.int32), jnp.asarray(j, jnp.int32)
 
 
 def _shift(config, positions_all):
     return positions_all + list_margin(config)
 
 
-def allocate(config: Config, box_side: float, positions_all, extra_capacity: int = 0):
+def allocate(config: Config, params, positions_all, *, coarse_extra: int = 0, pair_capacity=None) -> Neighbors:
     """A fresh neighbour structure for these positions (host side, not jittable)."""
+    grains = positions_all[: config.n_grains]
     if config.neighbors == "all_pairs":
-        return all_pairs_index(config)
-    fns = neighbor_fns(config, float(box_side))
-    return fns.allocate(_shift(config, positions_all), extra_capacity=extra_capacity)
+        i, j = _all_pairs(config)
+        return Neighbors(None, i, j, grains, jnp.zeros((), bool))
+    fns = neighbor_fns(config, float(params.box_side))
+    coarse = fns.allocate(_shift(config, positions_all), extra_capacity=coarse_extra)
+    radii = _radii_all(config, params.radius, params.wall_radius)
+    if pair_capacity is None:
+        i, j = _candidate_pairs(config, coarse.idx)
+        count = int(jnp.sum(_pair_keep(config, i, j, positions_all, radii)))
+        pair_capacity = max(int(count * config.capacity_multiplier) + 32, config.n_grains, 64)
+    pi, pj, overflow = build_pairs(config, coarse, positions_all, radii, int(pair_capacity))
+    return Neighbors(coarse, pi, pj, grains, overflow)
 
 
-def update(config: Config, nbrs, positions_all):
-    """Rebuild the list if any disk moved more than skin/2 (jittable)."""
+def update(config: Config, params, nbrs: Neighbors, positions_all) -> Neighbors:
+    """Keep both levels valid for these positions (jittable, ``lax.cond`` rebuilds)."""
     if config.neighbors == "all_pairs":
         return nbrs
-    return nbrs.update(_shift(config, positions_all))
+    coarse = nbrs.coarse.update(_shift(config, positions_all))
+    grains = positions_all[: config.n_grains]
+    moved = jnp.max(jnp.sum((grains - nbrs.reference) ** 2, -1))
+    radii = _radii_all(config, params.radius, params.wall_radius)
+
+    def rebuild(_):
+        pi, pj, overflow = build_pairs(config, coarse, positions_all, radii, nbrs.i.shape[0])
+        return pi, pj, grains, overflow | nbrs.overflow
+
+    def keep(_):
+        return nbrs.i, nbrs.j, nbrs.reference, nbrs.overflow
+
+    pi, pj, ref, overflow = lax.cond(moved > (0.5 * config.skin) ** 2, rebuild, keep, None)
+    return Neighbors(coarse, pi, pj, ref, overflow)
 
 
-def grain_rows(config: Config, nbrs):
-    """The (N_grains, K) neighbour index read by the force computation."""
-    if config.neighbors == "all_pairs":
-        return nbrs
-    return nbrs.idx[: config.n_grains]
-
-
-def overflowed(config: Config, nbrs) -> bool:
+def overflowed(config: Config, nbrs: Neighbors) -> bool:
     if config.neighbors == "all_pairs":
         return False
-    return bool(nbrs.did_buffer_overflow)
+    return bool(nbrs.coarse.did_buffer_overflow) or bool(nbrs.overflow)
 
 
-def capacity(config: Config, nbrs) -> int:
-    return int(grain_rows(config, nbrs).shape[1])
+def grown(config: Config, params, nbrs: Neighbors, positions_all, attempt: int) -> Neighbors:
+    """Reallocate after an overflow with more room in whichever level overflowed."""
+    coarse_extra = 0
+    if bool(nbrs.coarse.did_buffer_overflow):
+        coarse_extra = max(4, nbrs.coarse.idx.shape[1] // 2) * attempt
+    capacity = nbrs.i.shape[0] * (2 if bool(nbrs.overflow) else 1)
+    return allocate(config, params, positions_all, coarse_extra=coarse_extra, pair_capacity=capacity)
+
+
+def pair_capacity(nbrs: Neighbors) -> int:
+    return int(nbrs.i.shape[0])

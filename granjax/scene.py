@@ -65,8 +65,10 @@ class Config:
       integrator: time-stepping scheme, see :mod:`granjax.integrators`.
       neighbors: "list" (jax-md cell/neighbour list) or "all_pairs".
       cutoff: largest contact distance R_i + R_j in the scene (cm).
-      skin: neighbour-list skin (cm); the list is rebuilt when a disk has moved
-        more than skin/2 since the last build.
+      skin: skin of the pair list (cm): it is rebuilt when a grain has moved
+        more than skin/2 since the last build (see :mod:`granjax.neighbors`).
+      coarse_skin: skin of the jax-md list the pair list is built from (cm,
+        larger than ``skin``); it is rebuilt after moves of (coarse_skin - skin)/2.
       capacity_multiplier: spare neighbour slots at allocation.
       backstop_stiffness: the flat backstop is this many times stiffer than the
         grains (Y* and gamma_n scaled alike): it stands for the rigid container
@@ -90,7 +92,8 @@ class Config:
     integrator: str = "verlet"
     neighbors: str = "list"
     cutoff: float = 2.8
-    skin: float = 0.5
+    skin: float = 0.4
+    coarse_skin: float = 2.0
     capacity_multiplier: float = 1.5
     fault_overlap: float = 0.9
     backstop_stiffness: float = 100.0
@@ -324,7 +327,8 @@ def make_scene(
     dtype: str = "float32",
     integrator: str = "verlet",
     neighbors: str = "list",
-    skin: float = 0.5,
+    skin: float = 0.4,
+    coarse_skin: float = 2.0,
     seed: Optional[int] = None,
 ) -> Scene:
     """Build a scene from explicit disks; every input is checked first.
@@ -360,6 +364,9 @@ def make_scene(
     wall_radius = _finite_scalar("wall radius", wall_radius, positive=True)
     wall_gap = _finite_scalar("wall gap", wall_gap, nonnegative=True)
     skin = _finite_scalar("skin", skin, positive=True)
+    coarse_skin = _finite_scalar("coarse skin", coarse_skin, positive=True)
+    if coarse_skin <= skin:
+        raise SceneError(f"coarse_skin ({coarse_skin}) must exceed skin ({skin})")
     steps_per_contact = _finite_scalar("steps per contact", steps_per_contact, positive=True)
     if int(records_per_cycle) < 1:
         raise SceneError("records_per_cycle must be at least 1")
@@ -422,6 +429,7 @@ def make_scene(
         neighbors=neighbors,
         cutoff=cutoff,
         skin=skin,
+        coarse_skin=coarse_skin,
     )
     f = config.jnp_dtype
 

@@ -107,7 +107,7 @@ class State:
     accel: Any  # (N, 2) acceleration at the last force evaluation
     spin_accel: Any  # (N,)
     step: Any  # int32, steps taken; time = step * dt
-    nbrs: Any  # jax-md NeighborList, or the all-pairs index
+    nbrs: Any  # granjax.neighbors.Neighbors
     work: Ledger  # cumulative works
     rates: Ledger  # rates at the last force evaluation (for the trapezoid rule)
     elastic_energy: Any  # stored in contacts at the last evaluation
@@ -132,59 +132,55 @@ def _all_particles(config: Config, params: Params, position):
     return jnp.concatenate([position, walls], 0)
 
 
-def contact_forces(config: Config, params: Params, position, velocity, spin, t, nbr_idx):
+def contact_forces(config: Config, params: Params, position, velocity, spin, t, nbrs):
     """Accelerations of all grains and the energy-bookkeeping rates at one instant.
 
-    Returns (accel (N,2), spin_accel (N,), aux dict).
+    ``nbrs`` is a :class:`granjax.neighbors.Neighbors` (only its pair list is
+    read). Returns (accel (N,2), spin_accel (N,), aux dict).
     """
     n = config.n_grains
     f = position.dtype
     mat = material(params)
-    radius, mass = params.radius, params.mass
-    inv_mass = 1.0 / mass
+    inv_mass = 1.0 / params.mass
 
-    # One table of every particle (grains, wall disks, one padding row) so that a
-    # single gather fetches each neighbour's data: x, y, vx, vy, spin, R, 1/m.
-    grain_rows = jnp.concatenate(
-        [position, velocity, spin[:, None], radius[:, None], inv_mass[:, None]], -1
-    )
-    pieces = [grain_rows]
-    if config.walls:
-        nw = config.n_wall
-        walls = wall_positions(params.box_side, config.wall_per_side).astype(f)
-        pieces.append(
-            jnp.concatenate(
-                [walls, jnp.zeros((nw, 3), f), jnp.full((nw, 1), params.wall_radius, f),
-                 jnp.zeros((nw, 1), f)], -1)
-        )
-    pad = jnp.zeros((1, 7), f).at[0, 0].set(-1e6).at[0, 5].set(1.0)
-    table = jnp.concatenate(pieces + [pad], 0)
+    # Columns of every particle: grains, wall disks (fixed, infinite mass), one
+    # padding row for empty pair slots.
+    nw = config.n_wall
+    zeros = jnp.zeros((nw + 1,), f)
+    walls = wall_positions(params.box_side, config.wall_per_side).astype(f) if config.walls else jnp.zeros((0, 2), f)
+    x = jnp.concatenate([position[:, 0], walls[:, 0], jnp.full((1,), -1e6, f)])
+    y = jnp.concatenate([position[:, 1], walls[:, 1], jnp.zeros((1,), f)])
+    vx = jnp.concatenate([velocity[:, 0], zeros])
+    vy = jnp.concatenate([velocity[:, 1], zeros])
+    w = jnp.concatenate([spin, zeros])
+    radius = jnp.concatenate([params.radius, jnp.full((nw,), params.wall_radius, f), jnp.ones((1,), f)])
+    inv_m = jnp.concatenate([inv_mass, zeros])
 
-    j = nbr_idx
+    i, j = nbrs.i, nbrs.j
     valid = j < config.n_total
-    other = table[j]  # (N, K, 7)
-    dr = position[:, None, :] - other[..., 0:2]
-    dv = velocity[:, None, :] - other[..., 2:4]
-    r_i = radius[:, None]
-    r_j = other[..., 5]
-    r_eff = r_i * r_j / (r_i + r_j)
-    m_eff = 1.0 / (inv_mass[:, None] + other[..., 6])
+    r_i, r_j = radius[i], radius[j]
     c = disk_contact(
-        dr, dv, spin[:, None], other[..., 4], r_i, r_j, r_eff, m_eff, valid, mat,
+        x[i] - x[j], y[i] - y[j], vx[i] - vx[j], vy[i] - vy[j], w[i], w[j], r_i, r_j,
+        1.0 / (inv_m[i] + inv_m[j]), valid, mat,
         friction=config.friction, attractive=config.attractive,
     )
-    force = jnp.sum(c.force, 1)
-    torque = jnp.sum(c.torque, 1)
+    # Newton's third law: +F on i, -F on j; torques -R F_S on both. Wall disks
+    # and empty slots scatter out of range and are dropped.
+    j_grain = jnp.where(j < n, j, n + 1)
+    per_pair = jnp.concatenate([
+        jnp.stack([c.fx, c.fy, -r_i * c.shear_force], -1),
+        jnp.stack([-c.fx, -c.fy, -r_j * c.shear_force], -1),
+    ])
+    summed = jnp.zeros((n, 3), f).at[jnp.concatenate([i, j_grain])].add(per_pair, mode="drop")
+    force, torque = summed[:, :2], summed[:, 2]
 
     is_wall = valid & (j >= n)
-    gg = jnp.where(is_wall, 0.0, 0.5)  # grain-grain pairs appear in two rows
-    gw = jnp.where(is_wall, 1.0, 0.0)
-    wall_force = jnp.sum(jnp.where(is_wall[..., None], c.force, 0.0), (0, 1))
-    normal_gg = jnp.sum(gg * c.normal_dissipation)
-    tangential_gg = jnp.sum(gg * c.tangential_dissipation)
-    normal_gw = jnp.sum(gw * c.normal_dissipation)
-    tangential_gw = jnp.sum(gw * c.tangential_dissipation)
-    elastic = jnp.sum((gg + gw) * c.elastic_energy)
+    wall_force = jnp.stack([jnp.sum(jnp.where(is_wall, c.fx, 0.0)), jnp.sum(jnp.where(is_wall, c.fy, 0.0))])
+    normal_gg = jnp.sum(jnp.where(is_wall, 0.0, c.normal_dissipation))
+    tangential_gg = jnp.sum(jnp.where(is_wall, 0.0, c.tangential_dissipation))
+    normal_gw = jnp.sum(jnp.where(is_wall, c.normal_dissipation, 0.0))
+    tangential_gw = jnp.sum(jnp.where(is_wall, c.tangential_dissipation, 0.0))
+    elastic = jnp.sum(c.elastic_energy)
     # Depth of the deepest contact as a fraction of its contact distance R_i + R_j:
     # 0 = touching, 0.5 = the centre of one of two equal disks on the other's rim,
     # 1 = coincident centres.
@@ -192,12 +188,13 @@ def contact_forces(config: Config, params: Params, position, velocity, spin, t, 
 
     if config.backstop:
         normals = jnp.asarray(BACKSTOP_NORMALS, f)  # (4, 2) outward
-        xi_b = backstop_compression(position, radius, params.box_side)  # (N, 4)
+        xi_b = backstop_compression(position, params.radius, params.box_side)  # (N, 4)
         xi_dot_b = velocity @ normals.T  # moving outward compresses
         stiff = config.backstop_stiffness
         backstop_material = Material(stiff * mat.youngs, stiff * mat.gamma_n, mat.gamma_s, mat.mu)
         f_b, e_b, d_b = plane_contact(
-            xi_b, xi_dot_b, jnp.broadcast_to(r_i, xi_b.shape), backstop_material, config.attractive
+            xi_b, xi_dot_b, jnp.broadcast_to(params.radius[:, None], xi_b.shape), backstop_material,
+            config.attractive,
         )
         f_back = -(f_b @ normals)  # (N, 2), pushes inward
         force = force + f_back
@@ -259,9 +256,10 @@ def step(config: Config, params: Params, state: State) -> State:
 
     def force_fn(x, v, w, t_eval):
         # The list is kept valid before the forces are read (rebuilt if needed).
-        nbrs = nb.update(config, state.nbrs, lax.stop_gradient(_all_particles(config, params, x)))
+        nbrs = nb.update(config, lax.stop_gradient(params), state.nbrs,
+                         lax.stop_gradient(_all_particles(config, params, x)))
         box["nbrs"] = nbrs
-        return contact_forces(config, params, x, v, w, t_eval, nb.grain_rows(config, nbrs))
+        return contact_forces(config, params, x, v, w, t_eval, nbrs)
 
     x1, v1, w1, a1, alpha1, aux = advance(
         force_fn, state.position, state.velocity, state.spin, state.accel, state.spin_accel, t, dt
@@ -289,20 +287,16 @@ def step(config: Config, params: Params, state: State) -> State:
     )
 
 
-def init_state(scene: Scene, *, extra_capacity: int = 0) -> State:
+def init_state(scene: Scene, *, pair_capacity: Optional[int] = None) -> State:
     """The scene's initial state: neighbour list allocated, forces evaluated at t = 0."""
     config, params = scene.config, scene.params
     f = config.jnp_dtype
     position = jnp.asarray(scene.position, f)
     velocity = jnp.asarray(scene.velocity, f)
     spin = jnp.asarray(scene.spin, f)
-    nbrs = nb.allocate(
-        config, float(params.box_side), _all_particles(config, params, position), extra_capacity
-    )
+    nbrs = nb.allocate(config, params, _all_particles(config, params, position), pair_capacity=pair_capacity)
     t0 = jnp.zeros((), f)
-    accel, spin_accel, aux = contact_forces(
-        config, params, position, velocity, spin, t0, nb.grain_rows(config, nbrs)
-    )
+    accel, spin_accel, aux = contact_forces(config, params, position, velocity, spin, t0, nbrs)
     return State(
         position=position,
         velocity=velocity,
@@ -476,11 +470,8 @@ def run(
             if nb.overflowed(config, new_state.nbrs):
                 # Never drop a contact: grow the list and redo this chunk.
                 reallocations += 1
-                extra = max(4, nb.capacity(config, state.nbrs) // 2) * reallocations
                 pos_all = _all_particles(config, params, state.position)
-                state = state.replace(
-                    nbrs=nb.allocate(config, float(params.box_side), pos_all, extra_capacity=extra)
-                )
+                state = state.replace(nbrs=nb.grown(config, params, new_state.nbrs, pos_all, reallocations))
                 continue
             code = int(new_state.fault_code)
             if code:

@@ -2,6 +2,7 @@
 import dataclasses
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -28,11 +29,13 @@ def test_list_forces_equal_all_pairs_on_dense_moving_pile():
     cfg_all = dataclasses.replace(cfg, neighbors="all_pairs")
     t = sim.time_of(state, p)
     args = (state.position, state.velocity, state.spin, t)
-    a1, w1, aux1 = sim.contact_forces(cfg, p, *args, nb.grain_rows(cfg, state.nbrs))
-    a2, w2, aux2 = sim.contact_forces(cfg_all, p, *args, nb.all_pairs_index(cfg_all))
+    a1, w1, aux1 = sim.contact_forces(cfg, p, *args, state.nbrs)
+    all_pairs = nb.allocate(cfg_all, p, sim._all_particles(cfg_all, p, state.position))
+    a2, w2, aux2 = sim.contact_forces(cfg_all, p, *args, all_pairs)
     # a dense pile: many grains touch something
-    touching = np.sum(np.abs(np.asarray(a1) - np.asarray(sim.contact_forces(
-        cfg, p, *args, np.full_like(nb.grain_rows(cfg, state.nbrs), cfg.n_total))[0])).sum(1) > 0)
+    empty = state.nbrs.replace(j=jnp.full_like(state.nbrs.j, cfg.n_total))
+    touching = np.sum(np.abs(np.asarray(a1) - np.asarray(
+        sim.contact_forces(cfg, p, *args, empty)[0])).sum(1) > 0)
     assert touching > 0.3 * cfg.n_grains
     tol = TOL["float64"]["forces"]
     scale = np.max(np.abs(a2))
