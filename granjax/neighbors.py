@@ -121,38 +121,34 @@ def _radii_all(config: Config, radius, wall_radius):
     return jnp.concatenate([radius, jnp.full((config.n_wall,), wall_radius, radius.dtype)])
 
 
-def _candidate_pairs(config: Config, coarse_idx):
-    """(i, j) candidates from the jax-md rows of the grains, j > i."""
-    n = config.n_grains
+def _kept_candidates(config: Config, coarse_idx, positions_all, radii_all):
+    """(N, K) mask over the grains' jax-md rows: j > i, a real particle, within R_i + R_j + skin."""
+    n, n_total = config.n_grains, config.n_total
     j = coarse_idx[:n]
-    i = jnp.broadcast_to(jnp.arange(n, dtype=j.dtype)[:, None], j.shape)
-    return i.ravel(), j.ravel()
-
-
-def _compact(config: Config, i, j, keep, capacity: int):
-    slot = jnp.cumsum(keep.astype(jnp.int32)) - 1
-    count = jnp.sum(keep.astype(jnp.int32))
-    target = jnp.where(keep, slot, capacity)  # dropped when out of range
-    pi = jnp.full((capacity,), config.n_grains, jnp.int32).at[target].set(i.astype(jnp.int32), mode="drop")
-    pj = jnp.full((capacity,), config.n_total, jnp.int32).at[target].set(j.astype(jnp.int32), mode="drop")
-    return pi, pj, count
-
-
-def _pair_keep(config: Config, i, j, positions_all, radii_all):
-    """Keep (i, j) when j > i is a real particle within R_i + R_j + skin."""
-    n_total = config.n_total
     jc = jnp.minimum(j, n_total - 1)
-    d = positions_all[i] - positions_all[jc]
-    reach = radii_all[i] + radii_all[jc] + config.skin
-    return (j < n_total) & (j > i) & (jnp.sum(d * d, -1) < reach * reach)
+    x, y = positions_all[:, 0], positions_all[:, 1]
+    dx = x[:n, None] - x[jc]
+    dy = y[:n, None] - y[jc]
+    reach = radii_all[:n, None] + radii_all[jc] + config.skin
+    rows = jnp.arange(n, dtype=j.dtype)[:, None]
+    return j, (j < n_total) & (j > rows) & (dx * dx + dy * dy < reach * reach)
 
 
 def build_pairs(config: Config, coarse, positions_all, radii_all, capacity: int):
-    """Compact the pair list from the jax-md list; returns (i, j, overflow)."""
-    i, j = _candidate_pairs(config, coarse.idx)
-    keep = _pair_keep(config, i, j, positions_all, radii_all)
-    pi, pj, count = _compact(config, i, j, keep, capacity)
-    return pi, pj, count > capacity
+    """Compact the pair list from the jax-md list; returns (i, j, overflow).
+
+    Slot s holds the (s+1)-th kept candidate in row-major order, found by a
+    binary search in the running count (gathers only: scatters are slow on CPUs).
+    """
+    j, keep = _kept_candidates(config, coarse.idx, positions_all, radii_all)
+    k = j.shape[1]
+    running = jnp.cumsum(keep.ravel().astype(jnp.int32))
+    wanted = jnp.arange(1, capacity + 1, dtype=jnp.int32)
+    slot = jnp.minimum(jnp.searchsorted(running, wanted, method="scan"), running.shape[0] - 1)
+    filled = wanted <= running[-1]
+    pi = jnp.where(filled, slot // k, config.n_grains).astype(jnp.int32)
+    pj = jnp.where(filled, j.ravel()[slot], config.n_total).astype(jnp.int32)
+    return pi, pj, running[-1] > capacity
 
 
 def _all_pairs(config: Config):
@@ -179,8 +175,7 @@ def allocate(config: Config, params, positions_all, *, coarse_extra: int = 0, pa
     coarse = fns.allocate(_shift(config, positions_all), extra_capacity=coarse_extra)
     radii = _radii_all(config, params.radius, params.wall_radius)
     if pair_capacity is None:
-        i, j = _candidate_pairs(config, coarse.idx)
-        count = int(jnp.sum(_pair_keep(config, i, j, positions_all, radii)))
+        count = int(jnp.sum(_kept_candidates(config, coarse.idx, positions_all, radii)[1]))
         pair_capacity = max(int(count * config.capacity_multiplier) + 32, config.n_grains, 64)
     pi, pj, overflow = build_pairs(config, coarse, positions_all, radii, int(pair_capacity))
     return Neighbors(coarse, pi, pj, grains, overflow)
@@ -190,9 +185,25 @@ def update(config: Config, params, nbrs: Neighbors, positions_all) -> Neighbors:
     """Keep both levels valid for these positions (jittable, ``lax.cond`` rebuilds)."""
     if config.neighbors == "all_pairs":
         return nbrs
-    coarse = nbrs.coarse.update(_shift(config, positions_all))
-    grains = positions_all[: config.n_grains]
-    moved = jnp.max(jnp.sum((grains - nbrs.reference) ** 2, -1))
+    n = config.n_grains
+    shifted = _shift(config, positions_all)
+
+    def max_move(a, b):
+        # column by column: XLA on CPU is slow at reducing a trailing axis of 2
+        dx, dy = a[:n, 0] - b[:n, 0], a[:n, 1] - b[:n, 1]
+        return jnp.max(dx * dx + dy * dy)
+
+    # jax-md checks the same criterion inside .update(); checking it here first
+    # skips jax-md's own (slower) check on the steps where nothing is rebuilt.
+    coarse_limit = (0.5 * (config.coarse_skin - config.skin)) ** 2
+    coarse = lax.cond(
+        max_move(shifted, nbrs.coarse.reference_position) > coarse_limit,
+        lambda c: c.update(shifted),
+        lambda c: c,
+        nbrs.coarse,
+    )
+    grains = positions_all[:n]
+    moved = max_move(grains, nbrs.reference)
     radii = _radii_all(config, params.radius, params.wall_radius)
 
     def rebuild(_):

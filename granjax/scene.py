@@ -92,8 +92,8 @@ class Config:
     integrator: str = "verlet"
     neighbors: str = "list"
     cutoff: float = 2.8
-    skin: float = 0.4
-    coarse_skin: float = 2.0
+    skin: float = 0.6
+    coarse_skin: float = 3.0
     capacity_multiplier: float = 1.5
     fault_overlap: float = 0.9
     backstop_stiffness: float = 100.0
@@ -327,8 +327,8 @@ def make_scene(
     dtype: str = "float32",
     integrator: str = "verlet",
     neighbors: str = "list",
-    skin: float = 0.4,
-    coarse_skin: float = 2.0,
+    skin: float = 0.6,
+    coarse_skin: float = 3.0,
     seed: Optional[int] = None,
 ) -> Scene:
     """Build a scene from explicit disks; every input is checked first.

@@ -36,7 +36,6 @@ from .contact import Material, disk_contact, plane_contact
 from .integrators import SCHEMES
 from .scene import Config, Params, Scene
 from .walls import (
-    BACKSTOP_NORMALS,
     backstop_compression,
     container_acceleration,
     container_velocity,
@@ -187,16 +186,17 @@ def contact_forces(config: Config, params: Params, position, velocity, spin, t, 
     overlap = jnp.max(c.compression / (r_i + r_j), initial=0.0)
 
     if config.backstop:
-        normals = jnp.asarray(BACKSTOP_NORMALS, f)  # (4, 2) outward
         xi_b = backstop_compression(position, params.radius, params.box_side)  # (N, 4)
-        xi_dot_b = velocity @ normals.T  # moving outward compresses
+        vx_g, vy_g = velocity[:, 0], velocity[:, 1]
+        xi_dot_b = jnp.stack([-vx_g, vx_g, -vy_g, vy_g], -1)  # moving outward compresses
         stiff = config.backstop_stiffness
         backstop_material = Material(stiff * mat.youngs, stiff * mat.gamma_n, mat.gamma_s, mat.mu)
         f_b, e_b, d_b = plane_contact(
             xi_b, xi_dot_b, jnp.broadcast_to(params.radius[:, None], xi_b.shape), backstop_material,
             config.attractive,
         )
-        f_back = -(f_b @ normals)  # (N, 2), pushes inward
+        # pushes inward: +x from the left backstop, -x from the right, and so on
+        f_back = jnp.stack([f_b[:, 0] - f_b[:, 1], f_b[:, 2] - f_b[:, 3]], -1)
         force = force + f_back
         wall_force = wall_force + jnp.sum(f_back, 0)
         normal_gw = normal_gw + jnp.sum(d_b)
@@ -238,11 +238,15 @@ def _rates(params: Params, t, velocity, aux) -> Ledger:
 
 
 def _faults(config: Config, params: Params, position, velocity, overlap):
-    code = jnp.where(
-        jnp.all(jnp.isfinite(position)) & jnp.all(jnp.isfinite(velocity)), 0, FAULT_NONFINITE
-    )
+    # NaN fails every comparison, so one min/max per column catches NaN and
+    # escapes together (and avoids reducing a trailing axis of 2, slow on CPUs).
+    lo = jnp.minimum(jnp.min(position[:, 0]), jnp.min(position[:, 1]))
+    hi = jnp.maximum(jnp.max(position[:, 0]), jnp.max(position[:, 1]))
+    speed = jnp.maximum(jnp.max(jnp.abs(velocity[:, 0])), jnp.max(jnp.abs(velocity[:, 1])))
+    finite = jnp.isfinite(lo) & jnp.isfinite(hi) & jnp.isfinite(speed)
+    code = jnp.where(finite, 0, FAULT_NONFINITE)
     code = code | jnp.where(overlap >= config.fault_overlap, FAULT_DEEP_OVERLAP, 0)
-    inside = jnp.all((position >= 0.0) & (position <= params.box_side))
+    inside = (lo >= 0.0) & (hi <= params.box_side)
     code = code | jnp.where(inside, 0, FAULT_OUTSIDE)
     return code.astype(jnp.int32)
 
