@@ -70,7 +70,17 @@ def build_parser() -> argparse.ArgumentParser:
     drive.add_argument("--amplitude", type=_number("an amplitude in cm", nonnegative=True),
                        help="amplitude A in cm")
     r.add_argument("--cycles", type=_number("a number of cycles", positive=True), default=5.0,
-                   help="drive cycles to simulate (default 5)")
+                   help="drive cycles to simulate without --protocol (default 5)")
+    r.add_argument("--protocol", choices=("fast", "slow"),
+                   help="the paper's cooling protocols: discard, then average over whole cycles; "
+                        "reports the damping b and both dissipation estimates")
+    r.add_argument("--discard", type=_number("a number of cycles", nonnegative=True), default=30.0,
+                   help="with --protocol: cycles discarded at each point (default 30)")
+    r.add_argument("--average", type=_number("a number of cycles", positive=True), default=30.0,
+                   help="with --protocol: cycles averaged at each point (default 30)")
+    r.add_argument("--start-velocity", type=_number("a velocity in cm/s", positive=True), default=2000.0,
+                   help="with --protocol slow: A omega of the first point, divided by 1.2 down to "
+                        "--velocity (default 2000)")
     r.add_argument("--seed", type=_number("an integer seed", integer=True, nonnegative=True), default=0)
     r.add_argument("--dtype", choices=("float32", "float64"), default="float32")
     r.add_argument("--grains", type=_number("a number of grains", integer=True, positive=True), default=500,
@@ -100,6 +110,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_run(args):
+    if args.protocol:
+        return _cmd_protocol(args)
     from . import SimulationError, paper_scene, run
     from .io import write_run
 
@@ -125,11 +137,59 @@ def _cmd_run(args):
         print(f"granjax run: f = {s['frequency']:g} Hz, A = {s['amplitude']:.4g} cm, "
               f"A omega = {s['velocity']:.4g} cm/s, Gamma = {s['gamma']:.3g}")
         print(f"  {s['steps']} steps of dt = {s['dt']:.3g} s ({s['simulated_time']:.4g} s simulated) "
-              f"in {s['wall_seconds']:.1f} s ({s['particle_steps_per_second']:.3g} particle-steps/s)")
+              f"in {s['wall_seconds']:.1f} s ({s['particle_steps_per_second']:.3g} particle-steps/s, "
+              f"compilation included)")
         print(f"  mean kinetic energy (lab) {s['kinetic_energy']:.4g} erg")
         print(f"  wall power {s['wall_power']:.4g} erg/s, dissipation {s['dissipation_power']:.4g} erg/s, "
               f"energy balance residual {s['balance_error']:.2e}")
         print(f"  deepest contact xi/(R_i+R_j) = {s['max_overlap']:.3f}; written {args.out}")
+    return 0
+
+
+def _cmd_protocol(args):
+    from . import SimulationError
+    from .io import write_run
+    from .protocols import fast_cooling, point_summary, slow_cooling, slow_cooling_amplitudes
+
+    if args.dt is not None:
+        raise _UsageError("granjax run: --protocol needs the automatic dt (whole cycles); drop --dt")
+    omega = 2 * math.pi * args.frequency
+    velocity = args.velocity if args.velocity is not None else (
+        args.amplitude * omega if args.amplitude is not None else 600.0)
+    common = dict(discard=args.discard, average=args.average, seed=args.seed, dtype=args.dtype,
+                  n_grains=args.grains, progress=not args.no_progress)
+    last = {}
+    try:
+        if args.protocol == "fast":
+            summary, result = fast_cooling(args.frequency, velocity, **common)
+            summary["protocol"] = "fast"
+            points = [summary]
+            last["result"] = result
+        else:
+            if args.start_velocity < velocity:
+                raise _UsageError("granjax run: --start-velocity must be at least --velocity")
+            amps = slow_cooling_amplitudes(args.start_velocity, velocity, args.frequency)
+
+            def keep(summary, result):
+                last["result"] = result
+
+            points = slow_cooling(args.frequency, amps, on_point=keep, **common)
+            summary = points[-1]
+    except SimulationError as e:
+        print(f"granjax run: {e}", file=sys.stderr)
+        return EXIT_UNSTABLE
+    write_run(args.out, last["result"], extra_attrs={"point": json.dumps(summary)})
+    summary = dict(summary, out=args.out)
+    if args.protocol == "slow":
+        summary["points"] = points
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        for p in points:
+            print(f"A omega = {p['velocity']:8.4g} cm/s  Gamma = {p['gamma']:8.3g}  b = {p['damping']:.4g} 1/s  "
+                  f"P_walls = {p['wall_power']:.4g}  P_diss = {p['dissipation_power']:.4g} erg/s  "
+                  f"mismatch {p['power_mismatch']:.2%}  V = {p.get('max_collective_velocity', float('nan')):.4g} cm/s")
+        print(f"written {args.out}")
     return 0
 
 
@@ -178,6 +238,9 @@ def main(argv=None) -> int:
         return {"run": _cmd_run, "collide": _cmd_collide, "bench": _cmd_bench}[args.command](args)
     except SceneError as e:
         print(f"granjax {args.command}: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except _UsageError as e:
+        print(str(e), file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print(f"granjax {args.command}: interrupted", file=sys.stderr)

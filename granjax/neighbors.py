@@ -142,6 +142,9 @@ def build_pairs(config: Config, coarse, positions_all, radii_all, capacity: int)
     """
     j, keep = _kept_candidates(config, coarse.idx, positions_all, radii_all)
     k = j.shape[1]
+    if k == 0:  # jax-md allocated no slots (nothing near anything): an empty pair list
+        return (jnp.full((capacity,), config.n_grains, jnp.int32),
+                jnp.full((capacity,), config.n_total, jnp.int32), jnp.zeros((), bool))
     running = jnp.cumsum(keep.ravel().astype(jnp.int32))
     wanted = jnp.arange(1, capacity + 1, dtype=jnp.int32)
     slot = jnp.minimum(jnp.searchsorted(running, wanted, method="scan"), running.shape[0] - 1)

@@ -31,7 +31,7 @@ def run_summary(result) -> dict:
     p = scene.params
     rec = result.records
     init = result.initial
-    final = {k: float(v[-1]) for k, v in rec.items()}
+    final = {k: float(v[-1]) for k, v in rec.items() if np.ndim(v) == 1}
     duration = final["time"] - init["time"]
     amplitude = float(scene.amplitude)
     omega = 2 * math.pi * float(scene.frequency)
@@ -57,4 +57,113 @@ def run_summary(result) -> dict:
         "wall_seconds": result.wall_seconds,
         "particle_steps_per_second": scene.n_grains * result.steps / max(result.wall_seconds, 1e-12),
         "neighbor_reallocations": result.reallocations,
+    }
+
+
+# --- the paper's observables ---------------------------------------------------
+
+GRAVITY = 981.0
+DISSIPATION_PARTS = ("normal_gg", "tangential_gg", "normal_gw", "tangential_gw")
+
+
+def gamma(amplitude, omega, g=GRAVITY):
+    """Gamma = A omega^2 / g, the peak drive acceleration in units of g."""
+    return amplitude * omega**2 / g
+
+
+def scaled_units(amplitude, omega, box_side, g=GRAVITY):
+    """The paper's note [10]: A / L, omega / sqrt(g / L), A omega / sqrt(L g)."""
+    return {
+        "amplitude": amplitude / box_side,
+        "frequency": omega / math.sqrt(g / box_side),
+        "velocity": amplitude * omega / math.sqrt(box_side * g),
+    }
+
+
+def _rows(result):
+    """Records with the initial state prepended, so row k is the state after k records."""
+    rec, ini = result.records, result.initial
+    return {k: np.concatenate([[ini[k]], rec[k]]) for k in rec if k in ini}
+
+
+def cycle_window(result, discard_cycles: float = 0.0, cycles=None):
+    """Row indices (start, end) of whole drive cycles after ``discard_cycles``."""
+    spc = result.scene.steps_per_cycle
+    if not spc:
+        raise ValueError("cycle averages need a driven scene with a whole number of steps per cycle")
+    per_cycle = spc // result.record_every
+    if per_cycle * result.record_every != spc:
+        raise ValueError("records do not fall on cycle boundaries")
+    total = len(result.records["time"])
+    start = int(round(discard_cycles * per_cycle))
+    end = total if cycles is None else start + int(round(cycles * per_cycle))
+    n_whole = (end - start) // per_cycle
+    if n_whole < 1 or end > total:
+        raise ValueError(f"the run holds {total / per_cycle:g} cycles: cannot discard {discard_cycles} "
+                         f"and average {cycles if cycles is not None else 'the rest'}")
+    return start, start + n_whole * per_cycle
+
+
+def damping(result, *, discard_cycles: float = 0.0, cycles=None, frame: str = "container") -> dict:
+    """Effective damping b, eq. (4), and the two dissipation estimates, over whole cycles.
+
+    b = <P_diss> / (2 sum_n m_n <v_n^2>), <.> the time average over the window: the
+    reading of eq. (4) under which b is the inverse amplitude relaxation time of a
+    linear oscillator. ``frame`` picks the velocities in the denominator:
+    "container" (default: the motion relative to the damper) or "lab".
+    P_diss is the dissipated work in contacts per time (estimate (ii)); the power
+    the walls transmit (estimate (i)) is reported beside it, and
+    ``power_mismatch`` = |P_walls - P_diss| / P_diss.
+    """
+    if frame not in ("container", "lab"):
+        raise ValueError(f"frame must be 'container' or 'lab', got {frame!r}")
+    rows = _rows(result)
+    a, b = cycle_window(result, discard_cycles, cycles)
+    duration = rows["time"][b] - rows["time"][a]
+    dissipated = sum(rows[k][b] - rows[k][a] for k in DISSIPATION_PARTS)
+    wall = rows["wall_work"][b] - rows["wall_work"][a]
+    key = "mv2_time" if frame == "container" else "mv2_time_lab"
+    mv2 = (rows[key][b] - rows[key][a]) / duration
+    p_diss = dissipated / duration
+    p_wall = wall / duration
+    return {
+        "damping": p_diss / (2.0 * mv2),
+        "frame": frame,
+        "dissipation_power": p_diss,
+        "wall_power": p_wall,
+        "power_mismatch": abs(p_wall - p_diss) / p_diss if p_diss > 0 else float("nan"),
+        "mean_sum_mv2": mv2,
+        "window": (float(rows["time"][a]), float(rows["time"][b])),
+        "cycles_averaged": (b - a) / (result.scene.steps_per_cycle // result.record_every),
+    }
+
+
+def velocity_field(result, *, discard_cycles: float = 0.0, cycles=None, min_occupancy: float = 0.5):
+    """Cycle-averaged velocity field (Fig. 1) on the run's grid, container frame.
+
+    Returns dict with ``vx``, ``vy`` (cells x cells, mass-weighted mean grain
+    velocity per cell over the records of the window; NaN in cells whose mean
+    occupancy is below ``min_occupancy`` grains), ``occupancy`` (mean number of
+    grains per cell), ``x``, ``y`` (cell centres; row index y, column index x) and
+    ``max_collective_velocity``:
+    V, the longest arrow (Fig. 2).
+    """
+    if "field" not in result.records:
+        raise ValueError("run the scene with field_cells > 0 to record velocity fields")
+    a, b = cycle_window(result, discard_cycles, cycles)
+    # records are rows 1..n (row 0 is the initial state): the window (a, b] of rows
+    field = result.records["field"][a:b].astype(np.float64).sum(0)
+    count, mass, momentum_x, momentum_y = field
+    occupancy = count / (b - a)
+    keep = occupancy >= min_occupancy
+    with np.errstate(invalid="ignore", divide="ignore"):
+        vx = np.where(keep, momentum_x / mass, np.nan)
+        vy = np.where(keep, momentum_y / mass, np.nan)
+    cells = field.shape[-1]
+    L = float(result.scene.params.box_side)
+    centres = (np.arange(cells) + 0.5) * L / cells
+    speed = np.hypot(vx, vy)
+    return {
+        "vx": vx, "vy": vy, "occupancy": occupancy, "x": centres, "y": centres,
+        "max_collective_velocity": float(np.nanmax(speed)) if np.any(keep) else float("nan"),
     }

@@ -72,6 +72,8 @@ LEDGER_FIELDS = (
     "tangential_gg",  # dissipated by shear friction, grain-grain
     "normal_gw",  # dissipated by normal damping, grain-wall (wall disks and backstop)
     "tangential_gw",  # dissipated by shear friction, grain-wall
+    "mv2_time",  # integral of sum_n m_n v_n^2 dt, container frame (denominator of eq. 4)
+    "mv2_time_lab",  # the same with lab-frame velocities
 )
 
 
@@ -85,6 +87,8 @@ class Ledger:
     tangential_gg: Any
     normal_gw: Any
     tangential_gw: Any
+    mv2_time: Any
+    mv2_time_lab: Any
 
     @property
     def dissipated(self):
@@ -222,18 +226,26 @@ def contact_forces(config: Config, params: Params, position, velocity, spin, t, 
 
 
 def _rates(params: Params, t, velocity, aux) -> Ledger:
-    """Power of walls (lab frame) and inertial force (container frame); dissipation rates."""
+    """Power of walls (lab frame) and inertial force (container frame); dissipation rates;
+    sum m v^2 in both frames (its time integral is the denominator of eq. 4)."""
     f64 = jnp.float64
     drive_accel = -container_acceleration(t, params.amplitude, params.omega)
-    inertial = drive_accel * jnp.sum(params.mass * velocity[:, 0])
-    wall = aux["wall_force"][0] * container_velocity(t, params.amplitude, params.omega)
+    u = container_velocity(t, params.amplitude, params.omega)
+    m = params.mass
+    vx, vy = velocity[:, 0], velocity[:, 1]
+    momentum_x = jnp.sum(m * vx)
+    mv2 = jnp.sum(m * (vx * vx + vy * vy))
+    # lab frame: v + u e_x, so sum m |v_lab|^2 = sum m v^2 + 2 u P_x + M u^2
+    mv2_lab = mv2 + 2.0 * u * momentum_x + jnp.sum(m) * u * u
     return Ledger(
-        wall_work=wall.astype(f64),
-        inertial_work=inertial.astype(f64),
+        wall_work=(aux["wall_force"][0] * u).astype(f64),
+        inertial_work=(drive_accel * momentum_x).astype(f64),
         normal_gg=aux["normal_gg"].astype(f64),
         tangential_gg=aux["tangential_gg"].astype(f64),
         normal_gw=aux["normal_gw"].astype(f64),
         tangential_gw=aux["tangential_gw"].astype(f64),
+        mv2_time=mv2.astype(f64),
+        mv2_time_lab=mv2_lab.astype(f64),
     )
 
 
@@ -366,12 +378,30 @@ def rollout(config: Config, params: Params, state: State, n_steps: int) -> State
     return lax.scan(body, state, None, length=n_steps)[0]
 
 
+def velocity_field_sums(config: Config, params: Params, state: State, cells: int):
+    """Per-cell sums over grains on a cells x cells grid of the container:
+    (4, cells, cells) = (number of grains, sum m, sum m v_x, sum m v_y), container
+    frame. Row index is y, column index is x."""
+    x, y = state.position[:, 0], state.position[:, 1]
+    h = params.box_side / cells
+    ix = jnp.clip(jnp.floor(x / h).astype(jnp.int32), 0, cells - 1)
+    iy = jnp.clip(jnp.floor(y / h).astype(jnp.int32), 0, cells - 1)
+    flat = iy * cells + ix
+    m = params.mass
+    data = jnp.stack([jnp.ones_like(m), m, m * state.velocity[:, 0], m * state.velocity[:, 1]], -1)
+    sums = jnp.zeros((cells * cells, 4), data.dtype).at[flat].add(data)
+    return sums.T.reshape(4, cells, cells)
+
+
 @functools.lru_cache(maxsize=128)
-def _chunk_fn(config: Config, n_records: int, record_every: int):
+def _chunk_fn(config: Config, n_records: int, record_every: int, field_cells: int = 0):
     def chunk(params, state):
         def record(s, _):
             s = rollout(config, params, s, record_every)
-            return s, observe(config, params, s)
+            row = observe(config, params, s)
+            if field_cells:
+                row["field"] = velocity_field_sums(config, params, s, field_cells)
+            return s, row
 
         return lax.scan(record, state, None, length=n_records)
 
@@ -390,6 +420,8 @@ class RunResult:
     steps: int
     wall_seconds: float
     reallocations: int
+    record_every: int = 1
+    field_cells: int = 0
 
     @property
     def time(self):
@@ -419,6 +451,7 @@ def run(
     record_every: Optional[int] = None,
     chunk_steps: Optional[int] = None,
     snapshot_every_chunk: bool = False,
+    field_cells: int = 0,
     progress: bool = False,
 ) -> RunResult:
     """Run a scene for ``steps`` steps or ``cycles`` drive cycles, in jitted chunks.
@@ -427,7 +460,9 @@ def run(
     per drive cycle, else every 50 steps). Chunks default to one drive cycle.
     Between chunks the host checks the neighbour list (overflow: reallocate
     with more room and redo the chunk) and the fault flags (raise
-    :class:`SimulationError` with the last good state).
+    :class:`SimulationError` with the last good state). With ``field_cells`` > 0
+    each record also holds :func:`velocity_field_sums` on that grid
+    (``records["field"]``, for cycle-averaged velocity fields).
     """
     from .scene import SceneError
 
@@ -469,7 +504,7 @@ def run(
             every = record_every
             if n_rec == 0:  # a tail shorter than one record interval
                 n_rec, every = 1, steps - done
-            fn = _chunk_fn(config, n_rec, every)
+            fn = _chunk_fn(config, n_rec, every, int(field_cells))
             new_state, rec = fn(params, state)
             if nb.overflowed(config, new_state.nbrs):
                 # Never drop a contact: grow the list and redo this chunk.
@@ -497,7 +532,8 @@ def run(
     wall = _time.perf_counter() - t_start
     records = {k: np.concatenate([np.atleast_1d(r[k]) for r in rows]) for k in rows[0]}
     snapshots = {k: np.asarray(v) for k, v in snaps.items()} if snapshot_every_chunk else {}
-    return RunResult(scene, state, initial, records, snapshots, done, wall, reallocations)
+    return RunResult(scene, state, initial, records, snapshots, done, wall, reallocations,
+                     record_every=record_every, field_cells=int(field_cells))
 
 
 def _raise_fault(config, params, good: State, bad: State):

@@ -106,3 +106,18 @@ def test_unstable_run_exits_3_without_output(tmp_path):
         granjax.paper_scene = original
     assert code == 3
     assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("protocol", ["fast", "slow"])
+def test_run_protocol_json(tmp_path, protocol):
+    out = tmp_path / "p.h5"
+    p = granjax("run", "--protocol", protocol, "--grains", "60", "--frequency", "40", "--velocity", "300",
+                "--start-velocity", "360", "--discard", "1", "--average", "1", "--json", "--no-progress",
+                "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout)
+    assert {"damping", "wall_power", "dissipation_power", "power_mismatch", "max_collective_velocity"} <= set(s)
+    assert s["velocity"] == pytest.approx(300.0) and s["damping"] > 0
+    if protocol == "slow":
+        assert [round(q["velocity"]) for q in s["points"]] == [360, 300]
+    assert json.loads(read_run(out)["attrs"]["point"])["damping"] == pytest.approx(s["damping"])

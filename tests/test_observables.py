@@ -1,0 +1,100 @@
+"""The paper's observables: damping b (eq. 4), the two dissipation estimates, velocity fields."""
+import math
+import types
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import granjax as gj
+from granjax.observables import cycle_window, damping, gamma, scaled_units, velocity_field
+from granjax.protocols import continue_scene, fast_cooling, slow_cooling_amplitudes
+
+
+def oscillator_result(beta, omega0=2 * math.pi * 3.0, drive=2 * math.pi * 5.0, mass=2.0, cycles=40, per_cycle=20):
+    """A driven damped linear oscillator x'' + 2 beta x' + omega0^2 x = cos(drive t), with the
+    ledger columns granjax records: cumulative dissipated work and integral of m v^2."""
+    period = 2 * math.pi / drive
+
+    def rhs(t, y):
+        x, v, d, k = y
+        return [v, math.cos(drive * t) - 2 * beta * v - omega0**2 * x, 2 * beta * mass * v * v, mass * v * v]
+
+    t_rec = np.arange(1, cycles * per_cycle + 1) * period / per_cycle
+    sol = solve_ivp(rhs, (0, t_rec[-1]), [0.0, 0.0, 0.0, 0.0], t_eval=t_rec, rtol=1e-10, atol=1e-14)
+    zeros = np.zeros_like(t_rec)
+    records = dict(time=t_rec, normal_gg=sol.y[2], tangential_gg=zeros, normal_gw=zeros, tangential_gw=zeros,
+                   wall_work=sol.y[2], mv2_time=sol.y[3], mv2_time_lab=sol.y[3])
+    initial = {k: 0.0 for k in records}
+    scene = types.SimpleNamespace(steps_per_cycle=per_cycle * 10)
+    return types.SimpleNamespace(scene=scene, record_every=10, records=records, initial=initial)
+
+
+@pytest.mark.parametrize("beta", [0.5, 2.0, 7.0])
+def test_damping_recovers_the_decay_rate_of_a_linear_oscillator(beta):
+    """For x'' + 2 beta x' + ... the amplitude relaxes as exp(-beta t): b must equal beta."""
+    r = oscillator_result(beta)
+    out = damping(r, discard_cycles=20, cycles=20)
+    assert out["damping"] == pytest.approx(beta, rel=1e-6)
+    assert out["cycles_averaged"] == 20
+    # and with the transient left in, still exact (P = 2 beta m v^2 at every instant)
+    assert damping(r)["damping"] == pytest.approx(beta, rel=1e-6)
+
+
+def test_cycle_window_refuses_too_few_cycles():
+    r = oscillator_result(1.0, cycles=4)
+    with pytest.raises(ValueError):
+        cycle_window(r, discard_cycles=3, cycles=2)
+
+
+def test_gamma_and_scaled_units():
+    A, w = 4.7746482927568605, 2 * math.pi * 20
+    assert gamma(A, w) == pytest.approx(600 * w / 981)
+    s = scaled_units(A, w, 100.0)
+    assert s["velocity"] == pytest.approx(600 / math.sqrt(100 * 981))
+    assert s["amplitude"] == pytest.approx(A / 100) and s["frequency"] == pytest.approx(w / math.sqrt(9.81))
+
+
+def test_velocity_field_of_a_uniform_drift():
+    """Grains drifting together at (12, -5) cm/s without touching: every occupied cell shows
+    that velocity and V is its length."""
+    xs, ys = np.meshgrid(np.arange(10.0, 90.0, 8.0), np.arange(10.0, 90.0, 8.0))
+    pos = np.stack([xs.ravel(), ys.ravel()], -1)
+    n = len(pos)
+    vel = np.tile([12.0, -5.0], (n, 1))
+    scene = gj.make_scene(pos, np.full(n, 1.0), vel, walls=False, gravity=False, frequency=20.0, amplitude=0.0)
+    r = gj.run(scene, cycles=2, field_cells=10)
+    f = velocity_field(r, discard_cycles=1, cycles=1)
+    occupied = ~np.isnan(f["vx"])
+    assert occupied.sum() >= 50
+    np.testing.assert_allclose(f["vx"][occupied], 12.0, rtol=1e-5)
+    np.testing.assert_allclose(f["vy"][occupied], -5.0, rtol=1e-5)
+    assert f["max_collective_velocity"] == pytest.approx(13.0, rel=1e-5)
+
+
+def test_two_dissipation_estimates_agree_at_the_convective_point():
+    """f = 20 Hz, A omega = 600 cm/s: wall power (i) and contact dissipation (ii) within 3 %
+    over the averaging window (10 cycles discarded, 10 averaged)."""
+    point, result = fast_cooling(20.0, 600.0, discard=10, average=10)
+    assert point["power_mismatch"] < 0.03
+    assert point["damping"] > 0 and point["damping_lab_frame"] > point["damping"]
+    assert point["balance_error"] < 1e-3
+
+
+def test_slow_cooling_keeps_lab_velocities_at_the_switch():
+    scene = gj.paper_scene(frequency=20.0, velocity=720.0, n_grains=100)
+    state = gj.run(scene, cycles=1).state
+    nxt = continue_scene(scene, state, 600.0 / (2 * math.pi * 20.0))
+    u_old, u_new = 720.0, 600.0  # container velocity at phase 0 = A omega
+    np.testing.assert_allclose(nxt.velocity[:, 0] + u_new, np.asarray(state.velocity[:, 0]) + u_old, rtol=1e-6)
+    np.testing.assert_allclose(nxt.position, np.asarray(state.position))
+    np.testing.assert_allclose(np.asarray(nxt.params.radius), np.asarray(scene.params.radius))
+    assert nxt.amplitude == pytest.approx(600.0 / (2 * math.pi * 20.0))
+    gj.run(nxt, cycles=1)  # runs from the overlapping end state
+
+
+def test_slow_cooling_amplitudes_divide_by_1_2():
+    amps = slow_cooling_amplitudes(2000.0, 600.0, 20.0)
+    v = np.array(amps) * 2 * math.pi * 20.0
+    np.testing.assert_allclose(v[:-1] / v[1:], 1.2)
+    assert v[0] == pytest.approx(2000.0) and v[-1] >= 600.0 and v[-1] / 1.2 < 600.0
