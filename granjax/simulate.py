@@ -268,14 +268,14 @@ def step(config: Config, params: Params, state: State) -> State:
     dt = params.dt
     t = time_of(state, params)
     advance = SCHEMES[config.integrator]
-    box = {}
 
     def force_fn(x, v, w, t_eval):
-        # The list is kept valid before the forces are read (rebuilt if needed).
+        # The neighbour lists are brought up to date (rebuilt if needed) before
+        # the forces read them; the bookkeeping carries no gradient.
         nbrs = nb.update(config, lax.stop_gradient(params), state.nbrs,
                          lax.stop_gradient(_all_particles(config, params, x)))
-        box["nbrs"] = nbrs
-        return contact_forces(config, params, x, v, w, t_eval, nbrs)
+        accel, spin_accel, aux = contact_forces(config, params, x, v, w, t_eval, nbrs)
+        return accel, spin_accel, dict(aux, nbrs=nbrs)
 
     x1, v1, w1, a1, alpha1, aux = advance(
         force_fn, state.position, state.velocity, state.spin, state.accel, state.spin_accel, t, dt
@@ -293,7 +293,7 @@ def step(config: Config, params: Params, state: State) -> State:
         accel=a1,
         spin_accel=alpha1,
         step=state.step + 1,
-        nbrs=box["nbrs"],
+        nbrs=aux["nbrs"],
         work=work,
         rates=rates,
         elastic_energy=aux["elastic"],
