@@ -329,6 +329,7 @@ def make_scene(
     neighbors: str = "list",
     skin: float = 0.6,
     coarse_skin: float = 3.0,
+    fault_overlap: float = 0.9,
     seed: Optional[int] = None,
 ) -> Scene:
     """Build a scene from explicit disks; every input is checked first.
@@ -344,7 +345,8 @@ def make_scene(
     the lightest pair at the expected impact speed, see :func:`time_step_rule`);
     with a drive, dt is then shortened so that one cycle is a whole number of
     steps, a multiple of ``records_per_cycle``. A dt above the stability bound is
-    refused unless ``allow_unstable_dt``.
+    refused unless ``allow_unstable_dt``. ``fault_overlap`` is the compression, as a
+    fraction of R_i + R_j, at which a run stops (see :class:`Config`).
     """
     if dtype not in DTYPES:
         raise SceneError(f"dtype must be one of {DTYPES}, got {dtype!r}")
@@ -365,6 +367,9 @@ def make_scene(
     wall_gap = _finite_scalar("wall gap", wall_gap, nonnegative=True)
     skin = _finite_scalar("skin", skin, positive=True)
     coarse_skin = _finite_scalar("coarse skin", coarse_skin, positive=True)
+    fault_overlap = _finite_scalar("fault_overlap", fault_overlap, positive=True)
+    if fault_overlap >= 1.0:
+        raise SceneError(f"fault_overlap must be below 1 (coincident centres), got {fault_overlap}")
     if coarse_skin <= skin:
         raise SceneError(f"coarse_skin ({coarse_skin}) must exceed skin ({skin})")
     steps_per_contact = _finite_scalar("steps per contact", steps_per_contact, positive=True)
@@ -430,6 +435,7 @@ def make_scene(
         cutoff=cutoff,
         skin=skin,
         coarse_skin=coarse_skin,
+        fault_overlap=fault_overlap,
     )
     f = config.jnp_dtype
 
