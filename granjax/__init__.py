@@ -24,8 +24,14 @@ from .simulate import (  # noqa: E402
     step,
 )
 
+from .collide import collide  # noqa: E402
+from .observables import damping, gamma, scaled_units, velocity_field  # noqa: E402
+from .protocols import fast_cooling, slow_cooling, slow_cooling_amplitudes  # noqa: E402
+
 __all__ = [
     "Config", "Params", "Scene", "SceneError", "make_scene", "paper_scene", "time_step_rule",
     "Ledger", "RunResult", "SimulationError", "State", "energies", "init_state", "observe",
     "rollout", "run", "step", "__version__",
+    "collide", "damping", "gamma", "scaled_units", "velocity_field",
+    "fast_cooling", "slow_cooling", "slow_cooling_amplitudes",
 ]
