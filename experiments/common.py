@@ -1,0 +1,367 @@
+"""What the figure scripts share: arguments, running points with the library's protocols,
+recording every point (failed ones too) to HDF5 and CSV as the run goes.
+
+The scripts run no simulation loop of their own: every point goes through
+:func:`granjax.protocols.fast_cooling` or :func:`granjax.protocols.slow_cooling`.
+Units are CGS (cm, g, s).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+DEFAULT_OUT_DIR = os.path.join("experiments", "results")
+SCHEMA = "granjax.experiment/1"
+
+# One row per point; every script writes these columns (NaN / "" where a point has no value).
+COLUMNS = (
+    "index", "protocol", "frequency", "velocity", "amplitude", "gamma",
+    "scaled_amplitude", "scaled_frequency", "scaled_velocity",
+    "n_grains", "seed", "dtype", "discard_cycles", "average_cycles", "dt", "steps",
+    "damping", "damping_lab_frame", "wall_power", "dissipation_power", "power_mismatch",
+    "mean_sum_mv2", "max_collective_velocity", "balance_error", "max_overlap", "wall_seconds",
+    "chain_start", "status", "error", "error_step", "error_time",
+)
+TEXT_COLUMNS = ("protocol", "dtype", "status", "error")
+
+
+# --- arguments ---------------------------------------------------------------------------
+
+
+def float_list(text):
+    """argparse type: "5,10,20" or "5 10 20" -> [5.0, 10.0, 20.0]."""
+    try:
+        values = [float(t) for t in text.replace(",", " ").split()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected numbers separated by commas, got {text!r}") from None
+    if not values or not all(math.isfinite(v) and v > 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected positive numbers, got {text!r}")
+    return values
+
+
+def parser(description, *, quick, full):
+    """The arguments every figure script takes. ``quick`` and ``full`` are the defaults of
+    the two modes (dicts keyed like the arguments); an option given explicitly wins."""
+
+    def mode_help(key, unit=""):
+        return f"(quick: {_fmt(quick[key])}{unit}; full: {_fmt(full[key])}{unit})"
+
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("--quick", action="store_true",
+                   help="CI-sized run: few grains, 1 discarded + 1 averaged cycle, 2-3 points (seconds)")
+    p.add_argument("--frequencies", type=float_list, metavar="F1,F2,...",
+                   help="drive frequencies f in Hz " + mode_help("frequencies"))
+    p.add_argument("--velocities", type=float_list, metavar="V1,V2,...",
+                   help="velocity amplitudes A omega in cm/s " + mode_help("velocities"))
+    p.add_argument("--discard", type=float, help="cycles discarded at each point " + mode_help("discard"))
+    p.add_argument("--average", type=float, help="cycles averaged at each point " + mode_help("average"))
+    p.add_argument("--grains", type=int, help="number of grains " + mode_help("grains"))
+    p.add_argument("--seed", type=int, default=0, help="seed of the fluidized start (default 0)")
+    p.add_argument("--dtype", choices=("float32", "float64"), default="float32", help="default float32")
+    p.add_argument("--out-dir", default=DEFAULT_OUT_DIR, help=f"output folder (default {DEFAULT_OUT_DIR})")
+    return p
+
+
+def _fmt(value):
+    if value is None:
+        return "the --start-velocity/--stop-velocity grid"
+    if isinstance(value, (list, tuple)):
+        return ",".join(f"{v:g}" for v in value)
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def resolve(args, *, quick, full):
+    """Fill the options left out with the defaults of the chosen mode; check them."""
+    defaults = quick if args.quick else full
+    for key, value in defaults.items():
+        if getattr(args, key, None) is None:
+            setattr(args, key, value)
+    problems = []
+    if args.discard < 0:
+        problems.append(f"--discard must be >= 0, got {args.discard}")
+    if args.average <= 0:
+        problems.append(f"--average must be > 0, got {args.average}")
+    if args.grains < 1:
+        problems.append(f"--grains must be >= 1, got {args.grains}")
+    if problems:
+        usage_error("; ".join(problems))
+    args.mode = "quick" if args.quick else "full"
+    return args
+
+
+def usage_error(message):
+    """A user mistake: one line on stderr, exit status 2 (as the granjax command does)."""
+    print(f"{os.path.basename(sys.argv[0])}: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def velocity_grid(start, stop, factor=1.2):
+    """A omega from ``start`` down to >= ``stop``, divided by ``factor`` each time (cm/s):
+    the library's slow-cooling rule (:func:`granjax.protocols.slow_cooling_amplitudes`)."""
+    from granjax import SceneError
+    from granjax.protocols import slow_cooling_amplitudes
+
+    omega = 2 * math.pi  # at f = 1 Hz amplitudes and velocities differ by 2 pi
+    try:
+        return [a * omega for a in slow_cooling_amplitudes(start, stop, 1.0, factor)]
+    except SceneError as e:
+        usage_error(f"--start-velocity {start:g}, --stop-velocity {stop:g}, --factor {factor:g}: {e}")
+
+
+# --- points ------------------------------------------------------------------------------
+
+
+def _plain(value):
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    return value
+
+
+def point_row(summary, *, protocol, n_grains, seed, dtype, chain_start=False) -> dict:
+    """A summary of :func:`granjax.protocols.point_summary` as one flat row of COLUMNS."""
+    row = {k: _plain(v) for k, v in summary.items() if k in COLUMNS}
+    for k, v in summary.get("scaled", {}).items():
+        row["scaled_" + k] = _plain(v)
+    row.update(protocol=protocol, n_grains=n_grains, seed=seed, dtype=dtype, chain_start=bool(chain_start),
+               status="ok", error="", error_step=-1, error_time=math.nan)
+    return row
+
+
+def failed_row(error, *, frequency, velocity, protocol, n_grains, seed, dtype, discard, average, chain_start=False):
+    """The row of a point whose run raised :class:`granjax.SimulationError`."""
+    from granjax.observables import gamma, scaled_units
+
+    omega = 2 * math.pi * frequency
+    amplitude = velocity / omega
+    row = {k: math.nan for k in COLUMNS if k not in TEXT_COLUMNS}
+    row.update(protocol=protocol, frequency=frequency, velocity=velocity, amplitude=amplitude,
+               gamma=gamma(amplitude, omega), n_grains=n_grains, seed=seed, dtype=dtype,
+               discard_cycles=discard, average_cycles=average, steps=-1, chain_start=bool(chain_start),
+               status="failed", error=str(error), error_step=int(getattr(error, "step", -1)),
+               error_time=float(getattr(error, "time", math.nan)))
+    for k, v in scaled_units(amplitude, omega, 100.0).items():
+        row["scaled_" + k] = v
+    return row
+
+
+def describe(row) -> str:
+    """One progress line for a point."""
+    head = (f"{row['protocol']:4s} f = {row['frequency']:g} Hz, A omega = {row['velocity']:.4g} cm/s, "
+            f"Gamma = {row['gamma']:.3g}")
+    if row["status"] != "ok":
+        return f"{head}: FAILED ({row['error'].split('. ')[0]})"
+    return (f"{head}: b = {row['damping']:.4g} 1/s (lab frame {row['damping_lab_frame']:.4g}), "
+            f"V = {row['max_collective_velocity']:.4g} cm/s, mismatch {row['power_mismatch']:.2%}, "
+            f"max overlap {row['max_overlap']:.2f} ({row['wall_seconds']:.1f} s)")
+
+
+class Recorder:
+    """Collects the points of one script and rewrites ``<name>.h5`` and ``<name>.csv`` after
+    each (under temporary names, then ``os.replace``), so an interrupted run keeps what it
+    measured. ``total`` is the number of points planned (for the progress lines)."""
+
+    def __init__(self, out_dir, name, args, total):
+        self.out_dir, self.name, self.args, self.total = out_dir, name, args, total
+        os.makedirs(out_dir, exist_ok=True)
+        self.rows = []
+        self.fields = {}  # row index -> velocity field dict (fig1)
+        self.started = time.perf_counter()
+
+    @property
+    def h5_path(self):
+        return os.path.join(self.out_dir, self.name + ".h5")
+
+    @property
+    def csv_path(self):
+        return os.path.join(self.out_dir, self.name + ".csv")
+
+    def add(self, row, field=None):
+        row = dict(row, index=len(self.rows))
+        self.rows.append(row)
+        if field is not None:
+            self.fields[row["index"]] = field
+        elapsed = time.perf_counter() - self.started
+        print(f"{self.name} [{len(self.rows)}/{self.total}] {describe(row)} [{elapsed:.0f} s so far]", flush=True)
+        self.write()
+        return row
+
+    def columns(self):
+        return {k: [r.get(k, "" if k in TEXT_COLUMNS else math.nan) for r in self.rows] for k in COLUMNS}
+
+    def write(self):
+        _atomic(self.csv_path, self._write_csv, mode="w")
+        _atomic(self.h5_path, self._write_h5, mode=None)
+
+    def _write_csv(self, fh):
+        writer = csv.DictWriter(fh, fieldnames=COLUMNS, extrasaction="ignore")
+        writer.writeheader()
+        for r in self.rows:
+            writer.writerow({k: r.get(k, "") for k in COLUMNS})
+
+    def _write_h5(self, path):
+        import h5py
+
+        import granjax
+
+        with h5py.File(path, "w") as f:
+            f.attrs["schema"] = SCHEMA
+            f.attrs["script"] = self.name
+            f.attrs["granjax_version"] = granjax.__version__
+            f.attrs["created"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+            f.attrs["units"] = "CGS (cm, g, s, dyn, erg)"
+            f.attrs["argv"] = json.dumps(sys.argv)
+            f.attrs["parameters"] = json.dumps({k: v for k, v in vars(self.args).items()})
+            f.attrs["n_points"] = len(self.rows)
+            points = f.create_group("points")
+            for k, values in self.columns().items():
+                if k in TEXT_COLUMNS:
+                    points.create_dataset(k, data=np.array([str(v) for v in values], dtype=h5py.string_dtype()))
+                else:
+                    points.create_dataset(k, data=np.asarray(values, np.float64))
+            if self.fields:
+                group = f.create_group("fields")
+                for index, field in self.fields.items():
+                    g = group.create_group(f"point_{index}")
+                    for key in ("vx", "vy", "occupancy", "x", "y"):
+                        g.create_dataset(key, data=np.asarray(field[key], np.float64))
+                    g.attrs["max_collective_velocity"] = float(field["max_collective_velocity"])
+                    g.attrs["frequency"] = float(self.rows[index]["frequency"])
+                    g.attrs["velocity"] = float(self.rows[index]["velocity"])
+
+
+def _atomic(path, write, *, mode):
+    """Write ``path`` under a temporary name in the same folder, then rename it."""
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=os.path.basename(path) + ".", suffix=".partial", dir=folder)
+    try:
+        if mode is None:
+            os.close(fd)
+            write(tmp)
+        else:
+            with os.fdopen(fd, mode, newline="") as fh:
+                write(fh)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def write_json(path, data):
+    """JSON with NaN written as null, atomically."""
+    def clean(x):
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        x = _plain(x)
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        return x
+
+    _atomic(path, lambda fh: json.dump(clean(data), fh, indent=2), mode="w")
+
+
+# --- the two protocols, one point at a time ----------------------------------------------------
+
+
+def scene_options(args):
+    return dict(seed=args.seed, dtype=args.dtype, n_grains=args.grains)
+
+
+def run_fast(recorder, args, frequency, velocities, *, keep_field=False):
+    """Fast cooling: each A omega from the same fluidized start. A point that raises
+    :class:`granjax.SimulationError` is recorded as failed and the next one runs."""
+    from granjax import SimulationError
+    from granjax.observables import velocity_field
+    from granjax.protocols import fast_cooling
+
+    rows = []
+    for v in velocities:
+        try:
+            summary, result = fast_cooling(frequency, v, discard=args.discard, average=args.average,
+                                           **scene_options(args))
+        except SimulationError as e:
+            rows.append(recorder.add(failed_row(e, frequency=frequency, velocity=v, protocol="fast",
+                                                n_grains=args.grains, seed=args.seed, dtype=args.dtype,
+                                                discard=args.discard, average=args.average)))
+            continue
+        field = velocity_field(result, discard_cycles=args.discard, cycles=args.average) if keep_field else None
+        row = point_row(summary, protocol="fast", n_grains=args.grains, seed=args.seed, dtype=args.dtype)
+        rows.append(recorder.add(row, field))
+    return rows
+
+
+def run_slow(recorder, args, frequency, velocities):
+    """Slow cooling down ``velocities`` (sorted largest first), each point started from the
+    end of the last. When a point raises :class:`granjax.SimulationError` it is recorded as
+    failed and the chain starts afresh (the fluidized start) at the next A omega; the first
+    point of each chain has ``chain_start`` = True."""
+    from granjax import SimulationError
+    from granjax.protocols import slow_cooling
+
+    omega = 2 * math.pi * frequency
+    remaining = sorted(velocities, reverse=True)
+    rows = []
+    while remaining:
+        done = []
+
+        def on_point(summary, result):
+            row = point_row(summary, protocol="slow", n_grains=args.grains, seed=args.seed, dtype=args.dtype,
+                            chain_start=not done)
+            done.append(row)
+            rows.append(recorder.add(row))
+
+        try:
+            slow_cooling(frequency, [v / omega for v in remaining], discard=args.discard,
+                         average=args.average, on_point=on_point, **scene_options(args))
+            remaining = []
+        except SimulationError as e:
+            k = len(done)
+            rows.append(recorder.add(failed_row(e, frequency=frequency, velocity=remaining[k], protocol="slow",
+                                                n_grains=args.grains, seed=args.seed, dtype=args.dtype,
+                                                discard=args.discard, average=args.average,
+                                                chain_start=k == 0)))
+            remaining = remaining[k + 1:]
+    return rows
+
+
+def ok_rows(rows):
+    return [r for r in rows if r["status"] == "ok"]
+
+
+def read_csv(path):
+    """The rows of a CSV the scripts wrote, numbers as floats."""
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    out = []
+    for r in rows:
+        out.append({k: (v if k in TEXT_COLUMNS else _to_float(v)) for k, v in r.items()})
+    return out
+
+
+def _to_float(text):
+    if text in ("True", "False"):
+        return float(text == "True")
+    try:
+        return float(text)
+    except ValueError:
+        return math.nan
+
+
+def finish(recorder, figures):
+    """Print where everything went."""
+    failed = sum(r["status"] != "ok" for r in recorder.rows)
+    print(f"{recorder.name}: {len(recorder.rows)} points ({failed} failed) in "
+          f"{time.perf_counter() - recorder.started:.0f} s; wrote {recorder.h5_path}, {recorder.csv_path}"
+          + "".join(f", {p}" for p in figures), flush=True)

@@ -1,0 +1,198 @@
+"""Figures of the paper (matplotlib, imported lazily; drawn on the Agg canvas, never pyplot).
+
+Every function draws one figure, saves it as PNG to ``path`` and returns the
+:class:`matplotlib.figure.Figure`. Figures are built on ``FigureCanvasAgg`` directly, so they
+do not touch the interactive backend of a notebook or a GUI session.
+
+Point lists are what the experiment scripts record: dicts (or a table of columns) with
+``frequency`` (Hz), ``velocity`` (A omega, cm/s), ``gamma``, ``damping`` (b, 1/s),
+``max_collective_velocity`` (V, cm/s), ``protocol`` ("fast" or "slow") and ``status``
+("ok" or "failed"; failed points are not drawn).
+"""
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+# The paper's symbols per frequency (Figs. 2 and 3): <| 2.5, <> 5, [] 10, o 20, |> 40, /\ 80 Hz.
+FREQUENCY_MARKERS = {2.5: "<", 5.0: "D", 10.0: "s", 20.0: "o", 40.0: ">", 80.0: "^"}
+OTHER_MARKERS = "vphP*X8"
+
+
+def _figure(width=6.0, height=4.5):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height))
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig, path):
+    folder = os.path.dirname(os.path.abspath(os.fspath(path)))
+    os.makedirs(folder, exist_ok=True)
+    fig.savefig(os.fspath(path), dpi=120, bbox_inches="tight")
+    return fig
+
+
+def _legend(ax, **kwargs):
+    if ax.get_legend_handles_labels()[0]:  # nothing drawn (every point failed): no legend
+        ax.legend(**kwargs)
+
+
+def _marker(frequency, seen):
+    for f, m in FREQUENCY_MARKERS.items():
+        if math.isclose(frequency, f, rel_tol=1e-6):
+            return m
+    return OTHER_MARKERS[seen % len(OTHER_MARKERS)]
+
+
+def _columns(points):
+    """A list of point dicts or a dict of columns -> dict of numpy columns, ok points only."""
+    if isinstance(points, dict):
+        cols = {k: np.asarray(v) for k, v in points.items()}
+    else:
+        points = list(points)
+        keys = set().union(*(p.keys() for p in points)) if points else set()
+        cols = {k: np.asarray([p.get(k, np.nan) for p in points]) for k in keys}
+    if "status" in cols:
+        ok = np.asarray([str(s) == "ok" for s in cols["status"]])
+        cols = {k: v[ok] for k, v in cols.items()}
+    return cols
+
+
+def _by_frequency(cols):
+    """(frequency, marker, colour, index array) per distinct frequency, ascending."""
+    import matplotlib
+
+    freqs = np.asarray(cols.get("frequency", []), np.float64)
+    distinct = sorted(set(np.round(freqs, 9).tolist()))
+    cmap = matplotlib.colormaps["viridis"]
+    out = []
+    for k, f in enumerate(distinct):
+        colour = cmap(k / max(len(distinct) - 1, 1) * 0.9)
+        out.append((f, _marker(f, k), colour, np.flatnonzero(np.isclose(freqs, f))))
+    return out
+
+
+def velocity_field(field: dict, path, *, title=None, ax=None):
+    """Quiver plot of a cycle-averaged velocity field (Fig. 1), container frame.
+
+    ``field`` is the dict of :func:`granjax.observables.velocity_field` (``vx``, ``vy`` on a
+    cells x cells grid, row index y; ``x``, ``y`` cell centres in cm;
+    ``max_collective_velocity``). Arrows share one scale: the longest, V, spans 1.5 cells.
+    With ``ax`` the arrows go there and nothing is saved (``path`` may be None).
+    """
+    fig = None
+    if ax is None:
+        fig = _figure(5.0, 5.0)
+        ax = fig.add_subplot()
+    vx, vy = np.asarray(field["vx"], np.float64), np.asarray(field["vy"], np.float64)
+    x, y = np.asarray(field["x"], np.float64), np.asarray(field["y"], np.float64)
+    X, Y = np.meshgrid(x, y)
+    V = float(field.get("max_collective_velocity", np.nanmax(np.hypot(vx, vy))))
+    cell = float(x[1] - x[0]) if len(x) > 1 else 1.0
+    scale = V / (1.5 * cell) if np.isfinite(V) and V > 0 else 1.0
+    ok = np.isfinite(vx) & np.isfinite(vy)
+    if ok.any():
+        ax.quiver(X[ok], Y[ok], vx[ok], vy[ok], angles="xy", scale_units="xy", scale=scale, width=0.004)
+    side = float(x[-1] + x[0]) if len(x) else 1.0  # cell centres are symmetric in [0, L]
+    ax.set_xlim(0, side)
+    ax.set_ylim(0, side)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (cm)")
+    ax.set_ylabel("y (cm)")
+    ax.set_title(title if title is not None else f"V = {V:.3g} cm/s")
+    if fig is not None:
+        _save(fig, path)
+    return fig if fig is not None else ax.figure
+
+
+def velocity_fields(fields, titles, path, *, columns=None):
+    """Panels of velocity fields side by side (Fig. 1 (a)-(e)); ``fields[k]`` may be None
+    (a failed point: the panel says so)."""
+    n = len(fields)
+    if n == 0:
+        raise ValueError("velocity_fields needs at least one field")
+    columns = columns or min(n, 5)
+    rows = math.ceil(n / columns)
+    fig = _figure(3.2 * columns, 3.4 * rows)
+    for k, (field, title) in enumerate(zip(fields, titles)):
+        ax = fig.add_subplot(rows, columns, k + 1)
+        if field is None:
+            ax.text(0.5, 0.5, "failed", ha="center", va="center", transform=ax.transAxes)
+            ax.set_title(title)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            continue
+        velocity_field(field, None, title=title, ax=ax)
+    return _save(fig, path)
+
+
+def collective_velocity(points, path, *, critical=None):
+    """V (longest cycle-averaged arrow) over A omega per frequency, log-log (Fig. 2).
+    ``critical`` (cm/s), when given, is drawn as a dotted vertical line."""
+    cols = _columns(points)
+    fig = _figure()
+    ax = fig.add_subplot()
+    for f, marker, colour, idx in _by_frequency(cols):
+        order = idx[np.argsort(cols["velocity"][idx].astype(float))]
+        ax.plot(cols["velocity"][order].astype(float), cols["max_collective_velocity"][order].astype(float),
+                marker=marker, color=colour, mfc="none", ls="-", lw=0.8, label=f"{f:g} Hz")
+    if critical is not None and np.isfinite(critical):
+        ax.axvline(critical, color="k", ls=":", lw=1, label=f"onset {critical:.3g} cm/s")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(r"$A\omega$ (cm/s)")
+    ax.set_ylabel("V (cm/s)")
+    _legend(ax, fontsize=8)
+    return _save(fig, path)
+
+
+def damping(points, path, *, x="velocity", fit=None, L=100.0, g=981.0):
+    """b over A omega (``x="velocity"``, Fig. 3a) or over Gamma (``x="gamma"``, Fig. 3b),
+    log-log, one symbol per frequency: open = fast cooling, filled = slow cooling.
+
+    ``fit`` (the dict of :func:`granjax.fit.fit_laws`) adds the fitted lines: over A omega the
+    gas law (+1 slope), the liquid law (-1 slope) and their sum (solid); over Gamma the sum for
+    each frequency, A omega = Gamma g / omega, in that frequency's colour.
+    """
+    from .fit import combined_law, gas_law, liquid_law
+
+    if x not in ("velocity", "gamma"):
+        raise ValueError(f"x must be 'velocity' or 'gamma', got {x!r}")
+    cols = _columns(points)
+    fig = _figure()
+    ax = fig.add_subplot()
+    protocols = cols.get("protocol", np.full(len(cols.get("velocity", [])), "fast"))
+    for f, marker, colour, idx in _by_frequency(cols):
+        for protocol, fill in (("fast", "none"), ("slow", colour)):
+            sel = idx[np.asarray([str(p) == protocol for p in protocols[idx]], bool)]
+            if len(sel):
+                ax.plot(cols[x][sel].astype(float), cols["damping"][sel].astype(float), ls="none",
+                        marker=marker, color=colour, mfc=fill, label=f"{f:g} Hz, {protocol}")
+        if fit is not None and x == "gamma" and np.isfinite(fit.get("C_g", np.nan)) and np.isfinite(fit.get("C_l", np.nan)):
+            gam = cols["gamma"][idx].astype(float)
+            gs = np.geomspace(gam.min(), gam.max(), 100)
+            v = gs * g / (2 * math.pi * f)
+            ax.plot(gs, combined_law(v, fit["C_g"], fit["C_l"], L, g), color=colour, lw=0.8)
+    if fit is not None and x == "velocity" and len(cols.get("velocity", [])):
+        v_all = cols["velocity"].astype(float)
+        vs = np.geomspace(v_all.min(), v_all.max(), 200)
+        if np.isfinite(fit.get("C_g", np.nan)):
+            ax.plot(vs, gas_law(vs, fit["C_g"], L), "k--", lw=0.8, label=f"$C_g$ = {fit['C_g']:.3g}")
+        if np.isfinite(fit.get("C_l", np.nan)):
+            ax.plot(vs, liquid_law(vs, fit["C_l"], g), "k-.", lw=0.8, label=f"$C_l$ = {fit['C_l']:.3g}")
+        if np.isfinite(fit.get("minimum_velocity", np.nan)):
+            ax.plot(vs, combined_law(vs, fit["C_g"], fit["C_l"], L, g), "k-", lw=1.2,
+                    label=rf"sum, min at {fit['minimum_velocity']:.3g} cm/s")
+    if x == "gamma":
+        ax.axvline(1.0, color="grey", ls=":", lw=1)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(r"$A\omega$ (cm/s)" if x == "velocity" else r"$\Gamma = A\omega^2/g$")
+    ax.set_ylabel("b (1/s)")
+    _legend(ax, fontsize=7, ncol=2)
+    return _save(fig, path)

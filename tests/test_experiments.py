@@ -1,0 +1,430 @@
+"""The experiment scripts, the notebook, the fits of the paper's laws and the figures.
+
+The scripts' --quick runs (and one run at a point that is known to fail) are started
+together, as subprocesses, by the first test that asks for them (the notebook test, so that
+they run while the notebook executes); the script tests then wait for their own.
+"""
+import csv
+import json
+import math
+import os
+import subprocess
+import sys
+import types
+
+import h5py
+import numpy as np
+import pytest
+
+from granjax import fit
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+EXPERIMENTS = os.path.join(ROOT, "experiments")
+sys.path.insert(0, EXPERIMENTS)
+import common  # noqa: E402  (experiments/common.py)
+
+L, G = 100.0, 981.0
+SQRT_LG = math.sqrt(L * G)
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+SCRIPT_TIMEOUT = 240  # s; each takes 10-25 s alone on 2 cores
+
+
+# --- the scripts, run as a user runs them -----------------------------------------------------
+
+RUNS = {
+    "fig1": ["experiments/fig1.py", "--quick"],
+    "fig2": ["experiments/fig2.py", "--quick"],
+    "fig3": ["experiments/fig3.py", "--quick"],
+    # A omega = 2000 cm/s at 10 Hz: grains are crushed through each other in the first cycle
+    # (README, "This material is soft") -> SimulationError; both protocols must record it.
+    "failing": ["experiments/fig3.py", "--frequencies", "10", "--velocities", "2000", "--grains", "60",
+                "--discard", "1", "--average", "1", "--n-boot", "10"],
+}
+
+
+class _Run:
+    def __init__(self, name, args, out_dir):
+        self.out_dir = out_dir
+        self.log = open(out_dir / "log.txt", "w+")
+        self.proc = subprocess.Popen([sys.executable, *args, "--out-dir", str(out_dir)], cwd=ROOT,
+                                     stdout=self.log, stderr=subprocess.STDOUT, text=True)
+
+    def wait(self):
+        """Wait for the script; its output (stdout and stderr), asserting it exited 0."""
+        rc = self.proc.wait(timeout=SCRIPT_TIMEOUT)
+        self.log.seek(0)
+        output = self.log.read()
+        assert rc == 0, f"exit {rc}:\n{output}"
+        return output
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    started = {name: _Run(name, args, tmp_path_factory.mktemp(name)) for name, args in RUNS.items()}
+    yield started
+    for r in started.values():
+        if r.proc.poll() is None:
+            r.proc.kill()
+            r.proc.wait()
+        r.log.close()
+
+
+def read_csv(path):
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        return reader.fieldnames, list(reader)
+
+
+def check_table(out_dir, name, n_points):
+    """The CSV and the HDF5 points table hold the same n_points rows with every column."""
+    header, rows = read_csv(out_dir / f"{name}.csv")
+    assert tuple(header) == common.COLUMNS
+    assert len(rows) == n_points
+    with h5py.File(out_dir / f"{name}.h5", "r") as f:
+        assert f.attrs["schema"] == common.SCHEMA and f.attrs["script"] == name
+        assert json.loads(f.attrs["parameters"])["quick"] in (True, False)
+        points = f["points"]
+        assert set(points) == set(common.COLUMNS)
+        assert all(points[k].shape == (n_points,) for k in common.COLUMNS)
+        np.testing.assert_allclose(points["damping"][()], [float(r["damping"]) for r in rows])
+        status = [s.decode() if isinstance(s, bytes) else s for s in points["status"][()]]
+    assert status == [r["status"] for r in rows]
+    assert not [p for p in os.listdir(out_dir) if p.endswith(".partial")]
+    return rows
+
+
+def check_png(path):
+    with open(path, "rb") as fh:
+        assert fh.read(8) == PNG_SIGNATURE, path
+
+
+def assert_ok(rows):
+    for r in rows:
+        assert r["status"] == "ok", r["error"]
+        assert float(r["damping"]) > 0 and float(r["damping_lab_frame"]) > 0
+        assert float(r["max_collective_velocity"]) > 0
+        assert float(r["balance_error"]) < 1e-2  # the energy ledger closes even in 2 cycles
+        assert int(float(r["steps"])) > 0
+
+
+def test_notebook_runs_on_a_small_scene(runs, tmp_path):
+    """explore.ipynb executes top to bottom with 60 grains and 1 + 1 cycles, prints b and
+    draws the velocity field; the committed file carries no outputs."""
+    import nbclient
+    import nbformat
+
+    nb = nbformat.read(os.path.join(ROOT, "notebooks", "explore.ipynb"), as_version=4)
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    assert all(not c.outputs and c.execution_count is None for c in code), "commit the notebook without outputs"
+    params = [c for c in code if "parameters" in c.metadata.get("tags", [])]
+    assert len(params) == 1 and "N_GRAINS = 500" in params[0].source
+    params[0].source = "N_GRAINS = 60\nFREQUENCY = 40.0\nVELOCITY = 300.0\nDISCARD = 1\nAVERAGE = 1\nSEED = 0\n"
+    nbclient.NotebookClient(nb, timeout=300, kernel_name="python3",
+                            resources={"metadata": {"path": str(tmp_path)}}).execute()
+    text = "".join(o.get("text", "") for c in code for o in c.outputs if o.output_type == "stream")
+    assert "60 grains" in text and "b = " in text and "V = " in text
+    b = float(text.split("b = ")[1].split()[0])
+    assert b > 0
+    images = [o for c in code for o in c.outputs if o.output_type == "display_data" and "image/png" in o.data]
+    assert len(images) == 1
+
+
+def test_fig1_quick(runs):
+    run = runs["fig1"]
+    output = run.wait()
+    assert "fig1 [2/2]" in output
+    rows = check_table(run.out_dir, "fig1", 2)
+    assert_ok(rows)
+    assert [float(r["velocity"]) for r in rows] == [1250.0, 100.0]
+    assert {r["protocol"] for r in rows} == {"fast"} and {r["n_grains"] for r in rows} == {"60"}
+    with h5py.File(run.out_dir / "fig1.h5", "r") as f:
+        assert sorted(f["fields"]) == ["point_0", "point_1"]
+        field = f["fields/point_0"]
+        assert field["vx"].shape == field["vy"].shape == (20, 20)
+        speed = np.hypot(field["vx"][()], field["vy"][()])
+        assert np.nanmax(speed) == pytest.approx(field.attrs["max_collective_velocity"])
+        assert np.nanmax(speed) == pytest.approx(float(rows[0]["max_collective_velocity"]))
+    check_png(run.out_dir / "fig1.png")
+
+
+def test_fig2_quick(runs):
+    run = runs["fig2"]
+    output = run.wait()
+    assert "onset of convection" in output
+    rows = check_table(run.out_dir, "fig2", 2)
+    assert_ok(rows)
+    assert {float(r["frequency"]) for r in rows} == {40.0}
+    check_png(run.out_dir / "fig2.png")
+
+
+def test_fig3_quick(runs):
+    run = runs["fig3"]
+    run.wait()
+    rows = check_table(run.out_dir, "fig3", 6)
+    assert_ok(rows)
+    fast = [r for r in rows if r["protocol"] == "fast"]
+    slow = [r for r in rows if r["protocol"] == "slow"]
+    assert len(fast) == len(slow) == 3
+    # velocities divided by 1.2 per point, largest first
+    v = np.array([float(r["velocity"]) for r in slow])
+    np.testing.assert_allclose(v[:-1] / v[1:], 1.2)
+    # the first slow-cooling point starts from the same fluidized state as fast cooling
+    assert float(slow[0]["damping"]) == pytest.approx(float(fast[0]["damping"]), rel=1e-9)
+    assert [r["chain_start"] for r in slow] == ["True", "False", "False"]
+    assert float(slow[1]["damping"]) != pytest.approx(float(fast[1]["damping"]), rel=1e-6)
+
+    with open(run.out_dir / "fig3_fit.json") as fh:
+        result = json.load(fh)
+    assert {"C_g", "C_l", "minimum_velocity", "critical_velocity", "power_mismatch_max", "variants"} <= set(result)
+    assert result["variants"] == {}
+    assert result["critical_velocity"] is None  # no fig2.csv in this folder
+    assert result["n_gas"] == 4 and result["n_liquid"] == 2  # 400, 333 cm/s twice; 278 cm/s twice
+    assert result["C_g"] > 0 and result["C_l"] > 0
+    assert result["minimum_velocity"] == pytest.approx(math.sqrt(result["C_l"] * G * L / result["C_g"]))
+    mismatch = [float(r["power_mismatch"]) for r in rows if float(r["gamma"]) > 1]
+    assert result["power_mismatch_max"] == pytest.approx(max(mismatch))
+    check_png(run.out_dir / "fig3a.png")
+    check_png(run.out_dir / "fig3b.png")
+
+
+def test_failed_points_are_recorded_and_the_script_goes_on(runs):
+    run = runs["failing"]
+    output = run.wait()
+    assert output.count("FAILED") == 2
+    rows = check_table(run.out_dir, "fig3", 2)
+    assert [r["protocol"] for r in rows] == ["fast", "slow"]
+    for r in rows:
+        assert r["status"] == "failed"
+        assert "nearly passed through each other" in r["error"]
+        assert int(float(r["error_step"])) > 0 and float(r["error_time"]) > 0
+        assert math.isnan(float(r["damping"]))
+        assert float(r["gamma"]) == pytest.approx(2000.0 * 2 * math.pi * 10.0 / G)
+    with open(run.out_dir / "fig3_fit.json") as fh:
+        result = json.load(fh)
+    assert result["C_g"] is None and result["fit_error"] and result["n_failed"] == 2
+
+
+# --- failure handling of the point runners, with stand-ins for the protocols --------------------
+
+
+def fake_summary(frequency, velocity, damping):
+    omega = 2 * math.pi * frequency
+    return {"frequency": frequency, "amplitude": velocity / omega, "velocity": velocity,
+            "gamma": velocity * omega / G, "scaled": {"amplitude": 0.0, "frequency": 0.0, "velocity": 0.0},
+            "dt": 1e-5, "steps": 100, "discard_cycles": 1, "average_cycles": 1, "damping": damping,
+            "damping_lab_frame": damping, "wall_power": 1.0, "dissipation_power": 1.0, "power_mismatch": 0.0,
+            "mean_sum_mv2": 1.0, "max_collective_velocity": 1.0, "balance_error": 0.0, "max_overlap": 0.1,
+            "wall_seconds": 0.0}
+
+
+def simulation_error(step):
+    from granjax import SimulationError
+
+    return SimulationError(f"simulation unstable at step {step}", step=step, time=step * 1e-5, state=None,
+                           fault_code=2)
+
+
+def runner_args(tmp_path):
+    return types.SimpleNamespace(discard=1.0, average=1.0, grains=10, seed=0, dtype="float32",
+                                 out_dir=str(tmp_path), quick=True)
+
+
+def test_slow_chain_restarts_after_a_failed_point(tmp_path, monkeypatch):
+    """Chain 400 -> 333 -> 278 -> 231 cm/s failing at 333: 400 ok, 333 failed, then a fresh
+    chain 278 -> 231 (278 marked as a chain start)."""
+    import granjax.protocols
+
+    calls = []
+
+    def slow_cooling(frequency, amplitudes, *, on_point, **kwargs):
+        calls.append([a * 2 * math.pi * frequency for a in amplitudes])
+        for a in amplitudes:
+            v = a * 2 * math.pi * frequency
+            if round(v) == 333:
+                raise simulation_error(7)
+            on_point(fake_summary(frequency, v, damping=v / 100), None)
+
+    monkeypatch.setattr(granjax.protocols, "slow_cooling", slow_cooling)
+    args = runner_args(tmp_path)
+    rec = common.Recorder(str(tmp_path), "chain", args, 4)
+    velocities = [400.0 / 1.2**k for k in range(4)]
+    rows = common.run_slow(rec, args, 40.0, velocities[::-1])  # any order: run largest first
+    assert [round(r["velocity"]) for r in rows] == [400, 333, 278, 231]
+    assert [r["status"] for r in rows] == ["ok", "failed", "ok", "ok"]
+    assert [r["chain_start"] for r in rows] == [True, False, True, False]
+    assert rows[1]["error"] == "simulation unstable at step 7" and rows[1]["error_step"] == 7
+    assert [len(c) for c in calls] == [4, 2]
+    _, written = read_csv(tmp_path / "chain.csv")
+    assert [r["status"] for r in written] == ["ok", "failed", "ok", "ok"]
+
+
+def test_fast_points_survive_a_failed_point(tmp_path, monkeypatch):
+    import granjax.protocols
+
+    def fast_cooling(frequency, velocity, **kwargs):
+        if velocity == 2000.0:
+            raise simulation_error(3)
+        return fake_summary(frequency, velocity, damping=1.0), None
+
+    monkeypatch.setattr(granjax.protocols, "fast_cooling", fast_cooling)
+    args = runner_args(tmp_path)
+    rec = common.Recorder(str(tmp_path), "fast", args, 2)
+    rows = common.run_fast(rec, args, 10.0, [2000.0, 600.0])
+    assert [r["status"] for r in rows] == ["failed", "ok"]
+    assert math.isnan(rows[0]["damping"]) and rows[1]["damping"] == 1.0
+
+
+def test_critical_velocity_is_read_from_fig2(tmp_path):
+    """fig3 reads (A omega)_cr from fig2.csv: per frequency the first A omega with
+    V >= 0.1 A omega above one below it; the median over frequencies."""
+    import fig3
+
+    rows = []
+    for f, onset in ((20.0, 60.0), (40.0, 80.0), (80.0, 100.0)):
+        for v in (30.0, 50.0, 60.0, 80.0, 100.0, 200.0):
+            rows.append({"frequency": f, "velocity": v, "max_collective_velocity": (0.3 if v >= onset else 0.01) * v,
+                         "status": "ok"})
+    with open(tmp_path / "fig2.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    median, per_f, source = fig3.critical_from_fig2(str(tmp_path), 0.1)
+    assert per_f == {"20": 60.0, "40": 80.0, "80": 100.0} and median == 80.0
+    assert source.endswith("fig2.csv")
+    assert fig3.critical_from_fig2(str(tmp_path / "nowhere"), 0.1) == (None, {}, None)
+
+
+# --- the fits -----------------------------------------------------------------------------------
+
+
+def synthetic_points(C_g, C_l, sigma, seed, frequency=20.0):
+    """A omega on a 1.2-ratio grid from 2000 down to 5 cm/s at one frequency; b from eq. (6)
+    above sqrt(L g), from eq. (7) between sqrt(R g) and sqrt(L g) (R = 1 cm), and a
+    constant (a stand-in for the solid regime, which the fit must leave out) below; each
+    times log-normal noise of width sigma."""
+    rng = np.random.default_rng(seed)
+    v = 2000.0 / 1.2 ** np.arange(40)
+    v = v[v >= 5.0]
+    gamma = v * 2 * np.pi * frequency / G
+    gas = v > SQRT_LG
+    liquid = (v > math.sqrt(G)) & (v <= SQRT_LG) & (gamma > 1)
+    b = np.where(gas, C_g * v / L, np.where(liquid, C_l * G / v, 50.0))
+    return v, gamma, b * np.exp(sigma * rng.standard_normal(v.size)), gas, liquid
+
+
+def test_fit_recovers_the_prefactors_and_matches_least_squares():
+    C_g, C_l, sigma = 0.1, 0.45, 0.15
+    v, gamma, b, gas, liquid = synthetic_points(C_g, C_l, sigma, seed=3)
+    r = fit.fit_laws(v, b, gamma=gamma, L=L, g=G, n_boot=200, seed=0)
+    assert r["n_gas"] == gas.sum() >= 8 and r["n_liquid"] == liquid.sum() >= 8
+    np.testing.assert_array_equal(r["gas"], gas)
+    np.testing.assert_array_equal(r["liquid"], liquid)
+    # Adam's optimum is the least-squares solution in log space: log C = mean(log b - log f(v))
+    lsq_g = math.exp(np.mean(np.log(b[gas]) - np.log(v[gas] / L)))
+    lsq_l = math.exp(np.mean(np.log(b[liquid]) - np.log(G / v[liquid])))
+    assert r["C_g"] == pytest.approx(lsq_g, rel=1e-6)
+    assert r["C_l"] == pytest.approx(lsq_l, rel=1e-6)
+    # and the truth lies within 4 standard errors (sigma / sqrt(n) in log C)
+    assert abs(math.log(r["C_g"] / C_g)) < 4 * sigma / math.sqrt(gas.sum())
+    assert abs(math.log(r["C_l"] / C_l)) < 4 * sigma / math.sqrt(liquid.sum())
+    assert r["minimum_velocity"] == pytest.approx(math.sqrt(r["C_l"] * G * L / r["C_g"]))
+
+
+def test_bootstrap_uncertainties_are_finite_positive_and_the_right_size():
+    sigma = 0.2
+    v, gamma, b, gas, liquid = synthetic_points(0.1, 0.45, sigma, seed=5)
+    r = fit.fit_laws(v, b, gamma=gamma, L=L, g=G, n_boot=200, seed=1)
+    for key in ("C_g_err", "C_l_err", "minimum_velocity_err"):
+        assert math.isfinite(r[key]) and r[key] > 0, key
+    # relative error of C from the bootstrap against the standard error of a mean of logs
+    for name, mask in (("C_g", gas), ("C_l", liquid)):
+        resid = np.log(b[mask]) - np.log(fit.gas_law(v[mask], 1.0, L) if name == "C_g" else fit.liquid_law(v[mask], 1.0, G))
+        standard_error = resid.std(ddof=0) / math.sqrt(mask.sum())
+        assert 0.6 < (r[name + "_err"] / r[name]) / standard_error < 1.5, name
+    again = fit.fit_laws(v, b, gamma=gamma, L=L, g=G, n_boot=200, seed=1)
+    other = fit.fit_laws(v, b, gamma=gamma, L=L, g=G, n_boot=200, seed=2)
+    assert again["C_g_err"] == r["C_g_err"] and other["C_g_err"] != r["C_g_err"]
+
+
+def test_minimum_of_the_combined_law_closed_form():
+    from scipy.optimize import minimize_scalar
+
+    for C_g, C_l in ((0.1, 0.45), (0.03, 2.0), (1.0, 0.01)):
+        numeric = minimize_scalar(lambda lv: fit.combined_law(math.exp(lv), C_g, C_l, L, G),
+                                  bounds=(0.0, 12.0), method="bounded", options={"xatol": 1e-10})
+        assert math.exp(numeric.x) == pytest.approx(fit.minimum_velocity(C_g, C_l, L, G), rel=1e-5)
+        assert numeric.fun == pytest.approx(fit.minimum_damping(C_g, C_l, L, G), rel=1e-9)
+    # the paper: C_g = 0.1, C_l = 0.45 put the minimum at 2.1 sqrt(L g), about 660 cm/s
+    assert fit.minimum_velocity(0.1, 0.45, L, G) / SQRT_LG == pytest.approx(2.1, abs=0.03)
+    assert fit.minimum_velocity(0.1, 0.45, L, G) == pytest.approx(664.4, abs=0.1)
+
+
+def test_joint_fit_of_the_sum_against_scipy():
+    """Data that follow the sum of both laws: the joint fit matches scipy's least squares in
+    log space; the branch-by-branch fits are biased high by the crossover."""
+    from scipy.optimize import least_squares
+
+    rng = np.random.default_rng(7)
+    v = np.geomspace(40.0, 2000.0, 30)
+    b = fit.combined_law(v, 0.1, 0.45, L, G) * np.exp(0.1 * rng.standard_normal(v.size))
+    r = fit.fit_laws(v, b, L=L, g=G, n_boot=10)
+    ref = least_squares(lambda t: np.log(b) - np.log(np.exp(t[0]) * v / L + np.exp(t[1]) * G / v), [0.0, 0.0],
+                        xtol=1e-14, ftol=1e-14)
+    assert r["joint"]["C_g"] == pytest.approx(math.exp(ref.x[0]), rel=1e-4)
+    assert r["joint"]["C_l"] == pytest.approx(math.exp(ref.x[1]), rel=1e-4)
+    assert r["C_g"] > r["joint"]["C_g"] and r["C_l"] > r["joint"]["C_l"]
+
+
+def test_fit_edge_cases():
+    v = np.array([400.0, 500.0, 800.0])
+    r = fit.fit_laws(v, fit.gas_law(v, 0.2, L), L=L, g=G, n_boot=20)
+    assert r["C_g"] == pytest.approx(0.2, rel=1e-6) and r["n_liquid"] == 0
+    assert math.isnan(r["C_l"]) and math.isnan(r["minimum_velocity"])
+    with pytest.raises(fit.FitError, match="point 1"):
+        fit.fit_laws([400.0, 500.0], [1.0, -1.0])
+    with pytest.raises(fit.FitError, match="same length"):
+        fit.fit_laws([400.0, 500.0], [1.0])
+    # overriding the split: everything above 450 cm/s is gas
+    r = fit.fit_laws(v, [1.0, 1.0, 1.0], gas_min=450.0, liquid_max=450.0, n_boot=0)
+    assert r["n_gas"] == 2 and r["n_liquid"] == 1
+
+
+def test_critical_velocity_rule():
+    v = np.array([10.0, 20.0, 40.0, 60.0, 100.0, 600.0])
+    jump = np.where(v >= 60.0, 0.4 * v, 0.02 * v)
+    assert fit.critical_velocity(v[::-1], jump[::-1]) == 60.0  # order does not matter
+    assert fit.critical_velocity(v, 0.4 * v) is None  # jump below the grid
+    assert fit.critical_velocity(v, 0.02 * v) is None  # no convection
+    assert fit.critical_velocity(v, jump, threshold=0.5) is None
+
+
+# --- the figures ----------------------------------------------------------------------------------
+
+
+def test_plots_draw_what_they_are_given(tmp_path):
+    from granjax import plot
+
+    x = (np.arange(4) + 0.5) * 25.0
+    vx = np.array([[1.0, 2.0, np.nan, 0.0]] * 4)
+    field = {"vx": vx, "vy": np.zeros((4, 4)), "x": x, "y": x, "max_collective_velocity": 2.0}
+    fig = plot.velocity_field(field, tmp_path / "field.png")
+    quiver = fig.axes[0].collections[0]
+    assert len(quiver.U) == 12  # the NaN cells are left out
+    check_png(tmp_path / "field.png")
+
+    points = [{"frequency": f, "velocity": v, "gamma": v * 2 * math.pi * f / G, "damping": 0.45 * G / v,
+               "max_collective_velocity": 0.3 * v, "protocol": p, "status": "ok"}
+              for f in (20.0, 40.0) for v in (100.0, 200.0) for p in ("fast", "slow")]
+    points.append(dict(points[0], status="failed", damping=float("nan")))
+    fitted = {"C_g": 0.1, "C_l": 0.45, "minimum_velocity": 664.4}
+    fig = plot.damping(points, tmp_path / "b.png", x="velocity", fit=fitted)
+    ax = fig.axes[0]
+    markers = [ln for ln in ax.lines if ln.get_linestyle() == "None"]
+    assert len(markers) == 4  # 2 frequencies x 2 protocols; the failed point is not drawn
+    assert {ln.get_markerfacecolor() == "none" for ln in markers} == {True, False}  # open and filled
+    assert len(ax.lines) - len(markers) == 3  # gas, liquid and their sum
+    fig = plot.damping(points, tmp_path / "g.png", x="gamma", fit=fitted)
+    assert len([ln for ln in fig.axes[0].lines if ln.get_linestyle() != "None"]) >= 2
+    plot.collective_velocity(points, tmp_path / "V.png", critical=60.0)
+    for name in ("b.png", "g.png", "V.png"):
+        check_png(tmp_path / name)
