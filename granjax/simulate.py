@@ -545,10 +545,15 @@ def _raise_fault(config, params, good: State, bad: State):
     if n_good > 0:
         last_good = jax.jit(rollout, static_argnums=(0, 3))(config, params, good, n_good)
     t = first * float(params.dt)
+    if code & (FAULT_NONFINITE | FAULT_OUTSIDE):
+        advice = "a smaller dt (or the automatic rule) usually cures this"
+    else:
+        advice = ("at strong drives this soft material crushes grains nearly through each other "
+                  "whatever the dt (README: 'deep overlaps are physics'); make_scene(fault_overlap=...) "
+                  "relaxes the limit")
     raise SimulationError(
         f"simulation unstable at step {first} (t = {t:.6g} s): {_fault_message(code)}. "
-        f"The last good state (step {first - 1}) is attached as .state; a smaller dt "
-        f"(or the automatic rule) usually cures this.",
+        f"The last good state (step {first - 1}) is attached as .state; {advice}.",
         step=first,
         time=t,
         state=last_good,
