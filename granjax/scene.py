@@ -93,7 +93,7 @@ class Config:
     neighbors: str = "list"
     cutoff: float = 2.8
     skin: float = 0.6
-    coarse_skin: float = 3.0
+    coarse_skin: float = 5.0
     capacity_multiplier: float = 1.5
     fault_overlap: float = 0.9
     backstop_stiffness: float = 100.0
@@ -328,7 +328,7 @@ def make_scene(
     integrator: str = "verlet",
     neighbors: str = "list",
     skin: float = 0.6,
-    coarse_skin: float = 3.0,
+    coarse_skin: float = 5.0,
     fault_overlap: float = 0.9,
     seed: Optional[int] = None,
 ) -> Scene:
