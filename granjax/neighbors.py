@@ -233,7 +233,3 @@ def grown(config: Config, params, nbrs: Neighbors, positions_all, attempt: int) 
         coarse_extra = max(4, nbrs.coarse.idx.shape[1] // 2) * attempt
     capacity = nbrs.i.shape[0] * (2 if bool(nbrs.overflow) else 1)
     return allocate(config, params, positions_all, coarse_extra=coarse_extra, pair_capacity=capacity)
-
-
-def pair_capacity(nbrs: Neighbors) -> int:
-    return int(nbrs.i.shape[0])

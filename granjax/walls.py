@@ -71,8 +71,3 @@ def backstop_compression(position, radius, box_side):
     return jnp.stack(
         [radius - x, radius - (box_side - x), radius - y, radius - (box_side - y)], -1
     )
-
-
-# Outward normals of the four backstops, same order: the force on a grain is
-# -F_N * outward_normal.
-BACKSTOP_NORMALS = ((-1.0, 0.0), (1.0, 0.0), (0.0, -1.0), (0.0, 1.0))
