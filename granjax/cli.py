@@ -78,9 +78,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --protocol: cycles discarded at each point (default 30)")
     r.add_argument("--average", type=_number("a number of cycles", positive=True), default=30.0,
                    help="with --protocol: cycles averaged at each point (default 30)")
-    r.add_argument("--start-velocity", type=_number("a velocity in cm/s", positive=True), default=2000.0,
+    r.add_argument("--start-velocity", type=_number("a velocity in cm/s", positive=True), default=1000.0,
                    help="with --protocol slow: A omega of the first point, divided by 1.2 down to "
-                        "--velocity (default 2000)")
+                        "--velocity (default 1000; at 2000 cm/s and f <= 20 Hz the literal model "
+                        "crushes grains through each other and stops, see the README)")
     r.add_argument("--seed", type=_number("an integer seed", integer=True, nonnegative=True), default=0)
     r.add_argument("--dtype", choices=("float32", "float64"), default="float32")
     r.add_argument("--grains", type=_number("a number of grains", integer=True, positive=True), default=500,
