@@ -138,29 +138,52 @@ def damping(result, *, discard_cycles: float = 0.0, cycles=None, frame: str = "c
     }
 
 
-def velocity_field(result, *, discard_cycles: float = 0.0, cycles=None, min_occupancy: float = 0.5):
-    """Cycle-averaged velocity field (Fig. 1) on the run's grid, container frame.
+def velocity_field(result, *, discard_cycles: float = 0.0, cycles=None, cells: int = 20,
+                   min_occupancy: float = 0.5):
+    """Cycle-averaged velocity field (Fig. 1), container frame, on a cells x cells grid.
 
-    Returns dict with ``vx``, ``vy`` (cells x cells, mass-weighted mean grain
-    velocity per cell over the records of the window; NaN in cells whose mean
-    occupancy is below ``min_occupancy`` grains), ``occupancy`` (mean number of
-    grains per cell), ``x``, ``y`` (cell centres; row index y, column index x) and
-    ``max_collective_velocity``:
-    V, the longest arrow (Fig. 2).
+    Each grain's velocity averaged over one drive cycle is its displacement over
+    that cycle divided by the period, (r(t + T) - r(t)) / T: exact, and free of
+    the oscillation at the drive frequency that dominates sampled velocities. It
+    is binned at the grain's mid-cycle position (r(t) + r(t + T)) / 2, weighted by
+    mass, over the cycles of the window. Needs a run with ``snapshot_every_chunk``
+    and one cycle per chunk (the default for driven scenes).
+
+    Returns dict with ``vx``, ``vy`` (cells x cells, row index y, column index x;
+    NaN in cells visited by fewer than ``min_occupancy`` grains per cycle on
+    average), ``occupancy``, ``x``, ``y`` (cell centres) and
+    ``max_collective_velocity``: V, the longest arrow (Fig. 2).
     """
-    if "field" not in result.records:
-        raise ValueError("run the scene with field_cells > 0 to record velocity fields")
-    a, b = cycle_window(result, discard_cycles, cycles)
-    # records are rows 1..n (row 0 is the initial state): the window (a, b] of rows
-    field = result.records["field"][a:b].astype(np.float64).sum(0)
-    count, mass, momentum_x, momentum_y = field
-    occupancy = count / (b - a)
+    snaps = result.snapshots
+    spc = result.scene.steps_per_cycle
+    if not snaps or not spc:
+        raise ValueError("run a driven scene with snapshot_every_chunk=True to get velocity fields")
+    t = np.asarray(snaps["time"])
+    period = spc * float(result.scene.params.dt)
+    if len(t) > 1 and not np.allclose(np.diff(t), period, rtol=1e-6):
+        raise ValueError("velocity fields need one snapshot per drive cycle (chunks of one cycle)")
+    start = int(round(discard_cycles))
+    stop = len(t) - 1 if cycles is None else start + int(round(cycles))
+    if stop <= start or stop > len(t) - 1:
+        raise ValueError(f"the run holds {len(t) - 1} cycles: cannot discard {discard_cycles} "
+                         f"and average {cycles if cycles is not None else 'the rest'}")
+    pos = np.asarray(snaps["position"], np.float64)[start:stop + 1]
+    u = (pos[1:] - pos[:-1]) / period  # (cycles, N, 2)
+    mid = 0.5 * (pos[1:] + pos[:-1])
+    m = np.broadcast_to(np.asarray(result.scene.params.mass, np.float64), u.shape[:2])
+    L = float(result.scene.params.box_side)
+    ix = np.clip((mid[..., 0] / L * cells).astype(int), 0, cells - 1)
+    iy = np.clip((mid[..., 1] / L * cells).astype(int), 0, cells - 1)
+    flat = (iy * cells + ix).ravel()
+    count = np.bincount(flat, minlength=cells * cells).reshape(cells, cells)
+    mass = np.bincount(flat, m.ravel(), cells * cells).reshape(cells, cells)
+    px = np.bincount(flat, (m * u[..., 0]).ravel(), cells * cells).reshape(cells, cells)
+    py = np.bincount(flat, (m * u[..., 1]).ravel(), cells * cells).reshape(cells, cells)
+    occupancy = count / (stop - start)
     keep = occupancy >= min_occupancy
     with np.errstate(invalid="ignore", divide="ignore"):
-        vx = np.where(keep, momentum_x / mass, np.nan)
-        vy = np.where(keep, momentum_y / mass, np.nan)
-    cells = field.shape[-1]
-    L = float(result.scene.params.box_side)
+        vx = np.where(keep, px / mass, np.nan)
+        vy = np.where(keep, py / mass, np.nan)
     centres = (np.arange(cells) + 0.5) * L / cells
     speed = np.hypot(vx, vy)
     return {

@@ -20,7 +20,7 @@ from .observables import damping, gamma, scaled_units, velocity_field
 from .scene import Scene, SceneError, paper_scene
 from .simulate import run
 
-DEFAULT_FIELD_CELLS = 20  # 5 cm cells in the paper's box
+DEFAULT_FIELD_CELLS = 20  # velocity-field grid: 5 cm cells in the paper's box (0: no field)
 
 
 def point_summary(result, *, discard: float, average: float, field_cells: int) -> dict:
@@ -45,7 +45,7 @@ def point_summary(result, *, discard: float, average: float, field_cells: int) -
                                   "mean_sum_mv2")})
     out["damping_lab_frame"] = damping(result, discard_cycles=discard, cycles=average, frame="lab")["damping"]
     if field_cells:
-        field = velocity_field(result, discard_cycles=discard, cycles=average)
+        field = velocity_field(result, discard_cycles=discard, cycles=average, cells=field_cells)
         out["max_collective_velocity"] = field["max_collective_velocity"]
     s = result.summary()
     out["balance_error"] = s["balance_error"]
@@ -61,7 +61,7 @@ def fast_cooling(frequency: float, velocity: Optional[float] = None, amplitude: 
     if not (discard >= 0 and average > 0):
         raise SceneError(f"need discard >= 0 and average > 0 cycles, got {discard}, {average}")
     scene = paper_scene(frequency=frequency, velocity=velocity, amplitude=amplitude, seed=seed, **scene_kwargs)
-    result = run(scene, cycles=discard + average, field_cells=field_cells, progress=progress)
+    result = run(scene, cycles=discard + average, snapshot_every_chunk=bool(field_cells), progress=progress)
     return point_summary(result, discard=discard, average=average, field_cells=field_cells), result
 
 
@@ -115,7 +115,8 @@ def slow_cooling(frequency: float, amplitudes: Iterable[float], *, discard: floa
     for k, amplitude in enumerate(amplitudes):
         if k:
             scene = continue_scene(scene, state, amplitude, **scene_kwargs)
-        result = run(scene, cycles=discard + average, field_cells=field_cells, progress=progress)
+        result = run(scene, cycles=discard + average, snapshot_every_chunk=bool(field_cells),
+                     progress=progress)
         summary = point_summary(result, discard=discard, average=average, field_cells=field_cells)
         summary["protocol"] = "slow"
         points.append(summary)

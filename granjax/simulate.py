@@ -378,30 +378,12 @@ def rollout(config: Config, params: Params, state: State, n_steps: int) -> State
     return lax.scan(body, state, None, length=n_steps)[0]
 
 
-def velocity_field_sums(config: Config, params: Params, state: State, cells: int):
-    """Per-cell sums over grains on a cells x cells grid of the container:
-    (4, cells, cells) = (number of grains, sum m, sum m v_x, sum m v_y), container
-    frame. Row index is y, column index is x."""
-    x, y = state.position[:, 0], state.position[:, 1]
-    h = params.box_side / cells
-    ix = jnp.clip(jnp.floor(x / h).astype(jnp.int32), 0, cells - 1)
-    iy = jnp.clip(jnp.floor(y / h).astype(jnp.int32), 0, cells - 1)
-    flat = iy * cells + ix
-    m = params.mass
-    data = jnp.stack([jnp.ones_like(m), m, m * state.velocity[:, 0], m * state.velocity[:, 1]], -1)
-    sums = jnp.zeros((cells * cells, 4), data.dtype).at[flat].add(data)
-    return sums.T.reshape(4, cells, cells)
-
-
 @functools.lru_cache(maxsize=128)
-def _chunk_fn(config: Config, n_records: int, record_every: int, field_cells: int = 0):
+def _chunk_fn(config: Config, n_records: int, record_every: int):
     def chunk(params, state):
         def record(s, _):
             s = rollout(config, params, s, record_every)
-            row = observe(config, params, s)
-            if field_cells:
-                row["field"] = velocity_field_sums(config, params, s, field_cells)
-            return s, row
+            return s, observe(config, params, s)
 
         return lax.scan(record, state, None, length=n_records)
 
@@ -421,7 +403,6 @@ class RunResult:
     wall_seconds: float
     reallocations: int
     record_every: int = 1
-    field_cells: int = 0
 
     @property
     def time(self):
@@ -451,7 +432,6 @@ def run(
     record_every: Optional[int] = None,
     chunk_steps: Optional[int] = None,
     snapshot_every_chunk: bool = False,
-    field_cells: int = 0,
     progress: bool = False,
 ) -> RunResult:
     """Run a scene for ``steps`` steps or ``cycles`` drive cycles, in jitted chunks.
@@ -460,9 +440,10 @@ def run(
     per drive cycle, else every 50 steps). Chunks default to one drive cycle.
     Between chunks the host checks the neighbour list (overflow: reallocate
     with more room and redo the chunk) and the fault flags (raise
-    :class:`SimulationError` with the last good state). With ``field_cells`` > 0
-    each record also holds :func:`velocity_field_sums` on that grid
-    (``records["field"]``, for cycle-averaged velocity fields).
+    :class:`SimulationError` with the last good state). With
+    ``snapshot_every_chunk`` the positions, velocities and spins are kept at the
+    start and after every chunk (every drive cycle by default): the cycle-averaged
+    velocity fields are computed from them.
     """
     from .scene import SceneError
 
@@ -491,6 +472,15 @@ def run(
         state = init_state(scene)
     initial = _host_observe(config, params, state)
     rows, snaps = [], {"time": [], "position": [], "velocity": [], "spin": []}
+
+    def snapshot(s):
+        snaps["time"].append(float(time_of(s, params)))
+        snaps["position"].append(np.asarray(s.position))
+        snaps["velocity"].append(np.asarray(s.velocity))
+        snaps["spin"].append(np.asarray(s.spin))
+
+    if snapshot_every_chunk:
+        snapshot(state)
     done, reallocations = 0, 0
     bar = None
     if progress:
@@ -504,7 +494,7 @@ def run(
             every = record_every
             if n_rec == 0:  # a tail shorter than one record interval
                 n_rec, every = 1, steps - done
-            fn = _chunk_fn(config, n_rec, every, int(field_cells))
+            fn = _chunk_fn(config, n_rec, every)
             new_state, rec = fn(params, state)
             if nb.overflowed(config, new_state.nbrs):
                 # Never drop a contact: grow the list and redo this chunk.
@@ -519,10 +509,7 @@ def run(
             rows.append(jax.device_get(rec))
             done += n_rec * every
             if snapshot_every_chunk:
-                snaps["time"].append(float(time_of(state, params)))
-                snaps["position"].append(np.asarray(state.position))
-                snaps["velocity"].append(np.asarray(state.velocity))
-                snaps["spin"].append(np.asarray(state.spin))
+                snapshot(state)
             if bar is not None:
                 bar.update(n_rec * every)
                 bar.set_postfix_str(f"t={float(time_of(state, params)):.4g} s")
@@ -533,7 +520,7 @@ def run(
     records = {k: np.concatenate([np.atleast_1d(r[k]) for r in rows]) for k in rows[0]}
     snapshots = {k: np.asarray(v) for k, v in snaps.items()} if snapshot_every_chunk else {}
     return RunResult(scene, state, initial, records, snapshots, done, wall, reallocations,
-                     record_every=record_every, field_cells=int(field_cells))
+                     record_every=record_every)
 
 
 def _raise_fault(config, params, good: State, bad: State):

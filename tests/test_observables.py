@@ -62,9 +62,10 @@ def test_velocity_field_of_a_uniform_drift():
     pos = np.stack([xs.ravel(), ys.ravel()], -1)
     n = len(pos)
     vel = np.tile([12.0, -5.0], (n, 1))
-    scene = gj.make_scene(pos, np.full(n, 1.0), vel, walls=False, gravity=False, frequency=20.0, amplitude=0.0)
-    r = gj.run(scene, cycles=2, field_cells=10)
-    f = velocity_field(r, discard_cycles=1, cycles=1)
+    scene = gj.make_scene(pos, np.full(n, 1.0), vel, walls=False, gravity=False, frequency=20.0, amplitude=0.0,
+                          dtype="float64")
+    r = gj.run(scene, cycles=2, snapshot_every_chunk=True)
+    f = velocity_field(r, discard_cycles=1, cycles=1, cells=10)
     occupied = ~np.isnan(f["vx"])
     assert occupied.sum() >= 50
     np.testing.assert_allclose(f["vx"][occupied], 12.0, rtol=1e-5)
@@ -98,3 +99,23 @@ def test_slow_cooling_amplitudes_divide_by_1_2():
     v = np.array(amps) * 2 * math.pi * 20.0
     np.testing.assert_allclose(v[:-1] / v[1:], 1.2)
     assert v[0] == pytest.approx(2000.0) and v[-1] >= 600.0 and v[-1] / 1.2 < 600.0
+
+
+def test_velocity_field_removes_the_drive_oscillation():
+    """Free grains (no walls, no gravity) in a shaken container frame oscillate at the drive
+    with amplitude A but do not drift: their cycle-averaged velocity is their initial lab-frame
+    drift, not the ~A omega of the instantaneous container-frame velocity."""
+    xs, ys = np.meshgrid(np.arange(20.0, 80.0, 8.0), np.arange(20.0, 80.0, 8.0))
+    pos = np.stack([xs.ravel(), ys.ravel()], -1)
+    n = len(pos)
+    omega = 2 * math.pi * 20.0
+    A = 1.0
+    vel = np.tile([-A * omega, 0.0], (n, 1))  # at rest in the lab at t = 0
+    scene = gj.make_scene(pos, np.full(n, 1.0), vel, walls=False, gravity=False, frequency=20.0, amplitude=A,
+                          dtype="float64")
+    r = gj.run(scene, cycles=3, snapshot_every_chunk=True)
+    f = velocity_field(r, cells=10)
+    occupied = ~np.isnan(f["vx"])
+    assert occupied.sum() >= 20
+    # at rest in the lab = moving with -x'(t) in the container frame, which averages to 0
+    assert np.nanmax(np.hypot(f["vx"], f["vy"])) < 1e-3 * A * omega
