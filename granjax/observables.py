@@ -158,9 +158,9 @@ def velocity_field(result, *, discard_cycles: float = 0.0, cycles=None, cells: i
     spc = result.scene.steps_per_cycle
     if not snaps or not spc:
         raise ValueError("run a driven scene with snapshot_every_chunk=True to get velocity fields")
-    t = np.asarray(snaps["time"])
+    t = np.asarray(snaps["step"])
     period = spc * float(result.scene.params.dt)
-    if len(t) > 1 and not np.allclose(np.diff(t), period, rtol=1e-6):
+    if len(t) > 1 and not np.all(np.diff(t) == spc):
         raise ValueError("velocity fields need one snapshot per drive cycle (chunks of one cycle)")
     start = int(round(discard_cycles))
     stop = len(t) - 1 if cycles is None else start + int(round(cycles))

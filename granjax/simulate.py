@@ -471,9 +471,10 @@ def run(
     if state is None:
         state = init_state(scene)
     initial = _host_observe(config, params, state)
-    rows, snaps = [], {"time": [], "position": [], "velocity": [], "spin": []}
+    rows, snaps = [], {"step": [], "time": [], "position": [], "velocity": [], "spin": []}
 
     def snapshot(s):
+        snaps["step"].append(int(s.step))
         snaps["time"].append(float(time_of(s, params)))
         snaps["position"].append(np.asarray(s.position))
         snaps["velocity"].append(np.asarray(s.velocity))

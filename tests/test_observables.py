@@ -119,3 +119,12 @@ def test_velocity_field_removes_the_drive_oscillation():
     assert occupied.sum() >= 20
     # at rest in the lab = moving with -x'(t) in the container frame, which averages to 0
     assert np.nanmax(np.hypot(f["vx"], f["vy"])) < 1e-3 * A * omega
+
+
+def test_velocity_field_in_float32_long_times():
+    """float32 times drift from whole multiples of the period; the cycle check uses steps."""
+    scene = gj.paper_scene(n_grains=60, frequency=40.0, velocity=300.0, dtype="float32")
+    r = gj.run(scene, cycles=12, snapshot_every_chunk=True)
+    f = velocity_field(r, discard_cycles=2)
+    assert np.isfinite(f["max_collective_velocity"])
+    assert list(np.diff(r.snapshots["step"])) == [scene.steps_per_cycle] * 12
