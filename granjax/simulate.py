@@ -379,10 +379,17 @@ def rollout(config: Config, params: Params, state: State, n_steps: int) -> State
 
 
 @functools.lru_cache(maxsize=128)
-def _chunk_fn(config: Config, n_records: int, record_every: int):
-    def chunk(params, state):
+def _chunk_fn(config: Config, n_records: int):
+    """A jitted chunk: ``n_records`` rows, each after ``record_every`` steps.
+
+    ``record_every`` is a traced argument (a while loop inside), so scenes that
+    differ only in physical parameters and step counts (a sweep over amplitudes,
+    whose automatic dt and steps per cycle differ) share one compilation.
+    """
+
+    def chunk(params, state, record_every):
         def record(s, _):
-            s = rollout(config, params, s, record_every)
+            s = lax.fori_loop(0, record_every, lambda i, s: step(config, params, s), s)
             return s, observe(config, params, s)
 
         return lax.scan(record, state, None, length=n_records)
@@ -495,8 +502,8 @@ def run(
             every = record_every
             if n_rec == 0:  # a tail shorter than one record interval
                 n_rec, every = 1, steps - done
-            fn = _chunk_fn(config, n_rec, every)
-            new_state, rec = fn(params, state)
+            fn = _chunk_fn(config, n_rec)
+            new_state, rec = fn(params, state, jnp.int32(every))
             if nb.overflowed(config, new_state.nbrs):
                 # Never drop a contact: grow the list and redo this chunk.
                 reallocations += 1
