@@ -34,8 +34,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-GRAVITY = 981.0  # cm/s^2
-BOX_SIDE = 100.0  # cm, the paper's L
+from .scene import GRAVITY  # 981 cm/s^2
+from .scene import PAPER_BOX as BOX_SIDE  # cm, the paper's L
+
 GRAIN_RADIUS = 1.0  # cm, R in the liquid branch's lower bound sqrt(R g)
 PAPER_C_G = 0.1
 PAPER_C_L = 0.45

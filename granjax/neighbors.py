@@ -207,9 +207,9 @@ def update(config: Config, params, nbrs: Neighbors, positions_all) -> Neighbors:
     )
     grains = positions_all[:n]
     moved = max_move(grains, nbrs.reference)
-    radii = _radii_all(config, params.radius, params.wall_radius)
 
     def rebuild(_):
+        radii = _radii_all(config, params.radius, params.wall_radius)
         pi, pj, overflow = build_pairs(config, coarse, positions_all, radii, nbrs.i.shape[0])
         return pi, pj, grains, overflow | nbrs.overflow
 

@@ -9,7 +9,14 @@ import math
 
 import numpy as np
 
+from .scene import GRAVITY
 
+# The four parts of the contact dissipation in the ledger (estimate (ii)).
+DISSIPATION_PARTS = ("normal_gg", "tangential_gg", "normal_gw", "tangential_gw")
+
+
+def _dissipated(initial: dict, final: dict) -> float:
+    return sum(final[k] - initial[k] for k in DISSIPATION_PARTS)
 
 
 def balance_error(initial: dict, final: dict) -> float:
@@ -20,7 +27,7 @@ def balance_error(initial: dict, final: dict) -> float:
     """
     d_energy = final["total_lab"] - initial["total_lab"]
     w = final["wall_work"] - initial["wall_work"]
-    dissipated = sum(final[k] - initial[k] for k in ("normal_gg", "tangential_gg", "normal_gw", "tangential_gw"))
+    dissipated = _dissipated(initial, final)
     scale = max(abs(w), abs(dissipated), abs(d_energy), 1e-300)
     return abs(d_energy - (w - dissipated)) / scale
 
@@ -36,13 +43,13 @@ def run_summary(result) -> dict:
     amplitude = float(scene.amplitude)
     omega = 2 * math.pi * float(scene.frequency)
     g = float(p.gravity)
-    dissipated = sum(final[k] - init[k] for k in ("normal_gg", "tangential_gg", "normal_gw", "tangential_gw"))
-    parts = {k: (final[k] - init[k]) / duration for k in ("normal_gg", "tangential_gg", "normal_gw", "tangential_gw")}
+    dissipated = _dissipated(init, final)
+    parts = {k: (final[k] - init[k]) / duration for k in DISSIPATION_PARTS}
     return {
         "frequency": omega / (2 * math.pi),
         "amplitude": amplitude,
         "velocity": amplitude * omega,
-        "gamma": amplitude * omega**2 / g if g > 0 else float("inf"),
+        "gamma": gamma(amplitude, omega, g) if g > 0 else float("inf"),
         "dt": float(p.dt),
         "steps": int(result.steps),
         "simulated_time": duration,
@@ -61,9 +68,6 @@ def run_summary(result) -> dict:
 
 
 # --- the paper's observables ---------------------------------------------------
-
-GRAVITY = 981.0
-DISSIPATION_PARTS = ("normal_gg", "tangential_gg", "normal_gw", "tangential_gw")
 
 
 def gamma(amplitude, omega, g=GRAVITY):
