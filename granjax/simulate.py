@@ -109,6 +109,7 @@ class State:
     spin: Any  # (N,) rad/s
     accel: Any  # (N, 2) acceleration at the last force evaluation
     spin_accel: Any  # (N,)
+    extra: Any  # the integrator's own state (granjax.integrators), () for Verlet
     step: Any  # int32, steps taken; time = step * dt
     nbrs: Any  # granjax.neighbors.Neighbors
     work: Ledger  # cumulative works
@@ -263,24 +264,39 @@ def _faults(config: Config, params: Params, position, velocity, overlap):
     return code.astype(jnp.int32)
 
 
-def step(config: Config, params: Params, state: State) -> State:
-    """Advance one time step (pure; jit, vmap and grad apply)."""
+@pytree_dataclass
+class Evaluation:
+    """Where one step evaluates its forces: positions, velocities, spins and time."""
+
+    position: Any
+    velocity: Any
+    spin: Any
+    time: Any
+
+
+def evaluation_point(config: Config, params: Params, state: State) -> Evaluation:
+    """Phase 1 of a step: the integrator's prediction of where the forces are read."""
+    scheme = SCHEMES[config.integrator]
+    x, v, w, t_offset = scheme.predict(state.position, state.velocity, state.spin, state.accel,
+                                       state.spin_accel, state.extra, params.dt)
+    return Evaluation(x, v, w, time_of(state, params) + t_offset * params.dt)
+
+
+def neighbor_positions(config: Config, params: Params, ev: Evaluation):
+    """What the neighbour list must be valid for (no gradient flows through the bookkeeping)."""
+    return lax.stop_gradient(_all_particles(config, params, ev.position))
+
+
+def advance(config: Config, params: Params, state: State, ev: Evaluation, nbrs) -> State:
+    """Phase 3 of a step: forces at ``ev`` from the up-to-date list ``nbrs``; the
+    integrator's correction; the energy ledger (trapezoid rule) and the fault flags."""
+    scheme = SCHEMES[config.integrator]
     dt = params.dt
-    t = time_of(state, params)
-    advance = SCHEMES[config.integrator]
-
-    def force_fn(x, v, w, t_eval):
-        # The neighbour lists are brought up to date (rebuilt if needed) before
-        # the forces read them; the bookkeeping carries no gradient.
-        nbrs = nb.update(config, lax.stop_gradient(params), state.nbrs,
-                         lax.stop_gradient(_all_particles(config, params, x)))
-        accel, spin_accel, aux = contact_forces(config, params, x, v, w, t_eval, nbrs)
-        return accel, spin_accel, dict(aux, nbrs=nbrs)
-
-    x1, v1, w1, a1, alpha1, aux = advance(
-        force_fn, state.position, state.velocity, state.spin, state.accel, state.spin_accel, t, dt
-    )
-    t1 = t + dt
+    a1, alpha1, aux = contact_forces(config, params, ev.position, ev.velocity, ev.spin, ev.time, nbrs)
+    x1, v1, w1, extra1 = scheme.correct(state.position, state.velocity, state.spin, state.accel,
+                                        state.spin_accel, state.extra, ev.position, ev.velocity,
+                                        ev.spin, a1, alpha1, dt)
+    t1 = time_of(state, params) + dt
     rates = _rates(params, t1, v1, aux)
     half_dt = 0.5 * dt.astype(jnp.float64)
     work = jax.tree_util.tree_map(lambda w, r0, r1: w + half_dt * (r0 + r1), state.work, state.rates, rates)
@@ -292,8 +308,9 @@ def step(config: Config, params: Params, state: State) -> State:
         spin=w1,
         accel=a1,
         spin_accel=alpha1,
+        extra=extra1,
         step=state.step + 1,
-        nbrs=aux["nbrs"],
+        nbrs=nbrs,
         work=work,
         rates=rates,
         elastic_energy=aux["elastic"],
@@ -301,6 +318,19 @@ def step(config: Config, params: Params, state: State) -> State:
         fault_code=state.fault_code | code,
         fault_step=jnp.where(new_fault, state.step + 1, state.fault_step),
     )
+
+
+def step(config: Config, params: Params, state: State) -> State:
+    """Advance one time step (pure; jit, vmap and grad apply).
+
+    Three phases: the integrator predicts where the forces are evaluated; the
+    neighbour list is brought up to date there (``lax.cond`` rebuilds); forces,
+    correction, ledger. A batch (:mod:`granjax.batch`) runs the same phases with
+    one rebuild decision for the whole batch in the middle.
+    """
+    ev = evaluation_point(config, params, state)
+    nbrs = nb.update(config, lax.stop_gradient(params), state.nbrs, neighbor_positions(config, params, ev))
+    return advance(config, params, state, ev, nbrs)
 
 
 def init_state(scene: Scene, *, pair_capacity: Optional[int] = None) -> State:
@@ -319,6 +349,7 @@ def init_state(scene: Scene, *, pair_capacity: Optional[int] = None) -> State:
         spin=spin,
         accel=accel,
         spin_accel=spin_accel,
+        extra=SCHEMES[config.integrator].init(position, velocity, spin, accel, spin_accel),
         step=jnp.zeros((), jnp.int32),
         nbrs=nbrs,
         work=Ledger.zeros(),
