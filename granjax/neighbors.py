@@ -233,3 +233,109 @@ def grown(config: Config, params, nbrs: Neighbors, positions_all, attempt: int) 
         coarse_extra = max(4, nbrs.coarse.idx.shape[1] // 2) * attempt
     capacity = nbrs.i.shape[0] * (2 if bool(nbrs.overflow) else 1)
     return allocate(config, params, positions_all, coarse_extra=coarse_extra, pair_capacity=capacity)
+
+
+# --- batches ---------------------------------------------------------------------
+#
+# Under jax.vmap a lax.cond becomes a select: both branches run for every member
+# on every step, so a vmapped ``update`` rebuilds every list every step. A batch
+# therefore decides outside the vmap, once per step for the whole batch: when
+# any active member needs a rebuild, every member's list of that level is
+# rebuilt (vmapped) and every reference position reset. Rebuilding a list that
+# was still valid is harmless, and resetting all references together means the
+# batch rebuilds at the rate of its fastest member, not at the sum of the
+# members' rates (which unsynchronised per-member rebuilds would cost).
+
+
+def _forced(coarse):
+    """The jax-md list with its reference pushed far away, so that .update() rebuilds."""
+    return coarse.set(reference_position=coarse.reference_position + 1e9)
+
+
+def _max_move(config: Config, a, b):
+    n = config.n_grains
+    dx, dy = a[:n, 0] - b[:n, 0], a[:n, 1] - b[:n, 1]
+    return jnp.max(dx * dx + dy * dy)
+
+
+def allocate_batch(config: Config, params_b, positions_b, *, coarse_extra: int = 0, pair_capacity=None,
+                   box_side=None) -> Neighbors:
+    """Stacked neighbour structures, one per member, with shared capacities (host side).
+
+    ``params_b`` and ``positions_b`` carry a leading batch axis. One jax-md list
+    is allocated (member 0) as the template; each member's list is then built by
+    a forced update of the template, so all share its static capacities. The
+    template's room grows until no member overflows. ``box_side``: the largest
+    container side of the batch (the cell list covers it).
+    """
+    import jax
+
+    if config.neighbors == "all_pairs":
+        single = allocate(config, jax.tree_util.tree_map(lambda x: x[0], params_b), positions_b[0])
+        b = positions_b.shape[0]
+        return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (b,) + jnp.shape(x)), single)
+    if box_side is None:
+        box_side = float(np.max(np.asarray(params_b.box_side)))
+    fns = neighbor_fns(config, box_side)
+    shifted = _shift(config, positions_b)
+    extra = int(coarse_extra)
+    for _ in range(8):
+        template = fns.allocate(shifted[0], extra_capacity=extra)
+        coarse = jax.jit(jax.vmap(lambda p: _forced(template).update(p)))(shifted)
+        if not bool(jnp.any(coarse.did_buffer_overflow)):
+            break
+        extra = max(2 * extra, 8)
+    else:
+        raise RuntimeError("could not allocate a neighbour list for every member of the batch")
+    radii = jax.vmap(lambda p: _radii_all(config, p.radius, p.wall_radius))(params_b)
+    if pair_capacity is None:
+        counts = jax.vmap(lambda c, x, r: jnp.sum(_kept_candidates(config, c.idx, x, r)[1]))(
+            coarse, positions_b, radii)
+        pair_capacity = max(int(int(jnp.max(counts)) * config.capacity_multiplier) + 32, config.n_grains, 64)
+    pi, pj, overflow = jax.vmap(lambda c, x, r: build_pairs(config, c, x, r, int(pair_capacity)))(
+        coarse, positions_b, radii)
+    return Neighbors(coarse, pi, pj, positions_b[:, : config.n_grains], overflow)
+
+
+def update_batch(config: Config, params_b, nbrs_b: Neighbors, positions_b, active_b) -> Neighbors:
+    """:func:`update` for a batch (jittable): one rebuild decision per level for all members.
+
+    ``active_b`` (B,) masks members that are finished or failed: their moves do
+    not trigger rebuilds and their overflow flags are not raised.
+    """
+    import jax
+
+    if config.neighbors == "all_pairs":
+        return nbrs_b
+    shifted = _shift(config, positions_b)
+    coarse_limit = (0.5 * (config.coarse_skin - config.skin)) ** 2
+    coarse_moved = jax.vmap(lambda a, b: _max_move(config, a, b))(shifted, nbrs_b.coarse.reference_position)
+    coarse = lax.cond(
+        jnp.any(active_b & (coarse_moved > coarse_limit)),
+        lambda c: jax.vmap(lambda ci, p: _forced(ci).update(p))(c, shifted),
+        lambda c: c,
+        nbrs_b.coarse,
+    )
+    grains = positions_b[:, : config.n_grains]
+    moved = jax.vmap(lambda a, b: _max_move(config, a, b))(grains, nbrs_b.reference)
+
+    def rebuild(_):
+        def one(p, c, x, old_overflow):
+            radii = _radii_all(config, p.radius, p.wall_radius)
+            pi, pj, overflow = build_pairs(config, c, x, radii, nbrs_b.i.shape[1])
+            return pi, pj, x[: config.n_grains], overflow | old_overflow
+
+        return jax.vmap(one)(params_b, coarse, positions_b, nbrs_b.overflow)
+
+    def keep(_):
+        return nbrs_b.i, nbrs_b.j, nbrs_b.reference, nbrs_b.overflow
+
+    pi, pj, ref, overflow = lax.cond(jnp.any(active_b & (moved > (0.5 * config.skin) ** 2)), rebuild, keep, None)
+    return Neighbors(coarse, pi, pj, ref, overflow)
+
+
+def overflowed_members(config: Config, nbrs_b: Neighbors) -> np.ndarray:
+    """(B,) bool: which members' lists overflowed (host side)."""
+    if config.neighbors == "all_pairs":
+        return np.zeros(nbrs_b.i.shape[0], bool)
+    return np.asarray(nbrs_b.coarse.did_buffer_overflow).astype(bool) | np.asarray(nbrs_b.overflow)

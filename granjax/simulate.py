@@ -70,7 +70,7 @@ LEDGER_FIELDS = (
     "inertial_work",  # work of the inertial force -m x'' e_x, container frame
     "normal_gg",  # dissipated by normal damping, grain-grain
     "tangential_gg",  # dissipated by shear friction, grain-grain
-    "normal_gw",  # dissipated by normal damping, grain-wall (wall disks and backstop)
+    "normal_gw",  # dissipated by normal damping, grain-wall (wall disks, backstop, smooth walls)
     "tangential_gw",  # dissipated by shear friction, grain-wall
     "mv2_time",  # integral of sum_n m_n v_n^2 dt, container frame (denominator of eq. 4)
     "mv2_time_lab",  # the same with lab-frame velocities
@@ -191,6 +191,8 @@ def contact_forces(config: Config, params: Params, position, velocity, spin, t, 
     overlap = jnp.max(c.compression / (r_i + r_j), initial=0.0)
 
     if config.backstop:
+        # flat walls: the stiff backstop behind the wall disks, or the smooth walls
+        # themselves (no wall disks, Config.backstop_stiffness 1); frictionless
         xi_b = backstop_compression(position, params.radius, params.box_side)  # (N, 4)
         vx_g, vy_g = velocity[:, 0], velocity[:, 1]
         xi_dot_b = jnp.stack([-vx_g, vx_g, -vy_g, vy_g], -1)  # moving outward compresses
@@ -333,15 +335,9 @@ def step(config: Config, params: Params, state: State) -> State:
     return advance(config, params, state, ev, nbrs)
 
 
-def init_state(scene: Scene, *, pair_capacity: Optional[int] = None) -> State:
-    """The scene's initial state: neighbour list allocated, forces evaluated at t = 0."""
-    config, params = scene.config, scene.params
-    f = config.jnp_dtype
-    position = jnp.asarray(scene.position, f)
-    velocity = jnp.asarray(scene.velocity, f)
-    spin = jnp.asarray(scene.spin, f)
-    nbrs = nb.allocate(config, params, _all_particles(config, params, position), pair_capacity=pair_capacity)
-    t0 = jnp.zeros((), f)
+def initial_state(config: Config, params: Params, position, velocity, spin, nbrs) -> State:
+    """The state at t = 0 from disks and an allocated neighbour structure (pure; vmappable)."""
+    t0 = jnp.zeros((), position.dtype)
     accel, spin_accel, aux = contact_forces(config, params, position, velocity, spin, t0, nbrs)
     return State(
         position=position,
@@ -355,10 +351,21 @@ def init_state(scene: Scene, *, pair_capacity: Optional[int] = None) -> State:
         work=Ledger.zeros(),
         rates=_rates(params, t0, velocity, aux),
         elastic_energy=aux["elastic"],
-        max_overlap=jnp.asarray(aux["overlap"], f),
+        max_overlap=jnp.asarray(aux["overlap"], position.dtype),
         fault_code=jnp.zeros((), jnp.int32),
         fault_step=jnp.full((), -1, jnp.int32),
     )
+
+
+def init_state(scene: Scene, *, pair_capacity: Optional[int] = None) -> State:
+    """The scene's initial state: neighbour list allocated, forces evaluated at t = 0."""
+    config, params = scene.config, scene.params
+    f = config.jnp_dtype
+    position = jnp.asarray(scene.position, f)
+    velocity = jnp.asarray(scene.velocity, f)
+    spin = jnp.asarray(scene.spin, f)
+    nbrs = nb.allocate(config, params, _all_particles(config, params, position), pair_capacity=pair_capacity)
+    return initial_state(config, params, position, velocity, spin, nbrs)
 
 
 # --- energies -----------------------------------------------------------------

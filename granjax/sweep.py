@@ -1,0 +1,347 @@
+"""Sweeps over the (A, omega) plane on the batch engine, with a resumable HDF5 store.
+
+A sweep is a :class:`SweepSpec` (the points, the protocol and everything that
+decides the numbers). Fast cooling batches every point: points are sorted by
+steps per cycle (similar drives together: a batch runs in lockstep by cycles)
+and cut into batches of ``batch_size``. Slow cooling batches across
+frequencies: one chain per frequency, run down the velocities in step, each
+point starting from the end of the previous one in its chain.
+
+The store (:class:`SweepStore`, schema ``granjax.sweep/1``) holds one record
+per point (its parameters, the observables of :func:`granjax.protocols.point_summary`,
+a status and a message) and, for slow cooling, each chain's last end state.
+It is rewritten whole under a temporary name and renamed after every batch,
+so a killed sweep leaves either the previous or the new store, never a torn
+one; ``resume`` skips points already done. A store written for another
+spec is refused.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from typing import Optional, Sequence
+
+import h5py
+import numpy as np
+
+from .io import _atomic_h5
+from .scene import GRAVITY, PAPER_BOX, SceneError
+
+SCHEMA = "granjax.sweep/1"
+STATUS = ("pending", "ok", "failed")
+FIELDS = ("damping", "damping_lab_frame", "wall_power", "dissipation_power", "power_mismatch",
+          "max_collective_velocity", "balance_error", "max_overlap", "mean_sum_mv2", "dt", "steps",
+          "wall_seconds")
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    """Everything that decides a sweep's numbers (a store remembers it and refuses another)."""
+
+    frequencies: tuple  # Hz, one per point (fast) or the chain frequencies (slow)
+    velocities: tuple  # A omega, cm/s, one per point (fast) or the common velocity ladder (slow)
+    protocol: str = "fast"
+    discard: int = 30
+    average: int = 30
+    seed: int = 0
+    n_grains: int = 500
+    dtype: str = "float32"
+    field_cells: int = 20
+
+    def points(self):
+        """(frequency, velocity, chain index, rung) per point, in store order."""
+        if self.protocol == "fast":
+            return [(f, v, -1, -1) for f, v in zip(self.frequencies, self.velocities)]
+        ladder = sorted(self.velocities, reverse=True)
+        return [(f, v, c, k) for c, f in enumerate(self.frequencies) for k, v in enumerate(ladder)]
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), sort_keys=True)
+
+
+def grid_spec(frequencies: Sequence[float], velocities: Sequence[float], **kw) -> SweepSpec:
+    """Every frequency with every velocity (fast) or a ladder per frequency (slow)."""
+    frequencies = [float(f) for f in frequencies]
+    velocities = [float(v) for v in velocities]
+    protocol = kw.get("protocol", "fast")
+    if protocol == "fast":
+        pts = [(f, v) for f in frequencies for v in velocities]
+        return SweepSpec(tuple(p[0] for p in pts), tuple(p[1] for p in pts), **kw)
+    return SweepSpec(tuple(frequencies), tuple(velocities), **kw)
+
+
+def scaled_grid(amplitudes: Sequence[float], frequencies: Sequence[float], *, box_side=PAPER_BOX,
+                g=GRAVITY, **kw) -> SweepSpec:
+    """A grid in the paper's scaled units: A / L and omega / sqrt(g / L) (note [10])."""
+    pts = []
+    for w in frequencies:
+        omega = float(w) * math.sqrt(g / box_side)
+        for a in amplitudes:
+            pts.append((omega / (2 * math.pi), float(a) * box_side * omega))
+    if kw.get("protocol", "fast") != "fast":
+        raise SceneError("a scaled grid is a fast-cooling sweep (slow cooling needs a velocity ladder)")
+    return SweepSpec(tuple(p[0] for p in pts), tuple(p[1] for p in pts), **kw)
+
+
+def check_spec(spec: SweepSpec):
+    if spec.protocol not in ("fast", "slow"):
+        raise SceneError(f"protocol must be fast or slow, got {spec.protocol!r}")
+    if not spec.frequencies or not spec.velocities:
+        raise SceneError("a sweep needs at least one frequency and one velocity")
+    if any(not (f > 0 and math.isfinite(f)) for f in spec.frequencies):
+        raise SceneError("frequencies must be positive numbers (Hz)")
+    if any(not (v > 0 and math.isfinite(v)) for v in spec.velocities):
+        raise SceneError("velocities must be positive numbers (cm/s)")
+    if spec.discard < 0 or spec.average < 1:
+        raise SceneError("need --discard >= 0 and --average >= 1 whole cycles")
+    if spec.n_grains < 1:
+        raise SceneError("need at least one grain")
+
+
+class SweepStore:
+    """The points of a sweep and their results, in memory and in one HDF5 file."""
+
+    def __init__(self, path, spec: SweepSpec, records: list, chain_states: dict):
+        self.path = os.fspath(path)
+        self.spec = spec
+        self.records = records  # one dict per point
+        self.chain_states = chain_states  # chain index -> dict(position, velocity, spin, rung)
+
+    @classmethod
+    def open(cls, path, spec: SweepSpec, *, resume: bool):
+        """A fresh store, or (``resume``) the one at ``path`` if it was written for ``spec``."""
+        path = os.fspath(path)
+        if os.path.exists(path):
+            if not resume:
+                raise SceneError(f"{path} exists: pass --resume to continue that sweep, or choose another --out")
+            try:
+                with h5py.File(path, "r") as f:
+                    schema = f.attrs.get("schema")
+                    stored = f.attrs.get("spec")
+            except OSError as e:
+                raise SceneError(f"{path} is not a readable HDF5 sweep store ({e})") from None
+            if schema != SCHEMA:
+                raise SceneError(f"{path} is not a granjax sweep store (schema {schema!r})")
+            if stored != spec.to_json():
+                raise SceneError(f"{path} holds a sweep with another configuration: {stored}; "
+                                 f"resume with the same options or choose another --out")
+            return read_store(path)
+        records = [dict(frequency=f, velocity=v, amplitude=v / (2 * math.pi * f), chain=c, rung=k,
+                        protocol=spec.protocol, status="pending", message="")
+                   for f, v, c, k in spec.points()]
+        return cls(path, spec, records, {})
+
+    def pending(self):
+        return [i for i, r in enumerate(self.records) if r["status"] == "pending"]
+
+    def counts(self):
+        return {s: sum(r["status"] == s for r in self.records) for s in STATUS}
+
+    def flush(self):
+        """Write the whole store under a temporary name and rename it over the old one."""
+        spec, recs = self.spec, self.records
+        n = len(recs)
+        cells = spec.field_cells
+
+        def write(f):
+            from . import __version__
+
+            f.attrs["schema"] = SCHEMA
+            f.attrs["spec"] = spec.to_json()
+            f.attrs["granjax_version"] = __version__
+            f.attrs["units"] = "CGS (cm, g, s, dyn, erg)"
+            g = f.create_group("points")
+            for k in ("frequency", "velocity", "amplitude", "gamma", "scaled_amplitude", "scaled_frequency") + FIELDS:
+                g[k] = np.asarray([float(r.get(k, np.nan)) for r in recs], np.float64)
+            g["chain"] = np.asarray([r["chain"] for r in recs], np.int32)
+            g["rung"] = np.asarray([r["rung"] for r in recs], np.int32)
+            g["status"] = np.asarray([r["status"] for r in recs], dtype=h5py.string_dtype())
+            g["message"] = np.asarray([r["message"] for r in recs], dtype=h5py.string_dtype())
+            g["protocol"] = np.asarray([r["protocol"] for r in recs], dtype=h5py.string_dtype())
+            if cells:
+                for k in ("field_vx", "field_vy", "field_occupancy"):
+                    g[k] = np.stack([np.asarray(r.get(k, np.full((cells, cells), np.nan)), np.float64)
+                                     for r in recs]) if n else np.zeros((0, cells, cells))
+            ch = f.create_group("chains")
+            for c, st in self.chain_states.items():
+                h = ch.create_group(str(c))
+                for k in ("position", "velocity", "spin"):
+                    h[k] = np.asarray(st[k], np.float64)
+                h.attrs["rung"] = int(st["rung"])
+
+        _atomic_h5(self.path, write)
+
+
+def read_store(path) -> SweepStore:
+    """A store as written (for plots and for resuming)."""
+    with h5py.File(path, "r") as f:
+        if f.attrs.get("schema") != SCHEMA:
+            raise SceneError(f"{path} is not a granjax sweep store")
+        spec_d = json.loads(f.attrs["spec"])
+        spec = SweepSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in spec_d.items()})
+        g = f["points"]
+        n = g["frequency"].shape[0]
+        cols = {k: g[k][()] for k in g}
+        chains = {}
+        for c, h in f["chains"].items():
+            chains[int(c)] = {k: h[k][()] for k in ("position", "velocity", "spin")}
+            chains[int(c)]["rung"] = int(h.attrs["rung"])
+    records = []
+    for i in range(n):
+        r = {}
+        for k, v in cols.items():
+            x = v[i]
+            r[k] = x.decode() if isinstance(x, bytes) else (x if np.ndim(x) else x.item())
+        records.append(r)
+    return SweepStore(path, spec, records, chains)
+
+
+def columns(store: SweepStore) -> dict:
+    """The store's points as numpy columns (what :mod:`granjax.plot` draws)."""
+    keys = store.records[0].keys() if store.records else ()
+    return {k: np.asarray([r.get(k) for r in store.records]) for k in keys}
+
+
+# --- running -----------------------------------------------------------------------
+
+
+def _scene(spec: SweepSpec, frequency, velocity):
+    from .scene import paper_scene
+
+    return paper_scene(frequency=frequency, velocity=velocity, seed=spec.seed, n_grains=spec.n_grains,
+                       dtype=spec.dtype)
+
+
+def _fill(record, summary, result, spec):
+    from .observables import velocity_field
+
+    record.update({k: summary.get(k, np.nan) for k in FIELDS})
+    record["max_collective_velocity"] = summary.get("max_collective_velocity", np.nan)
+    record["gamma"] = summary["gamma"]
+    record["scaled_amplitude"] = summary["scaled"]["amplitude"]
+    record["scaled_frequency"] = summary["scaled"]["frequency"]
+    if spec.field_cells:
+        field = velocity_field(result, discard_cycles=spec.discard, cycles=spec.average, cells=spec.field_cells)
+        record["field_vx"], record["field_vy"] = field["vx"], field["vy"]
+        record["field_occupancy"] = field["occupancy"]
+    record["status"], record["message"] = "ok", ""
+
+
+def _failed(record, failure):
+    record["status"] = "failed"
+    record["message"] = f"unstable at step {failure.step} (t = {failure.time:.4g} s): {failure.message}"
+
+
+def batches_fast(store: SweepStore, batch_size: int):
+    """Pending points as (indices, scenes) batches, similar steps per cycle together.
+
+    The order depends only on the spec and on which points are pending, and whole
+    batches are stored at once, so a resumed sweep forms the same batches as an
+    uninterrupted one would have (and gets the same numbers).
+    """
+    pend = store.pending()
+    scenes = {i: _scene(store.spec, store.records[i]["frequency"], store.records[i]["velocity"]) for i in pend}
+    order = sorted(pend, key=lambda i: (scenes[i].steps_per_cycle, i))
+    groups = [order[k:k + batch_size] for k in range(0, len(order), batch_size)]
+    return [(g, [scenes[i] for i in g]) for g in groups]
+
+
+def run_sweep(store: SweepStore, *, batch_size: int = 16, progress: bool = True, devices=None,
+              on_batch=None) -> SweepStore:
+    """Run every pending point of ``store``, flushing it after each batch."""
+    from .batch import run_batch
+    from .protocols import point_summary
+
+    spec = store.spec
+    cycles = spec.discard + spec.average
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(store.records), initial=len(store.records) - len(store.pending()),
+                   unit="point", desc="sweep")
+
+    def finish(indices, scenes, br):
+        for i, res, fail in zip(indices, br.results, br.failures):
+            rec = store.records[i]
+            if fail is not None:
+                _failed(rec, fail)
+            else:
+                summary = point_summary(res, discard=spec.discard, average=spec.average,
+                                        field_cells=spec.field_cells)
+                _fill(rec, summary, res, spec)
+        if bar is not None:
+            bar.update(len(indices))
+            sim = sum(float(r.time[-1]) for r in br.results if r is not None)
+            bar.set_postfix_str(f"{store.counts()['failed']} failed, last batch {sim:.3g} s simulated "
+                                f"in {br.wall_seconds:.0f} s")
+
+    try:
+        if spec.protocol == "fast":
+            for indices, scenes in batches_fast(store, batch_size):
+                br = run_batch(scenes, cycles=cycles, snapshot_every_chunk=True, devices=devices,
+                               progress=progress, desc=f"batch of {len(indices)}")
+                finish(indices, scenes, br)
+                store.flush()
+                if on_batch is not None:
+                    on_batch(store)
+        else:
+            _run_slow(store, batch_size, progress, devices, finish, on_batch)
+    finally:
+        if bar is not None:
+            bar.close()
+    return store
+
+
+def _run_slow(store, batch_size, progress, devices, finish, on_batch):
+    from .batch import run_batch
+    from .protocols import continue_scene
+
+    spec = store.spec
+    cycles = spec.discard + spec.average
+    n_rungs = len(spec.velocities)
+    for rung in range(n_rungs):
+        todo = [i for i, r in enumerate(store.records) if r["rung"] == rung and r["status"] == "pending"]
+        for start in range(0, len(todo), batch_size):
+            indices, scenes = [], []
+            for i in todo[start:start + batch_size]:
+                rec = store.records[i]
+                chain = rec["chain"]
+                if rung > 0:
+                    prev = next(r for r in store.records if r["chain"] == chain and r["rung"] == rung - 1)
+                    if prev["status"] != "ok":
+                        rec["status"] = "failed"
+                        rec["message"] = f"chain broken: the point at {prev['velocity']:.4g} cm/s failed"
+                        continue
+                    st = store.chain_states[chain]
+                    base = _scene(spec, rec["frequency"], prev["velocity"])
+                    state = _HostState(st["position"], st["velocity"], st["spin"])
+                    scene = continue_scene(base, state, rec["velocity"] / (2 * math.pi * rec["frequency"]))
+                else:
+                    scene = _scene(spec, rec["frequency"], rec["velocity"])
+                indices.append(i)
+                scenes.append(scene)
+            if not indices:
+                store.flush()
+                continue
+            br = run_batch(scenes, cycles=cycles, snapshot_every_chunk=True, devices=devices,
+                           progress=progress, desc=f"rung {rung + 1}/{n_rungs}")
+            finish(indices, scenes, br)
+            for i, res in zip(indices, br.results):
+                if res is not None:
+                    store.chain_states[store.records[i]["chain"]] = dict(
+                        position=np.asarray(res.state.position, np.float64),
+                        velocity=np.asarray(res.state.velocity, np.float64),
+                        spin=np.asarray(res.state.spin, np.float64), rung=rung)
+            store.flush()
+            if on_batch is not None:
+                on_batch(store)
+
+
+@dataclasses.dataclass
+class _HostState:
+    position: np.ndarray
+    velocity: np.ndarray
+    spin: np.ndarray
