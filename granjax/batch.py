@@ -129,8 +129,25 @@ def _batch_chunk_fn(config: Config, n_records: int, mesh=None):
         from jax.sharding import PartitionSpec
 
         spec = PartitionSpec("batch")
+        rows = PartitionSpec(None, "batch")  # records are (n_records, B)
         # check_vma=False: jax-md's neighbour update is not written for shard_map's
         # varying-axis type checks; every array here is per-member, none is shared.
+        fn = jax.shard_map(fn, mesh=mesh, in_specs=spec, out_specs=(spec, rows), check_vma=False)
+    return jax.jit(fn)
+
+
+@functools.lru_cache(maxsize=64)
+def batch_rollout_fn(config: Config, n_steps: int, mesh=None):
+    """A jitted ``batch_rollout(params_b, state_b, active_b)`` of ``n_steps`` steps, per
+    device block with a mesh (as :func:`_batch_chunk_fn`)."""
+
+    def fn(params_b, state_b, active_b):
+        return batch_rollout(config, params_b, state_b, n_steps, active_b)
+
+    if mesh is not None:
+        from jax.sharding import PartitionSpec
+
+        spec = PartitionSpec("batch")
         fn = jax.shard_map(fn, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
     return jax.jit(fn)
 

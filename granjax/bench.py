@@ -54,3 +54,62 @@ def benchmark(dtype: str = "float32", *, steps: int = 2000, repeats: int = 3, n_
         "first_call_seconds": compile_and_first,
         "n_grains": n_grains,
     }
+
+
+def benchmark_batch(sizes=(1, 4, 16, 64, 256), dtype: str = "float32", *, steps: int = 500, repeats: int = 3,
+                    n_grains: int = 500, velocities=None, devices=None, progress=None) -> dict:
+    """Total particle-steps per second of batches of B paper scenes, against B.
+
+    Member b of a batch is the paper scene at f = 20 Hz with seed b (by default
+    A omega = 600 cm/s for all; ``velocities`` (cm/s, cycled) mixes drives).
+    The batch is sharded over ``devices`` (default: all local devices; on a CPU
+    the command line makes one host device per core). The single-scene figure of
+    :func:`benchmark` is measured in the same call, for the ratio.
+    """
+    import jax.numpy as jnp
+
+    from .batch import _grown_batch, _mesh, batch_config, batch_rollout_fn, init_batch
+    from .neighbors import overflowed_members
+
+    single = benchmark(dtype, steps=steps, repeats=repeats, n_grains=n_grains)
+    rows = []
+    for size in sizes:
+        vel = [600.0] if velocities is None else list(velocities)
+        scenes = [paper_scene(frequency=20.0, velocity=vel[b % len(vel)], dtype=dtype, n_grains=n_grains, seed=b)
+                  for b in range(size)]
+        padded, mesh, sharding = _mesh(size, devices)
+        scenes = scenes + [scenes[0]] * (padded - size)
+        config = batch_config(scenes)
+        params_b, state_b = init_batch(config, scenes)
+        active = jnp.arange(padded) < size
+        if sharding is not None:
+            params_b, state_b = jax.device_put((params_b, state_b), sharding)
+        fn = batch_rollout_fn(config, steps, mesh)
+        t0 = time.perf_counter()
+        state_b = fn(params_b, state_b, active)
+        jax.block_until_ready(state_b.position)
+        first = time.perf_counter() - t0
+        times = []
+        while len(times) < repeats:
+            t0 = time.perf_counter()
+            new = fn(params_b, state_b, active)
+            jax.block_until_ready(new.position)
+            elapsed = time.perf_counter() - t0
+            if overflowed_members(config, new.nbrs).any():
+                state_b = state_b.replace(nbrs=_grown_batch(config, params_b, state_b, new.nbrs, 1))
+                if sharding is not None:
+                    state_b = jax.device_put(state_b, sharding)
+                jax.block_until_ready(fn(params_b, state_b, active).position)  # compile, untimed
+                continue
+            if np.any(np.asarray(new.fault_code)[:size]):
+                raise RuntimeError("a benchmark member went unstable")
+            times.append(elapsed)
+            state_b = new
+        med = float(np.median(times))
+        rows.append({"batch": size, "particle_steps_per_second": size * n_grains * steps / med,
+                     "seconds_per_batch_step": med / steps, "first_call_seconds": first,
+                     "devices": 1 if mesh is None else len(mesh.devices.ravel())})
+        if progress is not None:
+            progress(rows[-1])
+    return {"dtype": dtype, "single": single["particle_steps_per_second"], "batches": rows,
+            "n_grains": n_grains, "steps": steps, "repeats": repeats}

@@ -3,6 +3,9 @@
     granjax run      simulate the paper's scene for a few drive cycles, write HDF5
     granjax collide  a binary collision: restitution, contact time, compression
     granjax bench    particle-steps per second of the paper scene, float32 and float64
+                     (--batch 1,4,16: total throughput of batches against B)
+    granjax sweep    a batched, resumable sweep over the (A, omega) plane -> HDF5 store
+    granjax plot     phase-diagram | damping | field, from a sweep store
 
 Arguments are checked before any compute (and before JAX is imported); a user
 mistake prints one line on stderr and exits with status 2; a simulation that
@@ -44,6 +47,55 @@ def _number(kind, *, positive=False, nonnegative=False, integer=False):
         return value
 
     return parse
+
+
+def _float_list(text):
+    try:
+        values = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+    if not values or not all(math.isfinite(v) and v > 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected positive numbers, got {text!r}")
+    return values
+
+
+def _int_list(text):
+    values = _float_list(text)
+    if not all(v == int(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected whole numbers, got {text!r}")
+    return [int(v) for v in values]
+
+
+def _grid(text):
+    try:
+        parts = [p.split(":") for p in text.split(",")]
+        (a_lo, a_hi, na), (w_lo, w_hi, nw) = parts
+        out = (float(a_lo), float(a_hi), int(na), float(w_lo), float(w_hi), int(nw))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected A_LO:A_HI:NA,W_LO:W_HI:NW, got {text!r}") from None
+    if not (0 < out[0] <= out[1] and out[2] >= 1 and 0 < out[3] <= out[4] and out[5] >= 1):
+        raise argparse.ArgumentTypeError(f"expected 0 < LO <= HI and counts >= 1, got {text!r}")
+    return out
+
+
+def _host_devices(n):
+    """On a CPU, split it into ``n`` (default: one per core) host devices for sharding.
+
+    Must run before JAX starts its backend; an XLA_FLAGS setting of the user's wins.
+    """
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" not in flags:
+        n = n or os.cpu_count() or 1
+        os.environ["XLA_FLAGS"] = (flags + f" --xla_force_host_platform_device_count={n}").strip()
+
+
+def _png_path(text):
+    if not text.lower().endswith(".png"):
+        raise argparse.ArgumentTypeError(f"output must end in .png, got {text!r}")
+    folder = os.path.dirname(os.path.abspath(text))
+    if not os.path.isdir(folder):
+        raise argparse.ArgumentTypeError(f"no such folder for the output: {folder}")
+    return text
 
 
 def _out_path(text):
@@ -106,7 +158,44 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="particle-steps per second of the paper scene")
     b.add_argument("--steps", type=_number("a number of steps", integer=True, positive=True), default=2000)
     b.add_argument("--repeats", type=_number("a number of repeats", integer=True, positive=True), default=3)
+    b.add_argument("--batch", type=_int_list, default=None,
+                   help="comma-separated batch sizes, e.g. 1,4,16,64,256: total particle-steps/s against B")
+    b.add_argument("--chart", type=_png_path, default="bench-batch.png",
+                   help="with --batch: where to save the chart (default bench-batch.png)")
+    b.add_argument("--devices", type=_number("a number of devices", integer=True, positive=True), default=None,
+                   help="with --batch on a CPU: host devices to shard over (default: one per core)")
     b.add_argument("--json", action="store_true")
+
+    w = sub.add_parser("sweep", help="a batched, resumable sweep over the (A, omega) plane", description=(
+        "Every frequency with every velocity (fast cooling: every point from the standard fluidized "
+        "start, batched), or one chain per frequency down the velocities (slow cooling: batched across "
+        "frequencies). --grid gives the points in the paper's scaled units instead."))
+    w.add_argument("--frequencies", type=_float_list, default=None, help="Hz, comma-separated")
+    w.add_argument("--velocities", type=_float_list, default=None, help="A omega in cm/s, comma-separated")
+    w.add_argument("--grid", type=_grid, default=None, metavar="A_LO:A_HI:NA,W_LO:W_HI:NW",
+                   help="log-spaced scaled amplitudes A/L and scaled frequencies omega/sqrt(g/L) (fast only)")
+    w.add_argument("--protocol", choices=("fast", "slow"), default="fast")
+    w.add_argument("--cycles", type=_number("a number of cycles", integer=True, positive=True), default=None,
+                   help="cycles averaged (default 30); as many again are discarded unless --discard")
+    w.add_argument("--discard", type=_number("a number of cycles", integer=True, nonnegative=True), default=None)
+    w.add_argument("--seed", type=_number("an integer seed", integer=True, nonnegative=True), default=0)
+    w.add_argument("--grains", type=_number("a number of grains", integer=True, positive=True), default=500)
+    w.add_argument("--dtype", choices=("float32", "float64"), default="float32")
+    w.add_argument("--batch-size", type=_number("a batch size", integer=True, positive=True), default=16)
+    w.add_argument("--devices", type=_number("a number of devices", integer=True, positive=True), default=None,
+                   help="on a CPU: host devices to shard each batch over (default: one per core)")
+    w.add_argument("--out", type=_out_path, default="sweep.h5")
+    w.add_argument("--resume", action="store_true", help="continue the sweep stored in --out")
+    w.add_argument("--json", action="store_true", help="print the counts and the store path as JSON")
+    w.add_argument("--no-progress", action="store_true")
+
+    pl = sub.add_parser("plot", help="figures from a sweep store")
+    pl.add_argument("kind", choices=("phase-diagram", "damping", "field"))
+    pl.add_argument("store", help="a sweep store written by granjax sweep")
+    pl.add_argument("--out", type=_png_path, required=True, help="PNG file")
+    pl.add_argument("--x", choices=("velocity", "gamma"), default="velocity", help="damping: the abscissa")
+    pl.add_argument("--point", type=_number("a point index", integer=True, nonnegative=True), default=None,
+                    help="field: which point (default: the one with the largest collective velocity)")
     return p
 
 
@@ -207,6 +296,8 @@ def _cmd_collide(args):
 
 
 def _cmd_bench(args):
+    if args.batch:
+        return _cmd_bench_batch(args)
     from .bench import benchmark
 
     out = {}
@@ -218,6 +309,113 @@ def _cmd_bench(args):
                   f"({r['seconds_per_step'] * 1e6:.1f} us/step, 500 grains, median of {r['repeats']})")
     if args.json:
         print(json.dumps(out))
+    return 0
+
+
+def _cmd_bench_batch(args):
+    _host_devices(args.devices)
+    from .bench import benchmark_batch
+    from .plot import batch_throughput
+
+    def show(row):
+        if not args.json:
+            print(f"B = {row['batch']:4d}: {row['particle_steps_per_second']:.3g} particle-steps/s in total "
+                  f"({row['devices']} device(s))", flush=True)
+
+    r = benchmark_batch(args.batch, steps=args.steps if args.steps != 2000 else 500, repeats=args.repeats,
+                        progress=show)
+    batch_throughput(r, args.chart)
+    if args.json:
+        print(json.dumps(r))
+    else:
+        print(f"single scene (same run): {r['single']:.3g} particle-steps/s; chart {args.chart}")
+    return 0
+
+
+def _sweep_spec(args):
+    from .sweep import check_spec, grid_spec, scaled_grid
+
+    average = args.cycles if args.cycles is not None else 30
+    discard = args.discard if args.discard is not None else average
+    common = dict(protocol=args.protocol, discard=discard, average=average, seed=args.seed,
+                  n_grains=args.grains, dtype=args.dtype)
+    if args.grid is not None:
+        if args.frequencies or args.velocities:
+            raise _UsageError("granjax sweep: give either --grid or --frequencies and --velocities")
+        if args.protocol != "fast":
+            raise _UsageError("granjax sweep: --grid is for fast cooling")
+        import numpy as np
+
+        a_lo, a_hi, na, w_lo, w_hi, nw = args.grid
+        spec = scaled_grid(np.geomspace(a_lo, a_hi, na), np.geomspace(w_lo, w_hi, nw), **common)
+    else:
+        if not args.frequencies or not args.velocities:
+            raise _UsageError("granjax sweep: give --frequencies and --velocities (or --grid)")
+        spec = grid_spec(args.frequencies, args.velocities, **common)
+    check_spec(spec)
+    return spec
+
+
+def _cmd_sweep(args):
+    spec = _sweep_spec(args)
+    from .sweep import SweepStore
+
+    store = SweepStore.open(args.out, spec, resume=args.resume)  # refuses a foreign store before compute
+    _host_devices(args.devices)
+    from .sweep import run_sweep
+
+    try:
+        run_sweep(store, batch_size=args.batch_size, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print(f"granjax sweep: interrupted; {store.counts()['ok'] + store.counts()['failed']} points are "
+              f"stored in {args.out}; rerun with --resume to continue", file=sys.stderr)
+        return 130
+    counts = store.counts()
+    if args.json:
+        print(json.dumps({"out": args.out, **counts}))
+    else:
+        print(f"granjax sweep: {counts['ok']} points done, {counts['failed']} failed; written {args.out}")
+        for r in store.records:
+            if r["status"] == "failed":
+                print(f"  failed: f = {r['frequency']:g} Hz, A omega = {r['velocity']:.4g} cm/s: {r['message']}")
+    return 0
+
+
+def _cmd_plot(args):
+    import numpy as np
+
+    from . import plot
+    from .sweep import columns, read_store
+
+    if not os.path.exists(args.store):
+        raise _UsageError(f"granjax plot: no such file {args.store}")
+    store = read_store(args.store)
+    cols = columns(store)
+    ok = cols["status"] == "ok"
+    if not ok.any():
+        raise _UsageError(f"granjax plot: {args.store} holds no finished point yet")
+    if args.kind == "phase-diagram":
+        plot.phase_diagram(cols, args.out)
+    elif args.kind == "damping":
+        plot.damping(cols, args.out, x=args.x)
+    else:
+        if "field_vx" not in cols:
+            raise _UsageError(f"granjax plot: {args.store} holds no velocity fields")
+        k = args.point
+        if k is None:
+            v = np.where(ok, cols["max_collective_velocity"].astype(float), -np.inf)
+            k = int(np.nanargmax(v))
+        if k >= len(ok) or not ok[k]:
+            raise _UsageError(f"granjax plot: point {k} is not a finished point of {args.store}")
+        from .scene import PAPER_BOX as L
+        cells = cols["field_vx"].shape[-1]
+        centres = (np.arange(cells) + 0.5) * L / cells
+        field = {"vx": cols["field_vx"][k], "vy": cols["field_vy"][k], "x": centres, "y": centres,
+                 "occupancy": cols["field_occupancy"][k],
+                 "max_collective_velocity": float(cols["max_collective_velocity"][k])}
+        plot.velocity_field(field, args.out, title=f"f = {cols['frequency'][k]:g} Hz, "
+                            f"A omega = {cols['velocity'][k]:.4g} cm/s")
+    print(f"written {args.out}")
     return 0
 
 
@@ -236,7 +434,8 @@ def main(argv=None) -> int:
     from .scene import SceneError
 
     try:
-        return {"run": _cmd_run, "collide": _cmd_collide, "bench": _cmd_bench}[args.command](args)
+        return {"run": _cmd_run, "collide": _cmd_collide, "bench": _cmd_bench, "sweep": _cmd_sweep,
+                "plot": _cmd_plot}[args.command](args)
     except SceneError as e:
         print(f"granjax {args.command}: {e}", file=sys.stderr)
         return EXIT_USAGE

@@ -196,3 +196,57 @@ def damping(points, path, *, x="velocity", fit=None, L=100.0, g=981.0):
     ax.set_ylabel("b (1/s)")
     _legend(ax, fontsize=7, ncol=2)
     return _save(fig, path)
+
+
+def phase_diagram(points, path, *, L=100.0, g=981.0, grain_radius=1.0):
+    """The paper's Fig. 4: b in grey scale over the scaled frequency omega/sqrt(g/L) (x) and
+    the scaled amplitude A/L (y), log-log, with the regime lines Gamma = 1, A omega = sqrt(R g)
+    (R the mean grain radius), A omega = sqrt(L g) and A = L. Darker = more damping."""
+    from matplotlib.colors import LogNorm
+
+    cols = _columns(points)
+    omega = 2 * math.pi * cols["frequency"].astype(float)
+    a = cols["amplitude"].astype(float) / L
+    w = omega / math.sqrt(g / L)
+    b = cols["damping"].astype(float)
+    fig = _figure(6.0, 5.0)
+    ax = fig.add_subplot()
+    keep = np.isfinite(b) & (b > 0)
+    if keep.any():
+        art = ax.scatter(w[keep], a[keep], c=b[keep], cmap="Greys", norm=LogNorm(), marker="s", s=140,
+                         edgecolors="0.6", linewidths=0.3)
+        fig.colorbar(art, ax=ax, label="b (1/s)")
+    ws = np.geomspace(min(w.min(), 0.3) if len(w) else 0.3, max(w.max(), 30.0) if len(w) else 30.0, 200)
+    lines = [
+        (1.0 / ws**2, r"$\Gamma = 1$", "-"),
+        (math.sqrt(grain_radius / L) / ws, r"$A\omega = \sqrt{Rg}$", "--"),
+        (1.0 / ws, r"$A\omega = \sqrt{Lg}$", "-."),
+        (np.ones_like(ws), r"$A = L$", ":"),
+    ]
+    for y, label, ls in lines:
+        ax.plot(ws, y, color="tab:red", ls=ls, lw=1, label=label)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    if len(a):
+        ax.set_ylim(min(a.min(), 1e-3) / 1.5, max(a.max(), 1.0) * 1.5)
+    ax.set_xlabel(r"$\omega / \sqrt{g/L}$")
+    ax.set_ylabel(r"$A / L$")
+    _legend(ax, fontsize=7, loc="lower left")
+    return _save(fig, path)
+
+
+def batch_throughput(bench: dict, path):
+    """Total particle-steps per second against batch size (``granjax bench --batch``), with the
+    single-scene figure of the same run as a line."""
+    rows = bench["batches"]
+    fig = _figure(5.0, 3.8)
+    ax = fig.add_subplot()
+    ax.plot([r["batch"] for r in rows], [r["particle_steps_per_second"] for r in rows], "o-", label="batch, total")
+    ax.axhline(bench["single"], color="grey", ls="--", label="single scene (same run)")
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("log")
+    ax.set_xlabel("batch size B")
+    ax.set_ylabel("particle-steps / s")
+    ax.set_title(f"{bench['dtype']}, {bench['n_grains']} grains per scene", fontsize=9)
+    _legend(ax, fontsize=8)
+    return _save(fig, path)
