@@ -1,0 +1,114 @@
+"""Sweeps: the resumable store (a real SIGKILL), refusal of a foreign store, slow-cooling
+chains, and the command line's handling of bad input."""
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+import granjax as gj
+from granjax import sweep as sw
+
+TINY = ["--frequencies", "40", "--velocities", "150,300,450,600", "--cycles", "1", "--grains", "30",
+        "--batch-size", "1", "--no-progress", "--devices", "1"]
+
+
+def _granjax(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "granjax", *args], capture_output=True, text=True,
+                          timeout=900, **kw)
+
+
+def _done(path):
+    try:
+        with h5py.File(path, "r") as f:
+            return int(np.sum(f["points/status"][()].astype(str) == "ok"))
+    except (OSError, KeyError):
+        return 0
+
+
+def test_a_killed_sweep_resumes_to_the_uninterrupted_result(tmp_path):
+    whole = tmp_path / "whole.h5"
+    r = _granjax("sweep", *TINY, "--out", str(whole))
+    assert r.returncode == 0, r.stderr[-2000:]
+
+    cut = tmp_path / "cut.h5"
+    proc = subprocess.Popen([sys.executable, "-m", "granjax", "sweep", *TINY, "--out", str(cut)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 600
+    while _done(cut) < 1 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    assert proc.poll() is None, "the sweep ended before it could be killed; make it longer"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    n_before = _done(cut)
+    assert 1 <= n_before < 4
+
+    r = _granjax("sweep", *TINY, "--out", str(cut), "--resume")
+    assert r.returncode == 0, r.stderr[-2000:]
+    a, b = sw.read_store(whole), sw.read_store(cut)
+    assert [x["status"] for x in b.records] == ["ok"] * 4
+    for x, y in zip(a.records, b.records):
+        for k in ("damping", "wall_power", "dissipation_power", "max_collective_velocity", "steps"):
+            assert x[k] == y[k], k  # same batches, same programs: the same numbers
+
+
+def test_a_store_of_another_sweep_is_refused(tmp_path):
+    path = tmp_path / "s.h5"
+    spec = sw.grid_spec([40.0], [100.0, 200.0], discard=1, average=1, n_grains=20)
+    sw.SweepStore.open(path, spec, resume=False).flush()
+    with pytest.raises(gj.SceneError, match="exists"):
+        sw.SweepStore.open(path, spec, resume=False)
+    other = sw.grid_spec([40.0], [100.0, 300.0], discard=1, average=1, n_grains=20)
+    with pytest.raises(gj.SceneError, match="another configuration"):
+        sw.SweepStore.open(path, other, resume=True)
+    assert sw.SweepStore.open(path, spec, resume=True).pending() == [0, 1]
+    r = _granjax("sweep", "--frequencies", "40", "--velocities", "100,300", "--cycles", "1", "--discard", "1",
+                 "--grains", "20", "--out", str(path), "--resume")
+    assert r.returncode == 2 and "another configuration" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_slow_cooling_chains_continue_from_the_previous_point(tmp_path):
+    spec = sw.grid_spec([40.0, 50.0], [400.0, 300.0], protocol="slow", discard=1, average=1, n_grains=30,
+                        dtype="float64", field_cells=0)
+    store = sw.run_sweep(sw.SweepStore.open(tmp_path / "slow.h5", spec, resume=False), batch_size=4,
+                         progress=False)
+    assert [r["status"] for r in store.records] == ["ok"] * 4
+    # the same chain by the single-scene protocol
+    amps = [v / (2 * np.pi * 50.0) for v in (400.0, 300.0)]
+    ref = gj.slow_cooling(50.0, amps, discard=1, average=1, n_grains=30, dtype="float64", field_cells=0)
+    mine = [r for r in store.records if r["frequency"] == 50.0]
+    for x, y in zip(sorted(mine, key=lambda r: r["rung"]), ref):
+        assert x["velocity"] == pytest.approx(y["velocity"])
+        assert x["wall_power"] == pytest.approx(y["wall_power"], rel=1e-4)
+        assert x["damping"] == pytest.approx(y["damping"], rel=1e-4)
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--frequencies", "20"], "--velocities"),
+    (["--frequencies", "20,-5", "--velocities", "100"], "positive"),
+    (["--grid", "0.01:0.1:3", "--out", "x.h5"], "A_LO"),
+    (["--grid", "0.01:0.1:3,1:10:2", "--frequencies", "20"], "either"),
+    (["--frequencies", "20", "--velocities", "100", "--out", "x.txt"], ".h5"),
+])
+def test_bad_sweep_input_is_one_line_and_exit_2(tmp_path, args, needle):
+    r = _granjax("sweep", *args, cwd=tmp_path)
+    assert r.returncode == 2
+    assert needle in r.stderr and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not list(tmp_path.iterdir())
+
+
+def test_plot_commands_draw_from_a_store(tmp_path):
+    path = tmp_path / "s.h5"
+    spec = sw.grid_spec([40.0], [200.0, 400.0], discard=1, average=1, n_grains=30, field_cells=5)
+    sw.run_sweep(sw.SweepStore.open(path, spec, resume=False), batch_size=2, progress=False)
+    for kind in ("phase-diagram", "damping", "field"):
+        out = tmp_path / f"{kind}.png"
+        r = _granjax("plot", kind, str(path), "--out", str(out))
+        assert r.returncode == 0, r.stderr[-1000:]
+        assert out.stat().st_size > 1000
+    r = _granjax("plot", "field", str(tmp_path / "missing.h5"), "--out", str(tmp_path / "x.png"))
+    assert r.returncode == 2 and "no such file" in r.stderr
