@@ -1,8 +1,10 @@
 """What the figure scripts share: arguments, running points with the library's protocols,
 recording every point (failed ones too) to HDF5 and CSV as the run goes.
 
-The scripts run no simulation loop of their own: every point goes through
-:func:`granjax.protocols.fast_cooling` or :func:`granjax.protocols.slow_cooling`.
+The scripts run no simulation loop of their own: every point goes through the library's
+batched sweep engine (:mod:`granjax.sweep`: fast cooling batches every point, slow cooling
+batches the frequencies' chains), whose store ``<out-dir>/<script>-<protocol>-sweep.h5`` makes
+an interrupted script resumable (``--resume``).
 Units are CGS (cm, g, s).
 """
 from __future__ import annotations
@@ -68,6 +70,9 @@ def parser(description, *, quick, full):
     p.add_argument("--seed", type=int, default=0, help="seed of the fluidized start (default 0)")
     p.add_argument("--dtype", choices=("float32", "float64"), default="float32", help="default float32")
     p.add_argument("--out-dir", default=DEFAULT_OUT_DIR, help=f"output folder (default {DEFAULT_OUT_DIR})")
+    p.add_argument("--batch-size", type=int, default=16, help="points per batch of the sweep engine (default 16)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the sweep stores of an interrupted run of the same script and options")
     return p
 
 
@@ -92,6 +97,10 @@ def resolve(args, *, quick, full):
         problems.append(f"--average must be > 0, got {args.average}")
     if args.grains < 1:
         problems.append(f"--grains must be >= 1, got {args.grains}")
+    if args.discard != int(args.discard) or args.average != int(args.average):
+        problems.append("--discard and --average must be whole numbers of cycles")
+    if args.batch_size < 1:
+        problems.append(f"--batch-size must be >= 1, got {args.batch_size}")
     if problems:
         usage_error("; ".join(problems))
     args.mode = "quick" if args.quick else "full"
@@ -124,33 +133,6 @@ def _plain(value):
     if isinstance(value, (np.floating, np.integer)):
         return value.item()
     return value
-
-
-def point_row(summary, *, protocol, n_grains, seed, dtype, chain_start=False) -> dict:
-    """A summary of :func:`granjax.protocols.point_summary` as one flat row of COLUMNS."""
-    row = {k: _plain(v) for k, v in summary.items() if k in COLUMNS}
-    for k, v in summary.get("scaled", {}).items():
-        row["scaled_" + k] = _plain(v)
-    row.update(protocol=protocol, n_grains=n_grains, seed=seed, dtype=dtype, chain_start=bool(chain_start),
-               status="ok", error="", error_step=-1, error_time=math.nan)
-    return row
-
-
-def failed_row(error, *, frequency, velocity, protocol, n_grains, seed, dtype, discard, average, chain_start=False):
-    """The row of a point whose run raised :class:`granjax.SimulationError`."""
-    from granjax.observables import gamma, scaled_units
-
-    omega = 2 * math.pi * frequency
-    amplitude = velocity / omega
-    row = {k: math.nan for k in COLUMNS if k not in TEXT_COLUMNS}
-    row.update(protocol=protocol, frequency=frequency, velocity=velocity, amplitude=amplitude,
-               gamma=gamma(amplitude, omega), n_grains=n_grains, seed=seed, dtype=dtype,
-               discard_cycles=discard, average_cycles=average, steps=-1, chain_start=bool(chain_start),
-               status="failed", error=str(error), error_step=int(getattr(error, "step", -1)),
-               error_time=float(getattr(error, "time", math.nan)))
-    for k, v in scaled_units(amplitude, omega, 100.0).items():
-        row["scaled_" + k] = v
-    return row
 
 
 def describe(row) -> str:
@@ -272,67 +254,52 @@ def write_json(path, data):
     _atomic(path, lambda fh: json.dump(clean(data), fh, indent=2), mode="w")
 
 
-# --- the two protocols, one point at a time ----------------------------------------------------
+# --- the points, on the batched sweep engine ----------------------------------------------------
 
 
-def scene_options(args):
-    return dict(seed=args.seed, dtype=args.dtype, n_grains=args.grains)
+def run_points(recorder, args, frequencies, velocities, protocol, *, keep_field=False, progress=True):
+    """Every frequency with every velocity, by ``protocol``, on :func:`granjax.sweep.run_sweep`.
 
+    Fast cooling: each point from the same fluidized start. Slow cooling: one chain per
+    frequency down the velocities (largest first); after a failed point (recorded with its
+    reason) the chain starts afresh, ``chain_start`` = True. Returns the rows, in store order.
+    """
+    from granjax import sweep as sw
 
-def run_fast(recorder, args, frequency, velocities, *, keep_field=False):
-    """Fast cooling: each A omega from the same fluidized start. A point that raises
-    :class:`granjax.SimulationError` is recorded as failed and the next one runs."""
-    from granjax import SimulationError
-    from granjax.observables import velocity_field
-    from granjax.protocols import fast_cooling
-
+    spec = sw.grid_spec(frequencies, velocities, protocol=protocol, discard=int(args.discard),
+                        average=int(args.average), seed=args.seed, n_grains=args.grains, dtype=args.dtype,
+                        field_cells=20)
+    path = os.path.join(args.out_dir, f"{recorder.name}-{protocol}-sweep.h5")
+    if os.path.exists(path) and not args.resume:
+        os.remove(path)
+    try:
+        store = sw.SweepStore.open(path, spec, resume=True)
+    except Exception as e:  # a store of other options: say so, do not mix
+        usage_error(f"{e}")
+    sw.run_sweep(store, batch_size=args.batch_size, progress=progress)
     rows = []
-    for v in velocities:
-        try:
-            summary, result = fast_cooling(frequency, v, discard=args.discard, average=args.average,
-                                           **scene_options(args))
-        except SimulationError as e:
-            rows.append(recorder.add(failed_row(e, frequency=frequency, velocity=v, protocol="fast",
-                                                n_grains=args.grains, seed=args.seed, dtype=args.dtype,
-                                                discard=args.discard, average=args.average)))
-            continue
-        field = velocity_field(result, discard_cycles=args.discard, cycles=args.average) if keep_field else None
-        row = point_row(summary, protocol="fast", n_grains=args.grains, seed=args.seed, dtype=args.dtype)
+    L, g = 100.0, 981.0
+    for r in store.records:
+        row = {k: math.nan for k in COLUMNS if k not in TEXT_COLUMNS}
+        row.update({k: _plain(r[k]) for k in COLUMNS if k in r and k not in TEXT_COLUMNS})
+        row.update(protocol=protocol, n_grains=args.grains, seed=args.seed, dtype=args.dtype,
+                   discard_cycles=args.discard, average_cycles=args.average,
+                   scaled_velocity=r["velocity"] / math.sqrt(L * g),
+                   chain_start=bool(r.get("chain_start", 0)) if protocol == "slow" else False,
+                   status=r["status"], error=r.get("message", ""),
+                   error_step=int(r.get("error_step", -1)) if r["status"] == "failed" else -1,
+                   error_time=float(r.get("error_time", math.nan)))
+        if r["status"] != "ok":
+            omega = 2 * math.pi * r["frequency"]
+            row.update(gamma=r["amplitude"] * omega**2 / g, scaled_amplitude=r["amplitude"] / L,
+                       scaled_frequency=omega / math.sqrt(g / L))
+        field = None
+        if keep_field and r["status"] == "ok":
+            cells = np.asarray(r["field_vx"]).shape[-1]
+            centres = (np.arange(cells) + 0.5) * L / cells
+            field = {"vx": r["field_vx"], "vy": r["field_vy"], "occupancy": r["field_occupancy"],
+                     "x": centres, "y": centres, "max_collective_velocity": r["max_collective_velocity"]}
         rows.append(recorder.add(row, field))
-    return rows
-
-
-def run_slow(recorder, args, frequency, velocities):
-    """Slow cooling down ``velocities`` (sorted largest first), each point started from the
-    end of the last. When a point raises :class:`granjax.SimulationError` it is recorded as
-    failed and the chain starts afresh (the fluidized start) at the next A omega; the first
-    point of each chain has ``chain_start`` = True."""
-    from granjax import SimulationError
-    from granjax.protocols import slow_cooling
-
-    omega = 2 * math.pi * frequency
-    remaining = sorted(velocities, reverse=True)
-    rows = []
-    while remaining:
-        done = []
-
-        def on_point(summary, result):
-            row = point_row(summary, protocol="slow", n_grains=args.grains, seed=args.seed, dtype=args.dtype,
-                            chain_start=not done)
-            done.append(row)
-            rows.append(recorder.add(row))
-
-        try:
-            slow_cooling(frequency, [v / omega for v in remaining], discard=args.discard,
-                         average=args.average, on_point=on_point, **scene_options(args))
-            remaining = []
-        except SimulationError as e:
-            k = len(done)
-            rows.append(recorder.add(failed_row(e, frequency=frequency, velocity=remaining[k], protocol="slow",
-                                                n_grains=args.grains, seed=args.seed, dtype=args.dtype,
-                                                discard=args.discard, average=args.average,
-                                                chain_start=k == 0)))
-            remaining = remaining[k + 1:]
     return rows
 
 

@@ -28,9 +28,7 @@ def main(argv=None):
     rec = common.Recorder(args.out_dir, "fig1", args, total)
     print(f"fig1 ({args.mode}): {total} points, {args.grains} grains, {args.discard:g} + {args.average:g} cycles",
           flush=True)
-    rows = []
-    for f in args.frequencies:
-        rows += common.run_fast(rec, args, f, args.velocities, keep_field=True)
+    rows = common.run_points(rec, args, args.frequencies, args.velocities, "fast", keep_field=True)
 
     from granjax import plot
 

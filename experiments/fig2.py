@@ -53,11 +53,7 @@ def main(argv=None):
     rec = common.Recorder(args.out_dir, "fig2", args, total)
     print(f"fig2 ({args.mode}, {args.protocol} cooling): {total} points, {args.grains} grains, "
           f"{args.discard:g} + {args.average:g} cycles", flush=True)
-    for f in args.frequencies:
-        if args.protocol == "fast":
-            common.run_fast(rec, args, f, args.velocities)
-        else:
-            common.run_slow(rec, args, f, args.velocities)
+    common.run_points(rec, args, args.frequencies, args.velocities, args.protocol)
 
     critical = critical_by_frequency(rec.rows, args.threshold)
     for f, v in critical.items():

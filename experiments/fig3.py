@@ -113,11 +113,9 @@ def main(argv=None):
     rec = common.Recorder(args.out_dir, "fig3", args, total)
     print(f"fig3 ({args.mode}): {total} points ({', '.join(args.protocols)} cooling), {args.grains} grains, "
           f"{args.discard:g} + {args.average:g} cycles", flush=True)
-    for f in args.frequencies:
-        if "fast" in args.protocols:
-            common.run_fast(rec, args, f, args.velocities)
-        if "slow" in args.protocols:
-            common.run_slow(rec, args, f, args.velocities)
+    for protocol in ("fast", "slow"):
+        if protocol in args.protocols:
+            common.run_points(rec, args, args.frequencies, args.velocities, protocol)
 
     fit, fit_error = fit_points(rec.rows, protocols=tuple(args.fit_protocols), n_boot=args.n_boot, seed=args.seed)
     if fit is not None:

@@ -5,7 +5,8 @@ decides the numbers). Fast cooling batches every point: points are sorted by
 steps per cycle (similar drives together: a batch runs in lockstep by cycles)
 and cut into batches of ``batch_size``. Slow cooling batches across
 frequencies: one chain per frequency, run down the velocities in step, each
-point starting from the end of the previous one in its chain.
+point starting from the end of the previous one in its chain (after a failed
+point the chain starts afresh from the fluidized start, marked ``chain_start``).
 
 The store (:class:`SweepStore`, schema ``granjax.sweep/1``) holds one record
 per point (its parameters, the observables of :func:`granjax.protocols.point_summary`,
@@ -128,7 +129,7 @@ class SweepStore:
                 raise SceneError(f"{path} holds a sweep with another configuration: {stored}; "
                                  f"resume with the same options or choose another --out")
             return read_store(path)
-        records = [dict(frequency=f, velocity=v, amplitude=v / (2 * math.pi * f), chain=c, rung=k,
+        records = [dict(frequency=f, velocity=v, amplitude=v / (2 * math.pi * f), chain=c, rung=k, chain_start=0,
                         protocol=spec.protocol, status="pending", message="")
                    for f, v, c, k in spec.points()]
         return cls(path, spec, records, {})
@@ -153,10 +154,12 @@ class SweepStore:
             f.attrs["granjax_version"] = __version__
             f.attrs["units"] = "CGS (cm, g, s, dyn, erg)"
             g = f.create_group("points")
-            for k in ("frequency", "velocity", "amplitude", "gamma", "scaled_amplitude", "scaled_frequency") + FIELDS:
+            for k in ("frequency", "velocity", "amplitude", "gamma", "scaled_amplitude", "scaled_frequency",
+                      "error_step", "error_time") + FIELDS:
                 g[k] = np.asarray([float(r.get(k, np.nan)) for r in recs], np.float64)
             g["chain"] = np.asarray([r["chain"] for r in recs], np.int32)
             g["rung"] = np.asarray([r["rung"] for r in recs], np.int32)
+            g["chain_start"] = np.asarray([int(r.get("chain_start", 0)) for r in recs], np.int32)
             g["status"] = np.asarray([r["status"] for r in recs], dtype=h5py.string_dtype())
             g["message"] = np.asarray([r["message"] for r in recs], dtype=h5py.string_dtype())
             g["protocol"] = np.asarray([r["protocol"] for r in recs], dtype=h5py.string_dtype())
@@ -231,6 +234,7 @@ def _fill(record, summary, result, spec):
 
 def _failed(record, failure):
     record["status"] = "failed"
+    record["error_step"], record["error_time"] = failure.step, failure.time
     record["message"] = f"unstable at step {failure.step} (t = {failure.time:.4g} s): {failure.message}"
 
 
@@ -309,18 +313,19 @@ def _run_slow(store, batch_size, progress, devices, finish, on_batch):
             for i in todo[start:start + batch_size]:
                 rec = store.records[i]
                 chain = rec["chain"]
+                prev = None
                 if rung > 0:
                     prev = next(r for r in store.records if r["chain"] == chain and r["rung"] == rung - 1)
-                    if prev["status"] != "ok":
-                        rec["status"] = "failed"
-                        rec["message"] = f"chain broken: the point at {prev['velocity']:.4g} cm/s failed"
-                        continue
+                if prev is not None and prev["status"] == "ok":
                     st = store.chain_states[chain]
                     base = _scene(spec, rec["frequency"], prev["velocity"])
                     state = _HostState(st["position"], st["velocity"], st["spin"])
                     scene = continue_scene(base, state, rec["velocity"] / (2 * math.pi * rec["frequency"]))
                 else:
+                    # the first rung, or the previous point failed: the chain starts afresh
+                    # from the standard fluidized start (chain_start marks it)
                     scene = _scene(spec, rec["frequency"], rec["velocity"])
+                    rec["chain_start"] = 1
                 indices.append(i)
                 scenes.append(scene)
             if not indices:

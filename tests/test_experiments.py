@@ -10,7 +10,6 @@ import math
 import os
 import subprocess
 import sys
-import types
 
 import h5py
 import numpy as np
@@ -35,6 +34,7 @@ RUNS = {
     "fig1": ["experiments/fig1.py", "--quick"],
     "fig2": ["experiments/fig2.py", "--quick"],
     "fig3": ["experiments/fig3.py", "--quick"],
+    "fig4": ["experiments/fig4.py", "--quick"],
     # A omega = 2000 cm/s at 10 Hz: grains are crushed through each other in the first cycle
     # (README, "This material is soft") -> SimulationError; both protocols must record it.
     "failing": ["experiments/fig3.py", "--frequencies", "10", "--velocities", "2000", "--grains", "60",
@@ -187,6 +187,24 @@ def test_fig3_quick(runs):
     check_png(run.out_dir / "fig3b.png")
 
 
+def test_fig4_quick(runs):
+    """The phase diagram's quick run: a 2 x 2 scaled grid through the sweep engine."""
+    from granjax import sweep as sw
+
+    run = runs["fig4"]
+    output = run.wait()
+    assert "4 points ok, 0 failed" in output
+    store = sw.read_store(run.out_dir / "fig4-sweep.h5")
+    cols = sw.columns(store)
+    # the points are the grid asked for, in scaled units
+    np.testing.assert_allclose(sorted(set(np.round(cols["scaled_amplitude"], 12))), [0.01, 0.05], rtol=1e-9)
+    np.testing.assert_allclose(sorted(set(np.round(cols["scaled_frequency"], 9))), [40.0, 80.0], rtol=1e-9)
+    assert np.all(cols["damping"] > 0) and np.all(cols["balance_error"] < 1e-2)
+    _, rows = read_csv(run.out_dir / "fig4.csv")
+    assert len(rows) == 4
+    check_png(run.out_dir / "fig4.png")
+
+
 def test_failed_points_are_recorded_and_the_script_goes_on(runs):
     run = runs["failing"]
     output = run.wait()
@@ -202,76 +220,6 @@ def test_failed_points_are_recorded_and_the_script_goes_on(runs):
     with open(run.out_dir / "fig3_fit.json") as fh:
         result = json.load(fh)
     assert result["C_g"] is None and result["fit_error"] and result["n_failed"] == 2
-
-
-# --- failure handling of the point runners, with stand-ins for the protocols --------------------
-
-
-def fake_summary(frequency, velocity, damping):
-    omega = 2 * math.pi * frequency
-    return {"frequency": frequency, "amplitude": velocity / omega, "velocity": velocity,
-            "gamma": velocity * omega / G, "scaled": {"amplitude": 0.0, "frequency": 0.0, "velocity": 0.0},
-            "dt": 1e-5, "steps": 100, "discard_cycles": 1, "average_cycles": 1, "damping": damping,
-            "damping_lab_frame": damping, "wall_power": 1.0, "dissipation_power": 1.0, "power_mismatch": 0.0,
-            "mean_sum_mv2": 1.0, "max_collective_velocity": 1.0, "balance_error": 0.0, "max_overlap": 0.1,
-            "wall_seconds": 0.0}
-
-
-def simulation_error(step):
-    from granjax import SimulationError
-
-    return SimulationError(f"simulation unstable at step {step}", step=step, time=step * 1e-5, state=None,
-                           fault_code=2)
-
-
-def runner_args(tmp_path):
-    return types.SimpleNamespace(discard=1.0, average=1.0, grains=10, seed=0, dtype="float32",
-                                 out_dir=str(tmp_path), quick=True)
-
-
-def test_slow_chain_restarts_after_a_failed_point(tmp_path, monkeypatch):
-    """Chain 400 -> 333 -> 278 -> 231 cm/s failing at 333: 400 ok, 333 failed, then a fresh
-    chain 278 -> 231 (278 marked as a chain start)."""
-    import granjax.protocols
-
-    calls = []
-
-    def slow_cooling(frequency, amplitudes, *, on_point, **kwargs):
-        calls.append([a * 2 * math.pi * frequency for a in amplitudes])
-        for a in amplitudes:
-            v = a * 2 * math.pi * frequency
-            if round(v) == 333:
-                raise simulation_error(7)
-            on_point(fake_summary(frequency, v, damping=v / 100), None)
-
-    monkeypatch.setattr(granjax.protocols, "slow_cooling", slow_cooling)
-    args = runner_args(tmp_path)
-    rec = common.Recorder(str(tmp_path), "chain", args, 4)
-    velocities = [400.0 / 1.2**k for k in range(4)]
-    rows = common.run_slow(rec, args, 40.0, velocities[::-1])  # any order: run largest first
-    assert [round(r["velocity"]) for r in rows] == [400, 333, 278, 231]
-    assert [r["status"] for r in rows] == ["ok", "failed", "ok", "ok"]
-    assert [r["chain_start"] for r in rows] == [True, False, True, False]
-    assert rows[1]["error"] == "simulation unstable at step 7" and rows[1]["error_step"] == 7
-    assert [len(c) for c in calls] == [4, 2]
-    _, written = read_csv(tmp_path / "chain.csv")
-    assert [r["status"] for r in written] == ["ok", "failed", "ok", "ok"]
-
-
-def test_fast_points_survive_a_failed_point(tmp_path, monkeypatch):
-    import granjax.protocols
-
-    def fast_cooling(frequency, velocity, **kwargs):
-        if velocity == 2000.0:
-            raise simulation_error(3)
-        return fake_summary(frequency, velocity, damping=1.0), None
-
-    monkeypatch.setattr(granjax.protocols, "fast_cooling", fast_cooling)
-    args = runner_args(tmp_path)
-    rec = common.Recorder(str(tmp_path), "fast", args, 2)
-    rows = common.run_fast(rec, args, 10.0, [2000.0, 600.0])
-    assert [r["status"] for r in rows] == ["failed", "ok"]
-    assert math.isnan(rows[0]["damping"]) and rows[1]["damping"] == 1.0
 
 
 def test_critical_velocity_is_read_from_fig2(tmp_path):

@@ -112,3 +112,32 @@ def test_plot_commands_draw_from_a_store(tmp_path):
         assert out.stat().st_size > 1000
     r = _granjax("plot", "field", str(tmp_path / "missing.h5"), "--out", str(tmp_path / "x.png"))
     assert r.returncode == 2 and "no such file" in r.stderr
+
+
+def test_a_slow_chain_restarts_afresh_after_a_failed_point(tmp_path, monkeypatch):
+    """Chain 400 -> 333 -> 278 cm/s with the 333 point failing: 400 ok, 333 failed, 278 run
+    from the fluidized start (chain_start), equal to a fresh fast-cooling point there."""
+    from granjax import batch as gb
+
+    real = gb.run_batch
+
+    def failing_333(scenes, **kw):
+        br = real(scenes, **kw)
+        for k, s in enumerate(scenes):
+            if round(s.amplitude * 2 * np.pi * s.frequency) == 333:
+                br.results[k] = None
+                br.failures[k] = gb.MemberFailure(7, 7e-5, 2, "injected failure")
+        return br
+
+    monkeypatch.setattr(gb, "run_batch", failing_333)
+    spec = sw.grid_spec([40.0], [400.0, 400.0 / 1.2, 400.0 / 1.44], protocol="slow", discard=0, average=1,
+                        n_grains=20, dtype="float64", field_cells=0)
+    store = sw.run_sweep(sw.SweepStore.open(tmp_path / "s.h5", spec, resume=False), progress=False)
+    assert [r["status"] for r in store.records] == ["ok", "failed", "ok"]
+    assert [r["chain_start"] for r in store.records] == [1, 0, 1]
+    assert "injected failure" in store.records[1]["message"] and store.records[1]["error_step"] == 7
+    monkeypatch.setattr(gb, "run_batch", real)
+    fresh = sw.run_sweep(sw.SweepStore.open(tmp_path / "f.h5", sw.grid_spec(
+        [40.0], [400.0 / 1.44], discard=0, average=1, n_grains=20, dtype="float64", field_cells=0),
+        resume=False), progress=False)
+    assert store.records[2]["wall_power"] == pytest.approx(fresh.records[0]["wall_power"], rel=1e-9)

@@ -1,0 +1,107 @@
+"""Fig. 4 of Saluena, Poeschel and Esipov (1999): the damping b over the scaled (A, omega) plane.
+
+A log-spaced grid of scaled amplitudes A/L and scaled frequencies omega/sqrt(g/L) (the
+paper's note [10]), fast cooling at every point, run as one batched, resumable sweep
+(:mod:`granjax.sweep`); b drawn in grey scale with the regime lines Gamma = 1,
+A omega = sqrt(R g), A omega = sqrt(L g) and A = L (:func:`granjax.plot.phase_diagram`).
+
+Writes <out-dir>/fig4-sweep.h5 (the sweep store: every point, its parameters, observables,
+status), fig4.csv (the same points as a table) and fig4.png.
+
+    python experiments/fig4.py --quick      # CI-sized: 30 grains, 2 x 2 points, 1 + 1 cycles
+    python experiments/fig4.py              # 6 x 6 points, 500 grains, 10 + 10 cycles
+    python experiments/fig4.py --resume     # continue an interrupted run
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import common  # noqa: E402
+
+# scaled frequency 5..160 is f = 2.5..80 Hz in the paper's box; A/L from 1e-3 to 0.5
+FULL = dict(amplitudes=(1e-3, 0.5, 6), frequencies=(5.0, 160.0, 6), discard=10, average=10, grains=500)
+QUICK = dict(amplitudes=(0.01, 0.05, 2), frequencies=(40.0, 80.0, 2), discard=1, average=1, grains=30)
+COLUMNS = ("frequency", "velocity", "amplitude", "gamma", "scaled_amplitude", "scaled_frequency", "damping",
+           "damping_lab_frame", "wall_power", "dissipation_power", "power_mismatch", "max_collective_velocity",
+           "balance_error", "max_overlap", "dt", "steps", "status", "message")
+
+
+def _range(text):
+    try:
+        lo, hi, n = text.split(":")
+        out = (float(lo), float(hi), int(n))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LO:HI:N, got {text!r}") from None
+    if not (0 < out[0] <= out[1] and out[2] >= 1):
+        raise argparse.ArgumentTypeError(f"expected 0 < LO <= HI and N >= 1, got {text!r}")
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="CI-sized run (seconds)")
+    p.add_argument("--amplitudes", type=_range, help="A/L as LO:HI:N, log-spaced (full: 0.001:0.5:6)")
+    p.add_argument("--frequencies", type=_range, help="omega/sqrt(g/L) as LO:HI:N, log-spaced (full: 5:160:6)")
+    p.add_argument("--discard", type=int, help="cycles discarded per point (full: 10)")
+    p.add_argument("--average", type=int, help="cycles averaged per point (full: 10)")
+    p.add_argument("--grains", type=int, help="number of grains (full: 500)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--dtype", choices=("float32", "float64"), default="float32")
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--resume", action="store_true", help="continue the store of an interrupted run")
+    p.add_argument("--out-dir", default=common.DEFAULT_OUT_DIR)
+    args = p.parse_args(argv)
+    for k, v in (QUICK if args.quick else FULL).items():
+        if getattr(args, k) is None:
+            setattr(args, k, v)
+    if args.discard < 0 or args.average < 1 or args.grains < 1 or args.batch_size < 1:
+        common.usage_error("need --discard >= 0, --average >= 1, --grains >= 1, --batch-size >= 1")
+
+    from granjax import SceneError, plot
+    from granjax import sweep as sw
+
+    amplitudes = np.geomspace(args.amplitudes[0], args.amplitudes[1], args.amplitudes[2])
+    frequencies = np.geomspace(args.frequencies[0], args.frequencies[1], args.frequencies[2])
+    spec = sw.scaled_grid(amplitudes, frequencies, discard=args.discard, average=args.average, seed=args.seed,
+                          n_grains=args.grains, dtype=args.dtype)
+    os.makedirs(args.out_dir, exist_ok=True)
+    path = os.path.join(args.out_dir, "fig4-sweep.h5")
+    if os.path.exists(path) and not args.resume:
+        os.remove(path)
+    try:
+        store = sw.SweepStore.open(path, spec, resume=True)
+    except SceneError as e:
+        common.usage_error(str(e))
+    n = len(spec.frequencies)
+    print(f"fig4: {n} points ({len(frequencies)} frequencies x {len(amplitudes)} amplitudes), {args.grains} grains, "
+          f"{args.discard} + {args.average} cycles, {len(store.pending())} to run", flush=True)
+    t0 = time.perf_counter()
+    sw.run_sweep(store, batch_size=args.batch_size, progress=True)
+    wall = time.perf_counter() - t0
+
+    cols = sw.columns(store)
+    csv_path = os.path.join(args.out_dir, "fig4.csv")
+    tmp = csv_path + ".partial"
+    with open(tmp, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(COLUMNS)
+        for k in range(n):
+            w.writerow([cols[c][k] if c in cols else "" for c in COLUMNS])
+    os.replace(tmp, csv_path)
+    png = os.path.join(args.out_dir, "fig4.png")
+    plot.phase_diagram(cols, png)
+    counts = store.counts()
+    print(f"fig4: {counts['ok']} points ok, {counts['failed']} failed, {wall:.0f} s in this run; wrote {path}, "
+          f"{csv_path}, {png}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
