@@ -71,6 +71,9 @@ def parser(description, *, quick, full):
     p.add_argument("--dtype", choices=("float32", "float64"), default="float32", help="default float32")
     p.add_argument("--out-dir", default=DEFAULT_OUT_DIR, help=f"output folder (default {DEFAULT_OUT_DIR})")
     p.add_argument("--batch-size", type=int, default=16, help="points per batch of the sweep engine (default 16)")
+    p.add_argument("--variant", default="literal",
+                   choices=("literal", "shear_without_meff", "smooth_walls", "fill_20"),
+                   help="a reading of the paper where it is ambiguous (granjax.scene.VARIANTS; default literal)")
     p.add_argument("--resume", action="store_true",
                    help="continue the sweep stores of an interrupted run of the same script and options")
     return p
@@ -268,7 +271,7 @@ def run_points(recorder, args, frequencies, velocities, protocol, *, keep_field=
 
     spec = sw.grid_spec(frequencies, velocities, protocol=protocol, discard=int(args.discard),
                         average=int(args.average), seed=args.seed, n_grains=args.grains, dtype=args.dtype,
-                        field_cells=20)
+                        field_cells=20, variant=getattr(args, "variant", "literal"))
     path = os.path.join(args.out_dir, f"{recorder.name}-{protocol}-sweep.h5")
     if os.path.exists(path) and not args.resume:
         os.remove(path)

@@ -181,6 +181,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--seed", type=_number("an integer seed", integer=True, nonnegative=True), default=0)
     w.add_argument("--grains", type=_number("a number of grains", integer=True, positive=True), default=500)
     w.add_argument("--dtype", choices=("float32", "float64"), default="float32")
+    w.add_argument("--variant", choices=("literal", "shear_without_meff", "smooth_walls", "fill_20"),
+                   default="literal", help="a reading of the paper where it is ambiguous (README, 'Variants')")
     w.add_argument("--batch-size", type=_number("a batch size", integer=True, positive=True), default=16)
     w.add_argument("--devices", type=_number("a number of devices", integer=True, positive=True), default=None,
                    help="on a CPU: host devices to shard each batch over (default: one per core)")
@@ -338,7 +340,7 @@ def _sweep_spec(args):
     average = args.cycles if args.cycles is not None else 30
     discard = args.discard if args.discard is not None else average
     common = dict(protocol=args.protocol, discard=discard, average=average, seed=args.seed,
-                  n_grains=args.grains, dtype=args.dtype)
+                  n_grains=args.grains, dtype=args.dtype, variant=args.variant)
     if args.grid is not None:
         if args.frequencies or args.velocities:
             raise _UsageError("granjax sweep: give either --grid or --frequencies and --velocities")

@@ -65,6 +65,7 @@ def collide(
     gamma_n: float = PAPER_GAMMA_N,
     gamma_s: float = PAPER_GAMMA_S,
     mu: float = PAPER_MU,
+    shear_mass: bool = True,
     steps_per_contact: float = 400.0,
     dtype: str = "float64",
 ) -> dict:
@@ -89,7 +90,7 @@ def collide(
         density=density, box_side=size, walls=False, gravity=False,
         friction=friction, attractive=attractive, youngs=youngs,
         gamma_n=gamma_n if damping else 0.0, gamma_s=gamma_s, mu=mu,
-        steps_per_contact=steps_per_contact, dtype=dtype, neighbors="all_pairs",
+        steps_per_contact=steps_per_contact, dtype=dtype, neighbors="all_pairs", shear_mass=shear_mass,
     )
     m_eff, r_eff = m1 * m2 / (m1 + m2), r1 * r2 / (r1 + r2)
     t_c = hertz_contact_time(m_eff, r_eff, speed * math.cos(theta), youngs)

@@ -153,7 +153,7 @@ def disk_contact(
 def plane_contact(xi_raw, xi_dot, radius, material: Material, attractive: bool = False):
     """Normal Hertz force of a disk on a flat half-space (R_eff = R), eq. (1).
 
-    Used for the backstop behind the rough wall. Returns (F_N, elastic energy,
+    Used for the backstop behind the rough wall and for smooth walls. Returns (F_N, elastic energy,
     dissipation rate); F_N pushes the disk away from the plane.
     """
     touching = xi_raw > 0

@@ -14,10 +14,24 @@ or for a whole batch at once, at the positions where the forces will be read):
 schemes; ``()`` for velocity Verlet), made by ``init(x, v, w, a, alpha)``.
 The accelerations (a, alpha) carried in the simulation state are those of the
 last force evaluation.
+
+:func:`granjax.simulate.advance` pairs the rates of a step's force evaluation
+(dissipation, wall force, elastic energy) with the time t + dt of the new state
+(trapezoid rule over the steps): the schemes here all evaluate at
+``t_offset`` 1, which is where the state they return lives (exactly for Verlet
+and Euler, to the corrector's O(dt^6) change for Gear).
+
+Schemes (``Config.integrator``; stability bounds in :data:`granjax.scene.STABILITY`):
+
+- ``"verlet"``: velocity Verlet, order 2, one force evaluation a step.
+- ``"gear"``: 6-value Gear predictor-corrector (order 5 for smooth forces).
+- ``"euler"``: semi-implicit (symplectic) Euler, order 1.
 """
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple
+
+import jax.numpy as jnp
 
 
 class Scheme(NamedTuple):
@@ -47,4 +61,121 @@ def _verlet_correct(x, v, w, a, alpha, extra, x_eval, v_eval, w_eval, a_new, alp
 velocity_verlet = Scheme(_no_extra, _verlet_predict, _verlet_correct, 2)
 """Velocity Verlet with a predicted velocity for the velocity-dependent forces."""
 
-SCHEMES = {"verlet": velocity_verlet}
+
+# --- semi-implicit (symplectic) Euler ------------------------------------------------
+
+
+def _euler_predict(x, v, w, a, alpha, extra, dt):
+    # v_{n+1} = v_n + dt a(x_n, v_n, t_n),  x_{n+1} = x_n + dt v_{n+1}.
+    # a = a(x_n, v_n, t_n) is the acceleration carried in the state, read at the end
+    # of the previous step, so the whole update happens here and this step's one
+    # force evaluation is at the new state (t_offset 1): it is a(x_{n+1}, v_{n+1}),
+    # which the next step uses. The same sequence of states as evaluating the forces
+    # at the start of each step, and the ledger, the elastic energy and the
+    # neighbour list of each state refer to the state's own positions and time.
+    v1 = v + dt * a
+    return x + dt * v1, v1, w + dt * alpha, 1
+
+
+def _euler_correct(x, v, w, a, alpha, extra, x_eval, v_eval, w_eval, a_new, alpha_new, dt):
+    return x_eval, v_eval, w_eval, ()
+
+
+symplectic_euler = Scheme(_no_extra, _euler_predict, _euler_correct, 1)
+"""Semi-implicit (symplectic) Euler, first order: the velocity first, then the position
+with the new velocity; forces (velocity-dependent ones included) at the start-of-step
+state."""
+
+
+# --- Gear predictor-corrector ---------------------------------------------------------
+
+# Allen & Tildesley (Computer Simulation of Liquids, 1987, app. E), 6-value Gear for a
+# second-order equation, on the scaled derivatives r_k = dt^k / k! d^k x / dt^k;
+# c0 = 3/16 because the forces depend on velocity (3/20 would be for forces of the
+# positions alone).
+GEAR_COEFFICIENTS = (3.0 / 16.0, 251.0 / 360.0, 1.0, 11.0 / 18.0, 1.0 / 6.0, 1.0 / 60.0)
+
+
+class GearState(NamedTuple):
+    """Higher derivatives of the Gear scheme, unscaled (so a state does not depend on
+    the dt it was made with): x''' (N, 2), x'''' (N, 2), x''''' (N, 2) of the
+    positions and Omega'', Omega''', Omega'''' (N,) of the spins. Zero at the start."""
+
+    jerk: Any
+    snap: Any
+    crackle: Any
+    spin_jerk: Any
+    spin_snap: Any
+    spin_crackle: Any
+
+
+def _gear_init(x, v, w, a, alpha):
+    zx, zw = jnp.zeros_like(x), jnp.zeros_like(w)
+    return GearState(zx, zx, zx, zw, zw, zw)
+
+
+def _predict_chain(dt, d):
+    """d = (d0, d1, ..., d5) derivatives at t; returns the Taylor predictions at t + dt."""
+    n = len(d)
+    out = []
+    for k in range(n):
+        # sum_{j >= k} d_j dt^(j-k) / (j-k)!, by Horner from the highest term
+        acc = d[n - 1]
+        for j in range(n - 2, k - 1, -1):
+            acc = d[j] + (dt / (j - k + 1)) * acc
+        out.append(acc)
+    return out
+
+
+def _gear_predict(x, v, w, a, alpha, extra, dt):
+    xp, vp, _, _, _, _ = _predict_chain(dt, (x, v, a, extra.jerk, extra.snap, extra.crackle))
+    # rotation: the angle is not tracked (no force depends on it), so the spin is
+    # the lowest value of its chain: (Omega, alpha, Omega'', ...), see _gear_correct
+    wp, _, _, _, _ = _predict_chain(dt, (w, alpha, extra.spin_jerk, extra.spin_snap, extra.spin_crackle))
+    return xp, vp, wp, 1
+
+
+def _gear_correct(x, v, w, a, alpha, extra, x_eval, v_eval, w_eval, a_new, alpha_new, dt):
+    c0, c1, _, c3, c4, c5 = GEAR_COEFFICIENTS
+    _, _, ap, jp, sp, cp = _predict_chain(dt, (x, v, a, extra.jerk, extra.snap, extra.crackle))
+    _, alp, wjp, wsp, wcp = _predict_chain(dt, (w, alpha, extra.spin_jerk, extra.spin_snap,
+                                                extra.spin_crackle))
+    # Delta = r2(true) - r2(predicted) = dt^2/2 (a_new - a_p); r_k += c_k Delta, unscaled:
+    # x += c0 Delta, v += c1 Delta / dt, x^(k) += c_k Delta k! / dt^k.
+    da = a_new - ap
+    half_dt2 = 0.5 * dt * dt
+    x1 = x_eval + (c0 * half_dt2) * da
+    v1 = v_eval + (c1 * 0.5 * dt) * da
+    jerk = jp + (3.0 * c3 / dt) * da
+    snap = sp + (12.0 * c4 / (dt * dt)) * da
+    crackle = cp + (60.0 * c5 / (dt * dt * dt)) * da
+    # Rotation, first order in the spin: the same scheme on the angle with the angle
+    # dropped, which is exactly the 5-value Gear corrector for a first-order equation
+    # Omega' = alpha (coefficients c_{k+1} (k+1)/2 = 251/720, 1, 11/12, 1/3, 1/24 on
+    # s_k = dt^k/k! d^k Omega/dt^k): Omega += c1 dt/2 (alpha_new - alpha_p), ...
+    dal = alpha_new - alp
+    w1 = w_eval + (c1 * 0.5 * dt) * dal
+    spin_jerk = wjp + (3.0 * c3 / dt) * dal
+    spin_snap = wsp + (12.0 * c4 / (dt * dt)) * dal
+    spin_crackle = wcp + (60.0 * c5 / (dt * dt * dt)) * dal
+    return x1, v1, w1, GearState(jerk, snap, crackle, spin_jerk, spin_snap, spin_crackle)
+
+
+gear = Scheme(_gear_init, _gear_predict, _gear_correct, 5)
+"""Gear predictor-corrector, 6 values (positions to their fifth derivative), one force
+evaluation a step at the predicted state; order 5 for smooth forces (the Hertz contact
+is not smooth where it opens and closes: measured orders in tests/test_integrators.py)."""
+
+SCHEMES = {"verlet": velocity_verlet, "gear": gear, "euler": symplectic_euler}
+
+# Linear stability limit omega dt of each scheme on the oscillator x'' = -omega^2 x -
+# 2 zeta omega x' (the contact linearised at its stiffness dF/dxi), with the damping read
+# as the scheme reads it; zeta <= 0.01 covers this material (zeta ~ 0.005 to 0.01 at the
+# peak of a collision). Measured from the spectral radius of the one-step matrix
+# (experiments/stability.py):
+# - verlet: 2 (undamped; 1.96 at zeta = 0.01).
+# - euler: 2 (undamped; 1.98 at zeta = 0.01).
+# - gear: a weak growth (|rho| - 1 < 1e-3 a step below omega dt = 0.7, undamped;
+#   removed by zeta = 0.005 up to 0.71) and then a strong one from 0.81 (zeta = 0),
+#   0.78 (0.005), 0.76 (0.01): the bound is 0.75.
+STABILITY_LIMIT = {"verlet": 2.0, "euler": 2.0, "gear": 0.75}

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._pytree import pytree_dataclass
+from .integrators import SCHEMES, STABILITY_LIMIT
 from .walls import wall_positions
 
 # --- the paper's constants (eqs. 1-2 and note [3]) --------------------------
@@ -39,8 +40,16 @@ PAPER_RADII = (0.6, 1.4)  # cm, uniform
 PAPER_BOX = 100.0  # cm
 
 DTYPES = ("float32", "float64")
-INTEGRATORS = ("verlet",)
+INTEGRATORS = tuple(SCHEMES)  # ("verlet", "gear", "euler"), see granjax.integrators
 NEIGHBOR_MODES = ("list", "all_pairs")
+# A float32 scene is refused when its container moves fewer float32 spacings of the
+# box side than this in one step at peak speed A omega. Measured (experiments/stability.py,
+# head-on R = 0.6 collisions with the paper's damping at the automatic dt of 20 Hz,
+# 600 cm/s): at <= 49 spacings a step the restitution is off by about +(1 - e) (the
+# collision's dissipation lost to rounding); at 61 to 92, by 1.5e-3 to 1.7e-3 on average
+# (<= 7 % of 1 - e); from 147 up, by < 8e-4.
+FLOAT32_MIN_SPACINGS = 60.0
+WALL_KINDS = ("rough", "smooth", "none")  # make_scene(walls=...): True = "rough", False = "none"
 
 # Hertz: t_c = 3.218065 (m^2 / (k^2 v))^(1/5), k = (2/3) Y* sqrt(R_eff).
 _HERTZ_TC = 3.218065
@@ -56,10 +65,14 @@ class Config:
 
     Attributes:
       n_grains: number of mobile disks.
-      wall_per_side: wall disks per container side; 0 means no walls.
+      wall_per_side: wall disks per container side; 0 means no wall disks
+        (no container, or smooth walls: see ``backstop``).
       gravity: whether gravity acts (downwards, -y).
       friction: tangential force, eq. (2), and disk rotation.
-      backstop: the flat wall behind the wall disks (only with walls).
+      backstop: flat Hertz walls on the four box sides. With wall disks it is
+        the stiff backstop behind them (rough walls); without wall disks it is
+        the container itself (smooth walls, ``make_scene(walls="smooth")``,
+        frictionless, by default of the grains' own material).
       attractive: allow F_N < 0 at the end of a contact (default: clip at 0).
       dtype: "float32" or "float64".
       integrator: time-stepping scheme, see :mod:`granjax.integrators`.
@@ -72,7 +85,8 @@ class Config:
       capacity_multiplier: spare neighbour slots at allocation.
       backstop_stiffness: the flat backstop is this many times stiffer than the
         grains (Y* and gamma_n scaled alike): it stands for the rigid container
-        wall behind the wall disks (see :mod:`granjax.walls`).
+        wall behind the wall disks (see :mod:`granjax.walls`); for smooth walls
+        ``make_scene(wall_stiffness=...)``, default 1.
       fault_overlap: a run stops when a compression xi exceeds this fraction of
         the contact distance R_i + R_j (0.9: centres within a tenth of it, the
         disks about to pass through each other). In this soft material the
@@ -80,6 +94,9 @@ class Config:
         multi-body impacts (xi / (R_i + R_j) up to ~0.6 measured; 0.5 puts the
         centre of one of two equal disks on the other's rim): that is the
         model's physics, reported as ``max_overlap``, not a fault.
+      shear_mass: the shear force is gamma_S m_eff v_rel as the paper's eq. (2)
+        writes it (gamma_S in 1/s); False: gamma_S v_rel (gamma_S in g/s), as in
+        codes laid out after Poeschel and Schwager's book (a paper variant).
     """
 
     n_grains: int
@@ -97,10 +114,18 @@ class Config:
     capacity_multiplier: float = 1.5
     fault_overlap: float = 0.9
     backstop_stiffness: float = 100.0
+    shear_mass: bool = True
 
     @property
     def walls(self) -> bool:
         return self.wall_per_side > 0
+
+    @property
+    def wall_kind(self) -> str:
+        """"rough" (wall disks + backstop), "smooth" (flat walls only) or "none"."""
+        if self.walls:
+            return "rough"
+        return "smooth" if self.backstop else "none"
 
     @property
     def n_wall(self) -> int:
@@ -183,11 +208,24 @@ def hertz_max_compression(m_eff, r_eff, speed, youngs):
 
 
 def _critical_pairs(radius, mass, wall_radius, walls):
-    """(m_eff, r_eff) of the pairs with the shortest contact time."""
+    """(m_eff, r_eff) of the pairs with the shortest contact time.
+
+    ``walls``: a bool (rough walls or none), one of :data:`WALL_KINDS`, or
+    ("smooth", s) for smooth walls s times stiffer than the grains.
+    """
+    stiffness = 1.0
+    if isinstance(walls, tuple):
+        walls, stiffness = walls
+    kind = walls if isinstance(walls, str) else ("rough" if walls else "none")
     i = int(np.argmin(mass))
     r, m = float(radius[i]), float(mass[i])
     pairs = [(m / 2.0, r / 2.0)]  # two copies of the lightest grain
-    if walls:
+    if kind == "smooth":
+        # the lightest grain against a flat wall (a half-space, R_eff = R). A wall s
+        # times stiffer (Y* s) has k = (2/3) s Y* sqrt(R): in Hertz's law (contact
+        # time, peak stiffness) that is the grains' Y* with R_eff = s^2 R.
+        pairs.append((m, stiffness**2 * r))
+    elif kind == "rough":
         pairs.append((m, r * wall_radius / (r + wall_radius)))
     return pairs
 
@@ -204,20 +242,26 @@ def expected_impact_speed(amplitude, omega, gravity_on, g, box_side, velocity):
     return max(drive, initial, 1.0)
 
 
-def time_step_rule(radius, mass, youngs, wall_radius, walls, impact_speed, steps_per_contact):
+def time_step_rule(radius, mass, youngs, wall_radius, walls, impact_speed, steps_per_contact,
+                   integrator="verlet"):
     """dt = t_c / steps_per_contact, and the stability bound dt_max.
 
     t_c is the undamped Hertz contact time of the stiffest, lightest pair at
-    the expected impact speed. dt_max = 2 / omega_max is the linear stability
-    limit of velocity Verlet at the peak stiffness dF/dxi = Y* sqrt(R_eff xi_max)
-    of that collision (about t_c / 2).
+    the expected impact speed. dt_max = h / omega_max is the linear stability
+    limit of ``integrator`` at the peak stiffness dF/dxi = Y* sqrt(R_eff xi_max)
+    of that collision, omega_max = sqrt(dF/dxi / m_eff), with h =
+    :data:`granjax.integrators.STABILITY_LIMIT` (2 for velocity Verlet and
+    symplectic Euler, dt_max about t_c / 2; 0.75 for Gear, about t_c / 5.7).
     """
+    if integrator not in STABILITY_LIMIT:
+        raise SceneError(f"integrator must be one of {tuple(STABILITY_LIMIT)}, got {integrator!r}")
+    limit = STABILITY_LIMIT[integrator]
     tcs, bounds = [], []
     for m_eff, r_eff in _critical_pairs(radius, mass, wall_radius, walls):
         tcs.append(hertz_contact_time(m_eff, r_eff, impact_speed, youngs))
         xi = hertz_max_compression(m_eff, r_eff, impact_speed, youngs)
         stiffness = youngs * math.sqrt(r_eff * xi)
-        bounds.append(2.0 / math.sqrt(stiffness / m_eff))
+        bounds.append(limit / math.sqrt(stiffness / m_eff))
     t_c = min(tcs)
     return t_c / steps_per_contact, min(bounds), t_c
 
@@ -290,6 +334,15 @@ def _check_disks(position, radius, mass, velocity, spin, box_side, wall_radius, 
             )
 
 
+def _wall_kind(walls) -> str:
+    """make_scene's ``walls`` argument as one of :data:`WALL_KINDS`."""
+    if isinstance(walls, (bool, np.bool_)):
+        return "rough" if walls else "none"
+    if isinstance(walls, str) and walls in WALL_KINDS:
+        return walls
+    raise SceneError(f"walls must be True (rough), False (none) or one of {WALL_KINDS}, got {walls!r}")
+
+
 def _as_array(name, value):
     try:
         return np.asarray(value, dtype=np.float64)
@@ -306,9 +359,10 @@ def make_scene(
     *,
     density: float = PAPER_DENSITY,
     box_side: float = PAPER_BOX,
-    walls: bool = True,
+    walls=True,
     wall_radius: float = 1.0,
     wall_gap: float = 0.0,
+    wall_stiffness: float = 1.0,
     gravity: bool = True,
     g: float = GRAVITY,
     friction: bool = True,
@@ -323,6 +377,7 @@ def make_scene(
     dt: Optional[float] = None,
     steps_per_contact: float = 50.0,
     allow_unstable_dt: bool = False,
+    allow_coarse_float32: bool = False,
     records_per_cycle: int = 20,
     dtype: str = "float32",
     integrator: str = "verlet",
@@ -330,6 +385,7 @@ def make_scene(
     skin: float = 0.6,
     coarse_skin: float = 5.0,
     fault_overlap: float = 0.9,
+    shear_mass: bool = True,
     seed: Optional[int] = None,
 ) -> Scene:
     """Build a scene from explicit disks; every input is checked first.
@@ -337,9 +393,14 @@ def make_scene(
     Positions and velocities are in the container frame (cm, cm/s), spins in
     rad/s. Masses default to ``density * pi * R^2`` (areal density, g/cm^2);
     moments of inertia are m R^2 / 2. The container is the square [0, L]^2,
-    L = ``box_side``; with ``walls`` its sides carry fixed disks of radius
-    ``wall_radius`` spaced ``2 * wall_radius + wall_gap`` apart (rounded so that
-    a whole number fits a side). The drive is x(t) = A sin(2 pi f t).
+    L = ``box_side``. ``walls``: True or "rough" (the paper's), its sides carry
+    fixed disks of radius ``wall_radius`` spaced ``2 * wall_radius + wall_gap``
+    apart (rounded so that a whole number fits a side), with a stiff flat
+    ``backstop`` behind them; "smooth", flat frictionless Hertz walls of the
+    grains' own material on the four sides (a grain touches one when its centre
+    is within R of the side), or ``wall_stiffness`` times stiffer (Y* and
+    gamma_n alike; smooth walls only); False or "none", no container. The drive
+    is x(t) = A sin(2 pi f t).
 
     ``dt=None`` picks dt = t_c / ``steps_per_contact`` (t_c: Hertz contact time of
     the lightest pair at the expected impact speed, see :func:`time_step_rule`);
@@ -347,6 +408,12 @@ def make_scene(
     steps, a multiple of ``records_per_cycle``. A dt above the stability bound is
     refused unless ``allow_unstable_dt``. ``fault_overlap`` is the compression, as a
     fraction of R_i + R_j, at which a run stops (see :class:`Config`).
+
+    float32 positions are spaced 7.6e-6 cm near the far side of the paper's box: a
+    float32 scene whose container moves fewer than :data:`FLOAT32_MIN_SPACINGS` of
+    those a step at its peak speed A omega is refused (collisions at the drive's
+    speed lose their dissipation there; experiments/results/stability.md) unless
+    ``allow_coarse_float32``.
     """
     if dtype not in DTYPES:
         raise SceneError(f"dtype must be one of {DTYPES}, got {dtype!r}")
@@ -375,6 +442,8 @@ def make_scene(
     steps_per_contact = _finite_scalar("steps per contact", steps_per_contact, positive=True)
     if int(records_per_cycle) < 1:
         raise SceneError("records_per_cycle must be at least 1")
+    wall_kind = _wall_kind(walls)
+    wall_stiffness = _finite_scalar("wall stiffness", wall_stiffness, positive=True)
 
     radius = _as_array("radii", radius).reshape(-1)
     n = radius.shape[0]
@@ -389,7 +458,7 @@ def make_scene(
         mass = _as_array("masses", mass).reshape(-1)
 
     wall_per_side = 0
-    if walls:
+    if wall_kind == "rough":
         # Rounded to a whole number per side; wall disks never interact with
         # each other, so a hair of overlap from the rounding is harmless.
         wall_per_side = max(int(round(box_side / (2.0 * wall_radius + wall_gap))), 1)
@@ -398,7 +467,9 @@ def make_scene(
     omega = 2.0 * math.pi * frequency
     impact = expected_impact_speed(amplitude, omega, gravity, g, box_side, velocity)
     dt_auto, dt_max, t_c = time_step_rule(
-        radius, mass, youngs, wall_radius, walls, impact, steps_per_contact
+        radius, mass, youngs, wall_radius,
+        ("smooth", wall_stiffness) if wall_kind == "smooth" else wall_kind, impact, steps_per_contact,
+        integrator,
     )
     steps_per_cycle = 0
     if dt is None:
@@ -415,19 +486,33 @@ def make_scene(
                 steps_per_cycle = int(round(ratio))
     if dt > dt_max and not allow_unstable_dt:
         raise SceneError(
-            f"dt = {dt:.3g} s exceeds the stability bound {dt_max:.3g} s (Verlet, peak Hertz "
+            f"dt = {dt:.3g} s exceeds the stability bound {dt_max:.3g} s ({integrator}, peak Hertz "
             f"stiffness at impact speed {impact:.0f} cm/s; contact time {t_c:.3g} s). "
             f"Use a smaller dt or dt=None for the automatic rule"
         )
+    drive_speed = amplitude * omega
+    if dtype == "float32" and drive_speed > 0 and not allow_coarse_float32:
+        spacing = float(np.spacing(np.float32(box_side)))
+        per_step = drive_speed * dt / spacing
+        if per_step < FLOAT32_MIN_SPACINGS:
+            raise SceneError(
+                f"float32 cannot resolve this drive: at A omega = {drive_speed:.3g} cm/s the container "
+                f"moves {drive_speed * dt:.2g} cm a step, {per_step:.0f} float32 spacings ({spacing:.2g} cm "
+                f"at x = {box_side:g} cm; at least {FLOAT32_MIN_SPACINGS:.0f} needed): collisions at that "
+                f"speed would lose their damping to rounding. Use dtype='float64' "
+                f"(or allow_coarse_float32=True to run anyway)"
+            )
 
     rmax = float(radius.max())
-    cutoff = 2.0 * rmax if not walls else rmax + max(rmax, wall_radius)
+    cutoff = 2.0 * rmax if wall_kind != "rough" else rmax + max(rmax, wall_radius)
+    # smooth walls are the backstop alone, by default with the grains' own stiffness
+    flat_walls = dict(backstop=True, backstop_stiffness=wall_stiffness) if wall_kind == "smooth" else dict(
+        backstop=bool(backstop and wall_kind == "rough"))
     config = Config(
         n_grains=n,
         wall_per_side=wall_per_side,
         gravity=bool(gravity),
         friction=bool(friction),
-        backstop=bool(backstop and walls),
         attractive=bool(attractive),
         dtype=dtype,
         integrator=integrator,
@@ -436,6 +521,8 @@ def make_scene(
         skin=skin,
         coarse_skin=coarse_skin,
         fault_overlap=fault_overlap,
+        shear_mass=bool(shear_mass),
+        **flat_walls,
     )
     f = config.jnp_dtype
 
@@ -508,6 +595,17 @@ def random_disks(n, radius_range, box_side, margin, seed, *, gap=0.05, max_attem
     return placed_pos[inverse], radius
 
 
+# Named readings of the paper where it is ambiguous (issue: "which reading reproduces its
+# magnitudes"); each is a set of scene options, never a constant tuned to match.
+PAPER_FILL_GRAINS = 606  # 500 disks with R ~ U[0.6, 1.4] fill 16.5 % of the box; 606 fill 20 %
+VARIANTS = {
+    "literal": {},  # eqs. (1)-(3) as printed, rough walls of touching disks, 500 grains
+    "shear_without_meff": {"shear_mass": False},  # F_S = gamma_S v_rel, gamma_S = 30 g/s
+    "smooth_walls": {"walls": "smooth", "wall_stiffness": 10.0},  # flat walls, no wall disks
+    "fill_20": {"n_grains": PAPER_FILL_GRAINS},  # the 20 % filling the paper quotes
+}
+
+
 def paper_scene(
     frequency: float = 20.0,
     velocity: Optional[float] = 600.0,
@@ -518,22 +616,34 @@ def paper_scene(
     box_side: float = PAPER_BOX,
     seed: int = 0,
     init_speed: float = 100.0,
+    variant: str = "literal",
     **kwargs,
 ) -> Scene:
     """The scene of Saluena, Poeschel and Esipov (1999), in its "random fluidized" start.
+
+    ``variant`` names a reading of the paper where it is ambiguous (:data:`VARIANTS`):
+    "literal" (default), "shear_without_meff", "smooth_walls", "fill_20". A variant's
+    options are defaults; keyword arguments given explicitly win.
 
     Give the drive by its velocity amplitude A omega (``velocity``, cm/s) or by
     its amplitude A (``amplitude``, cm), at ``frequency`` f (Hz).
 
     Initial state (the paper leaves it open; this is granjax's seeded recipe):
     radii uniform in ``radius_range``, centres placed by random sequential
-    addition inside the wall disks with a 0.05 cm gap, velocities Gaussian with
+    addition inside the wall disks (or the smooth walls) with a 0.05 cm gap, velocities Gaussian with
     standard deviation ``init_speed`` (cm/s) per component in the *lab* frame,
     no spin. (Lab frame: the drive then sweeps the grains near each wall, as when
     a shaker is switched on under a fluidized bed; drawn in the container frame
     the whole bed would slam into one wall at up to 2 A omega in the first half
     cycle.) Other keyword arguments go to :func:`make_scene`.
     """
+    if variant not in VARIANTS:
+        raise SceneError(f"variant must be one of {tuple(VARIANTS)}, got {variant!r}")
+    chosen = dict(VARIANTS[variant])
+    if "n_grains" in chosen and n_grains == PAPER_N_GRAINS:
+        n_grains = chosen.pop("n_grains")
+    chosen.pop("n_grains", None)
+    kwargs = {**chosen, **kwargs}
     frequency = _finite_scalar("frequency", frequency, nonnegative=True)
     omega = 2 * math.pi * frequency
     if amplitude is None:
@@ -549,9 +659,9 @@ def paper_scene(
         raise SceneError(f"radius range must be (min, max), got {radius_range}")
     init_speed = _finite_scalar("init_speed", init_speed, nonnegative=True)
     box_side = _finite_scalar("box side", box_side, positive=True)
-    walls = kwargs.get("walls", True)
+    wall_kind = _wall_kind(kwargs.get("walls", True))
     wall_radius = kwargs.get("wall_radius", 1.0)
-    margin = float(wall_radius) + 0.05 if walls else 0.0
+    margin = {"rough": float(wall_radius) + 0.05, "smooth": 0.05, "none": 0.0}[wall_kind]
     position, radius = random_disks(n_grains, (lo, hi), box_side, margin, seed)
     rng = np.random.default_rng([seed, 1])
     vel = rng.normal(0.0, init_speed, size=(n_grains, 2))

@@ -165,7 +165,8 @@ def contact_forces(config: Config, params: Params, position, velocity, spin, t, 
     r_i, r_j = radius[i], radius[j]
     c = disk_contact(
         x[i] - x[j], y[i] - y[j], vx[i] - vx[j], vy[i] - vy[j], w[i], w[j], r_i, r_j,
-        1.0 / (inv_m[i] + inv_m[j]), valid, mat,
+        # m_eff enters only the shear force, eq. (2); without it gamma_S is in g/s
+        1.0 / (inv_m[i] + inv_m[j]) if config.shear_mass else jnp.ones_like(r_i), valid, mat,
         friction=config.friction, attractive=config.attractive,
     )
     # Newton's third law: +F on i, -F on j; torques -R F_S on both. Wall disks

@@ -50,6 +50,7 @@ class SweepSpec:
     n_grains: int = 500
     dtype: str = "float32"
     field_cells: int = 20
+    variant: str = "literal"  # a reading of the paper, granjax.scene.VARIANTS
 
     def points(self):
         """(frequency, velocity, chain index, rung) per point, in store order."""
@@ -99,6 +100,10 @@ def check_spec(spec: SweepSpec):
         raise SceneError("need --discard >= 0 and --average >= 1 whole cycles")
     if spec.n_grains < 1:
         raise SceneError("need at least one grain")
+    from .scene import VARIANTS
+
+    if spec.variant not in VARIANTS:
+        raise SceneError(f"variant must be one of {', '.join(VARIANTS)}, got {spec.variant!r}")
 
 
 class SweepStore:
@@ -213,8 +218,9 @@ def columns(store: SweepStore) -> dict:
 def _scene(spec: SweepSpec, frequency, velocity):
     from .scene import paper_scene
 
+    kw = {} if spec.variant == "literal" else {"variant": spec.variant}
     return paper_scene(frequency=frequency, velocity=velocity, seed=spec.seed, n_grains=spec.n_grains,
-                       dtype=spec.dtype)
+                       dtype=spec.dtype, **kw)
 
 
 def _fill(record, summary, result, spec):
@@ -320,7 +326,9 @@ def _run_slow(store, batch_size, progress, devices, finish, on_batch):
                     st = store.chain_states[chain]
                     base = _scene(spec, rec["frequency"], prev["velocity"])
                     state = _HostState(st["position"], st["velocity"], st["spin"])
-                    scene = continue_scene(base, state, rec["velocity"] / (2 * math.pi * rec["frequency"]))
+                    variant = {} if spec.variant == "literal" else {"variant": spec.variant}
+                    scene = continue_scene(base, state, rec["velocity"] / (2 * math.pi * rec["frequency"]),
+                                           **variant)
                 else:
                     # the first rung, or the previous point failed: the chain starts afresh
                     # from the standard fluidized start (chain_start marks it)

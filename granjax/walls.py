@@ -23,6 +23,16 @@ grain at 6000 cm/s stops with its centre ~0.3 cm before the line, and the
 backstop's contact stays inside Verlet's stability bound at the automatic dt
 (omega dt < 0.6). Backstop contacts are rare events; their work is counted as
 grain-wall work like any other.
+
+Smooth walls (``make_scene(walls="smooth")``): no wall disks; the four flat
+walls of the backstop machinery are the container itself, on the box sides
+x = 0, L and y = 0, L, by default with the grains' own material (stiffness
+factor 1, same gamma_n; ``wall_stiffness`` scales Y* and gamma_n alike), and no
+friction. A grain touches one when its centre is within R of the side (a Hertz
+half-space, R_eff = R, m_eff = m). Their work goes to the wall-power ledger and
+their damping to the grain-wall dissipation, as the backstop's does. At the
+paper's drives a wall of the grains' own stiffness lets small grains through
+(their centre reaches the side: a fault); about 10 times stiffer holds there.
 """
 from __future__ import annotations
 
@@ -62,7 +72,7 @@ def container_acceleration(t, amplitude, omega):
 
 
 def backstop_compression(position, radius, box_side):
-    """Compression of each grain against the four flat backstops, shape (N, 4).
+    """Compression of each grain against the four flat backstops (or smooth walls), shape (N, 4).
 
     Order: left (x = 0), right (x = L), bottom (y = 0), top (y = L). Values are
     R - distance to the line, not clipped: positive means in contact.

@@ -12,7 +12,11 @@ TOL = {
         "restitution": 1e-3,  # vs Pade / series / ODE reference
         "tangential": 1e-3,
         "drift": 1e-4,  # conservative scene, relative energy drift over 1e5 steps
+        "drift_euler": 1e-2,  # the same for symplectic Euler (its half-step velocity: O(dt) in E)
+        "drift_gear": 2e-5,  # the same for Gear (tests/test_integrators.py: 3000 steps)
         "balance": 1e-3,  # energy balance in the shaken box
+        "balance_euler": 5e-3,  # the same for symplectic Euler (first order)
+        "balance_gear": 5e-5,  # the same for Gear (tests/test_integrators.py: 3000 steps)
         "forces": 1e-10,  # neighbour list vs all pairs (relative)
         "vmap": 1e-10,
         "grad_fd": 1e-2,
@@ -22,7 +26,11 @@ TOL = {
         "restitution": 3e-3,
         "tangential": 3e-3,
         "drift": 1e-3,
+        "drift_euler": 1e-2,
+        "drift_gear": 2e-4,
         "balance": 3e-3,
+        "balance_euler": 1e-2,
+        "balance_gear": 5e-4,
         "forces": 1e-4,
         "vmap": 1e-5,
         "grad_fd": 5e-2,
