@@ -31,9 +31,9 @@ COLUMNS = (
     "n_grains", "seed", "dtype", "discard_cycles", "average_cycles", "dt", "steps",
     "damping", "damping_lab_frame", "wall_power", "dissipation_power", "power_mismatch",
     "mean_sum_mv2", "max_collective_velocity", "balance_error", "max_overlap", "wall_seconds",
-    "chain_start", "status", "error", "error_step", "error_time",
+    "chain_start", "status", "error", "error_step", "error_time", "variant",
 )
-TEXT_COLUMNS = ("protocol", "dtype", "status", "error")
+TEXT_COLUMNS = ("protocol", "dtype", "status", "error", "variant")
 
 
 # --- arguments ---------------------------------------------------------------------------
@@ -272,7 +272,9 @@ def run_points(recorder, args, frequencies, velocities, protocol, *, keep_field=
     spec = sw.grid_spec(frequencies, velocities, protocol=protocol, discard=int(args.discard),
                         average=int(args.average), seed=args.seed, n_grains=args.grains, dtype=args.dtype,
                         field_cells=20, variant=getattr(args, "variant", "literal"))
-    path = os.path.join(args.out_dir, f"{recorder.name}-{protocol}-sweep.h5")
+    variant = getattr(args, "variant", "literal")
+    tag = "" if variant == "literal" else f"-{variant}"
+    path = os.path.join(args.out_dir, f"{recorder.name}{tag}-{protocol}-sweep.h5")
     if os.path.exists(path) and not args.resume:
         os.remove(path)
     try:
@@ -289,7 +291,7 @@ def run_points(recorder, args, frequencies, velocities, protocol, *, keep_field=
                    discard_cycles=args.discard, average_cycles=args.average,
                    scaled_velocity=r["velocity"] / math.sqrt(L * g),
                    chain_start=bool(r.get("chain_start", 0)) if protocol == "slow" else False,
-                   status=r["status"], error=r.get("message", ""),
+                   status=r["status"], error=r.get("message", ""), variant=variant,
                    error_step=int(r.get("error_step", -1)) if r["status"] == "failed" else -1,
                    error_time=float(r.get("error_time", math.nan)))
         if r["status"] != "ok":

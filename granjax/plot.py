@@ -250,3 +250,26 @@ def batch_throughput(bench: dict, path):
     ax.set_title(f"{bench['dtype']}, {bench['n_grains']} grains per scene", fontsize=9)
     _legend(ax, fontsize=8)
     return _save(fig, path)
+
+
+def variants(points, path, *, C_g=0.1, C_l=0.45, L=100.0, g=981.0):
+    """b against A omega, one colour per scene variant (``variant`` key), log-log, with the
+    paper's lines b = C_g A omega / L and b = C_l g / (A omega) (C_g = 0.1, C_l = 0.45)."""
+    cols = _columns(points)
+    fig = _figure()
+    ax = fig.add_subplot()
+    names = list(dict.fromkeys(str(v) for v in cols.get("variant", [])))
+    for k, name in enumerate(names):
+        sel = np.asarray([str(v) == name for v in cols["variant"]])
+        ax.plot(cols["velocity"][sel].astype(float), cols["damping"][sel].astype(float), "o-", ms=4,
+                label=name, color=f"C{k}")
+    if len(cols.get("velocity", [])):
+        v = np.geomspace(cols["velocity"].astype(float).min(), cols["velocity"].astype(float).max(), 100)
+        ax.plot(v, C_g * v / L, "k--", lw=0.8, label=f"paper: {C_g:g} A$\\omega$/L")
+        ax.plot(v, C_l * g / v, "k-.", lw=0.8, label=f"paper: {C_l:g} g/(A$\\omega$)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(r"$A\omega$ (cm/s)")
+    ax.set_ylabel("b (1/s), container frame")
+    _legend(ax, fontsize=7)
+    return _save(fig, path)
