@@ -9,7 +9,7 @@ Writes <out-dir>/fig4-sweep.h5 (the sweep store: every point, its parameters, ob
 status), fig4.csv (the same points as a table) and fig4.png.
 
     python experiments/fig4.py --quick      # CI-sized: 30 grains, 2 x 2 points, 1 + 1 cycles
-    python experiments/fig4.py              # 6 x 6 points, 500 grains, 10 + 10 cycles
+    python experiments/fig4.py              # 6 x 6 grid (A omega <= 2000 cm/s), 500 grains, 10 + 10 cycles
     python experiments/fig4.py --resume     # continue an interrupted run
 """
 from __future__ import annotations
@@ -52,8 +52,12 @@ def main(argv=None):
     p.add_argument("--discard", type=int, help="cycles discarded per point (full: 10)")
     p.add_argument("--average", type=int, help="cycles averaged per point (full: 10)")
     p.add_argument("--grains", type=int, help="number of grains (full: 500)")
+    p.add_argument("--max-velocity", type=float, default=2000.0,
+                   help="drop grid points with A omega above this (cm/s; default 2000, the paper's range)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--dtype", choices=("float32", "float64"), default="float32")
+    # float64: the grid's slowest drives (A omega ~ 2 cm/s) are below what float32 resolves
+    # in a 100 cm box (make_scene refuses them in float32)
+    p.add_argument("--dtype", choices=("float32", "float64"), default="float64")
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--resume", action="store_true", help="continue the store of an interrupted run")
     p.add_argument("--out-dir", default=common.DEFAULT_OUT_DIR)
@@ -69,8 +73,11 @@ def main(argv=None):
 
     amplitudes = np.geomspace(args.amplitudes[0], args.amplitudes[1], args.amplitudes[2])
     frequencies = np.geomspace(args.frequencies[0], args.frequencies[1], args.frequencies[2])
-    spec = sw.scaled_grid(amplitudes, frequencies, discard=args.discard, average=args.average, seed=args.seed,
-                          n_grains=args.grains, dtype=args.dtype)
+    try:
+        spec = sw.scaled_grid(amplitudes, frequencies, discard=args.discard, average=args.average, seed=args.seed,
+                              n_grains=args.grains, dtype=args.dtype, max_velocity=args.max_velocity)
+    except SceneError as e:
+        common.usage_error(str(e))
     os.makedirs(args.out_dir, exist_ok=True)
     path = os.path.join(args.out_dir, "fig4-sweep.h5")
     if os.path.exists(path) and not args.resume:
@@ -80,7 +87,8 @@ def main(argv=None):
     except SceneError as e:
         common.usage_error(str(e))
     n = len(spec.frequencies)
-    print(f"fig4: {n} points ({len(frequencies)} frequencies x {len(amplitudes)} amplitudes), {args.grains} grains, "
+    print(f"fig4: {n} points ({len(frequencies)} frequencies x {len(amplitudes)} amplitudes, A omega <= "
+          f"{args.max_velocity:g} cm/s), {args.grains} grains, "
           f"{args.discard} + {args.average} cycles, {len(store.pending())} to run", flush=True)
     t0 = time.perf_counter()
     sw.run_sweep(store, batch_size=args.batch_size, progress=True)

@@ -174,6 +174,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--velocities", type=_float_list, default=None, help="A omega in cm/s, comma-separated")
     w.add_argument("--grid", type=_grid, default=None, metavar="A_LO:A_HI:NA,W_LO:W_HI:NW",
                    help="log-spaced scaled amplitudes A/L and scaled frequencies omega/sqrt(g/L) (fast only)")
+    w.add_argument("--max-velocity", type=_number("a velocity in cm/s", positive=True), default=None,
+                   help="with --grid: drop points with A omega above this (cm/s)")
     w.add_argument("--protocol", choices=("fast", "slow"), default="fast")
     w.add_argument("--cycles", type=_number("a number of cycles", integer=True, positive=True), default=None,
                    help="cycles averaged (default 30); as many again are discarded unless --discard")
@@ -349,7 +351,8 @@ def _sweep_spec(args):
         import numpy as np
 
         a_lo, a_hi, na, w_lo, w_hi, nw = args.grid
-        spec = scaled_grid(np.geomspace(a_lo, a_hi, na), np.geomspace(w_lo, w_hi, nw), **common)
+        spec = scaled_grid(np.geomspace(a_lo, a_hi, na), np.geomspace(w_lo, w_hi, nw),
+                           max_velocity=args.max_velocity, **common)
     else:
         if not args.frequencies or not args.velocities:
             raise _UsageError("granjax sweep: give --frequencies and --velocities (or --grid)")

@@ -75,13 +75,21 @@ def grid_spec(frequencies: Sequence[float], velocities: Sequence[float], **kw) -
 
 
 def scaled_grid(amplitudes: Sequence[float], frequencies: Sequence[float], *, box_side=PAPER_BOX,
-                g=GRAVITY, **kw) -> SweepSpec:
-    """A grid in the paper's scaled units: A / L and omega / sqrt(g / L) (note [10])."""
+                g=GRAVITY, max_velocity: Optional[float] = None, **kw) -> SweepSpec:
+    """A grid in the paper's scaled units: A / L and omega / sqrt(g / L) (note [10]).
+
+    ``max_velocity`` (cm/s) drops the grid points with A omega above it (the paper's
+    drives reach 2000 cm/s; a rectangular grid in A/L and omega reaches far beyond).
+    """
     pts = []
     for w in frequencies:
         omega = float(w) * math.sqrt(g / box_side)
         for a in amplitudes:
-            pts.append((omega / (2 * math.pi), float(a) * box_side * omega))
+            v = float(a) * box_side * omega
+            if max_velocity is None or v <= max_velocity * (1 + 1e-9):
+                pts.append((omega / (2 * math.pi), v))
+    if not pts:
+        raise SceneError(f"no grid point has A omega <= {max_velocity} cm/s")
     if kw.get("protocol", "fast") != "fast":
         raise SceneError("a scaled grid is a fast-cooling sweep (slow cooling needs a velocity ladder)")
     return SweepSpec(tuple(p[0] for p in pts), tuple(p[1] for p in pts), **kw)
