@@ -170,12 +170,15 @@ SCHEMES = {"verlet": velocity_verlet, "gear": gear, "euler": symplectic_euler}
 
 # Linear stability limit omega dt of each scheme on the oscillator x'' = -omega^2 x -
 # 2 zeta omega x' (the contact linearised at its stiffness dF/dxi), with the damping read
-# as the scheme reads it; zeta <= 0.01 covers this material (zeta ~ 0.005 to 0.01 at the
-# peak of a collision). Measured from the spectral radius of the one-step matrix
-# (experiments/stability.py):
-# - verlet: 2 (undamped; 1.96 at zeta = 0.01).
-# - euler: 2 (undamped; 1.98 at zeta = 0.01).
-# - gear: a weak growth (|rho| - 1 < 1e-3 a step below omega dt = 0.7, undamped;
-#   removed by zeta = 0.005 up to 0.71) and then a strong one from 0.81 (zeta = 0),
-#   0.78 (0.005), 0.76 (0.01): the bound is 0.75.
+# as the scheme reads it. This material's grain contacts have zeta ~ 0.005 to 0.01 at the
+# peak of a collision (the backstop's, 100 times stiffer and more damped, ~0.075). Measured
+# from the spectral radius rho of the one-step matrix (experiments/stability.py):
+# - verlet: 2 undamped; 1.98 at zeta = 0.005, 1.96 at 0.01.
+# - euler: 2 undamped; 1.99 at zeta = 0.005, 1.98 at 0.01.
+# - gear: undamped, a weak growth from 0.31 (|rho| - 1 < 1e-3 a step up to 0.61) and a strong
+#   one from 0.81; with zeta = 0.005 stable to 0.71, 0.01 to 0.76, 0.05 to 0.625, 0.1 to
+#   0.495. The bound is 0.75 (grain contacts).
+# The refusal bound of granjax.scene.time_step_rule is this limit at the peak stiffness of the
+# planned impact; measured undamped head-on impacts keep e <= 1.01 only up to dt / t_c = 0.153
+# (verlet, euler; the bound is 0.496) and 0.134 (gear; 0.186) (experiments/results/stability.md).
 STABILITY_LIMIT = {"verlet": 2.0, "euler": 2.0, "gear": 0.75}
