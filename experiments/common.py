@@ -68,7 +68,9 @@ def parser(description, *, quick, full):
     p.add_argument("--average", type=float, help="cycles averaged at each point " + mode_help("average"))
     p.add_argument("--grains", type=int, help="number of grains " + mode_help("grains"))
     p.add_argument("--seed", type=int, default=0, help="seed of the fluidized start (default 0)")
-    p.add_argument("--dtype", choices=("float32", "float64"), default="float32", help="default float32")
+    # float64: the slowest drives of the paper (A omega below ~24 cm/s) are refused in float32
+    # (positions in a 100 cm box cannot resolve a step of the container there)
+    p.add_argument("--dtype", choices=("float32", "float64"), default="float64", help="default float64")
     p.add_argument("--out-dir", default=DEFAULT_OUT_DIR, help=f"output folder (default {DEFAULT_OUT_DIR})")
     p.add_argument("--batch-size", type=int, default=16, help="points per batch of the sweep engine (default 16)")
     p.add_argument("--variant", default="literal",
