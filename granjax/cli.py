@@ -136,6 +136,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "crushes grains through each other and stops, see the README)")
     r.add_argument("--seed", type=_number("an integer seed", integer=True, nonnegative=True), default=0)
     r.add_argument("--dtype", choices=("float32", "float64"), default="float32")
+    r.add_argument("--integrator", choices=("verlet", "gear", "euler"), default="verlet",
+                   help="time-stepping scheme (README, 'Integrators and stability')")
     r.add_argument("--grains", type=_number("a number of grains", integer=True, positive=True), default=500,
                    help="number of grains (default 500, the paper's)")
     r.add_argument("--dt", type=_number("a time step in s", positive=True),
@@ -211,7 +213,8 @@ def _cmd_run(args):
 
     velocity = args.velocity if args.velocity is not None else (None if args.amplitude is not None else 600.0)
     scene = paper_scene(frequency=args.frequency, velocity=velocity, amplitude=args.amplitude,
-                        seed=args.seed, dtype=args.dtype, n_grains=args.grains, dt=args.dt)
+                        seed=args.seed, dtype=args.dtype, n_grains=args.grains, dt=args.dt,
+                        integrator=args.integrator)
     if args.dt is not None and not scene.steps_per_cycle:
         steps = int(round(args.cycles * 2 * math.pi / float(scene.params.omega) / args.dt))
         kw = dict(steps=max(steps, 1))
@@ -251,7 +254,7 @@ def _cmd_protocol(args):
     velocity = args.velocity if args.velocity is not None else (
         args.amplitude * omega if args.amplitude is not None else 600.0)
     common = dict(discard=args.discard, average=args.average, seed=args.seed, dtype=args.dtype,
-                  n_grains=args.grains, progress=not args.no_progress)
+                  n_grains=args.grains, progress=not args.no_progress, integrator=args.integrator)
     last = {}
     try:
         if args.protocol == "fast":
