@@ -158,7 +158,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--json", action="store_true")
 
     b = sub.add_parser("bench", help="particle-steps per second of the paper scene")
-    b.add_argument("--steps", type=_number("a number of steps", integer=True, positive=True), default=2000)
+    b.add_argument("--steps", type=_number("a number of steps", integer=True, positive=True), default=None,
+                   help="steps per timed run (default 2000; 500 with --batch)")
     b.add_argument("--repeats", type=_number("a number of repeats", integer=True, positive=True), default=3)
     b.add_argument("--batch", type=_int_list, default=None,
                    help="comma-separated batch sizes, e.g. 1,4,16,64,256: total particle-steps/s against B")
@@ -309,7 +310,7 @@ def _cmd_bench(args):
 
     out = {}
     for dtype in ("float32", "float64"):
-        r = benchmark(dtype, steps=args.steps, repeats=args.repeats)
+        r = benchmark(dtype, steps=args.steps or 2000, repeats=args.repeats)
         out[dtype] = r["particle_steps_per_second"]
         if not args.json:
             print(f"{dtype}: {r['particle_steps_per_second']:.3g} particle-steps/s "
@@ -329,7 +330,7 @@ def _cmd_bench_batch(args):
             print(f"B = {row['batch']:4d}: {row['particle_steps_per_second']:.3g} particle-steps/s in total "
                   f"({row['devices']} device(s))", flush=True)
 
-    r = benchmark_batch(args.batch, steps=args.steps if args.steps != 2000 else 500, repeats=args.repeats,
+    r = benchmark_batch(args.batch, steps=args.steps or 500, repeats=args.repeats,
                         progress=show)
     batch_throughput(r, args.chart)
     if args.json:

@@ -74,6 +74,17 @@ def test_bench_json_keys():
     assert set(r) == {"float32", "float64"} and all(v > 0 for v in r.values())
 
 
+def test_bench_batch_json_and_chart(tmp_path):
+    chart = tmp_path / "b.png"
+    p = granjax("bench", "--batch", "1,2", "--steps", "20", "--repeats", "1", "--devices", "1",
+                "--chart", str(chart), "--json")
+    assert p.returncode == 0, p.stderr[-2000:]
+    r = json.loads(p.stdout)
+    assert [row["batch"] for row in r["batches"]] == [1, 2]
+    assert all(row["particle_steps_per_second"] > 0 for row in r["batches"]) and r["single"] > 0
+    assert chart.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def test_interrupted_write_leaves_no_file(tmp_path):
     target = tmp_path / "x.h5"
 
