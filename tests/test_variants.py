@@ -1,0 +1,45 @@
+"""The named readings of the paper (granjax.scene.VARIANTS), each checked against what it claims."""
+import math
+
+import numpy as np
+import pytest
+
+import granjax as gj
+from granjax.scene import PAPER_FILL_GRAINS, VARIANTS
+
+
+def test_shear_without_meff_is_the_literal_law_with_gamma_s_divided_by_m_eff():
+    # equal disks R = 1: m = 2 pi, m_eff = pi; a glancing impact slides viscously (small v)
+    m_eff = 2 * math.pi / 2
+    kw = dict(speed=5.0, angle=40.0)
+    without = gj.collide(1.0, 1.0, shear_mass=False, gamma_s=30.0, **kw)
+    literal_scaled = gj.collide(1.0, 1.0, gamma_s=30.0 / m_eff, **kw)
+    literal = gj.collide(1.0, 1.0, gamma_s=30.0, **kw)
+    assert without["tangential_restitution"] == pytest.approx(literal_scaled["tangential_restitution"], rel=1e-9)
+    # and it is a different law from the literal one at the same gamma_s
+    assert abs(without["tangential_restitution"] - literal["tangential_restitution"]) > 1e-3
+
+
+def test_fill_20_fills_twenty_percent_and_the_literal_scene_sixteen():
+    fills = {}
+    for variant in ("literal", "fill_20"):
+        f = []
+        for seed in range(4):
+            s = gj.paper_scene(variant=variant, seed=seed)
+            f.append(float(np.sum(np.pi * np.asarray(s.params.radius, np.float64) ** 2)) / 100.0**2)
+        fills[variant] = np.mean(f)
+    assert gj.paper_scene(variant="fill_20").n_grains == PAPER_FILL_GRAINS
+    assert fills["fill_20"] == pytest.approx(0.20, abs=0.01)
+    assert fills["literal"] == pytest.approx(0.165, abs=0.01)
+
+
+def test_variants_change_only_what_they_name():
+    base = gj.paper_scene()
+    smooth = gj.paper_scene(variant="smooth_walls")
+    shear = gj.paper_scene(variant="shear_without_meff")
+    assert smooth.config.wall_per_side == 0 and smooth.config.backstop
+    assert not shear.config.shear_mass and base.config.shear_mass
+    assert shear.config == base.config.__class__(**{**base.config.__dict__, "shear_mass": False})
+    with pytest.raises(gj.SceneError, match="variant"):
+        gj.paper_scene(variant="tuned")
+    assert set(VARIANTS) == {"literal", "shear_without_meff", "smooth_walls", "fill_20"}
