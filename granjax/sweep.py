@@ -320,6 +320,10 @@ def _run_slow(store, batch_size, progress, devices, finish, on_batch):
     spec = store.spec
     cycles = spec.discard + spec.average
     n_rungs = len(spec.velocities)
+    # every scene of the ladder is built (and so checked) before any compute: a point the
+    # scene rules refuse (e.g. float32 at a slow drive) stops the sweep here, not midway
+    for i in store.pending():
+        _scene(spec, store.records[i]["frequency"], store.records[i]["velocity"])
     for rung in range(n_rungs):
         todo = [i for i, r in enumerate(store.records) if r["rung"] == rung and r["status"] == "pending"]
         for start in range(0, len(todo), batch_size):

@@ -141,3 +141,12 @@ def test_a_slow_chain_restarts_afresh_after_a_failed_point(tmp_path, monkeypatch
         [40.0], [400.0 / 1.44], discard=0, average=1, n_grains=20, dtype="float64", field_cells=0),
         resume=False), progress=False)
     assert store.records[2]["wall_power"] == pytest.approx(fresh.records[0]["wall_power"], rel=1e-9)
+
+
+def test_a_sweep_the_scene_rules_refuse_stops_before_any_compute(tmp_path):
+    """float32 cannot resolve a 5 cm/s drive in the paper's box: refused up front, no store."""
+    path = tmp_path / "s.h5"
+    r = _granjax("sweep", "--frequencies", "20", "--velocities", "600,5", "--protocol", "slow", "--cycles", "1",
+                 "--grains", "20", "--dtype", "float32", "--out", str(path))
+    assert r.returncode == 2 and "float32" in r.stderr and "Traceback" not in r.stderr
+    assert not path.exists()
