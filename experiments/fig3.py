@@ -34,11 +34,21 @@ BOX_SIDE = 100.0  # cm, the paper scene's L
 GRAVITY = 981.0
 
 
-def fit_points(rows, *, protocols=("fast", "slow"), n_boot=200, seed=0):
-    """fit_laws over the ok points of the chosen protocols; the error message if it fails."""
+MAX_MISMATCH = 0.1  # a point enters the fit only when its two dissipation estimates agree this well
+
+
+def fit_points(rows, *, protocols=("fast", "slow"), n_boot=200, seed=0, max_mismatch=MAX_MISMATCH):
+    """fit_laws over the ok points of the chosen protocols; the error message if it fails.
+
+    Eq. (4) is a steady-state rate: where the power the walls put in and the power the contacts
+    dissipate differ by more than ``max_mismatch`` the bed is still relaxing from its start
+    (measured: slow drives after 10 cycles from the fluidized start), and b there measures that
+    relaxation, not the damper; such points are left out of the fit (they stay in the tables).
+    """
     from granjax.fit import FitError, fit_laws
 
-    sel = [r for r in rows if r["status"] == "ok" and r["protocol"] in protocols and r["damping"] > 0]
+    sel = [r for r in rows if r["status"] == "ok" and r["protocol"] in protocols and r["damping"] > 0
+           and (max_mismatch is None or r["power_mismatch"] <= max_mismatch)]
     if not sel:
         return None, "no successful points to fit"
     try:
@@ -83,6 +93,7 @@ def summary_json(rows, fit, fit_error, args):
         power_mismatch_max=power_mismatch_max(rows),
         fit_error=fit_error,
         fit_protocols=args.fit_protocols,
+        fit_max_mismatch=args.max_mismatch,
         n_points=len(rows),
         n_failed=sum(r["status"] != "ok" for r in rows),
         mode=args.mode,
@@ -106,6 +117,9 @@ def main(argv=None):
     p.add_argument("--threshold", type=float, default=0.1,
                    help="onset of convection read from fig2.csv: V >= threshold * A omega (default 0.1)")
     p.add_argument("--n-boot", type=int, default=200, help="bootstrap resamples of the fit (default 200)")
+    p.add_argument("--max-mismatch", type=float, default=MAX_MISMATCH,
+                   help="fit only points whose two dissipation estimates agree within this (default 0.1: "
+                        "steady state)")
     args = common.resolve(p.parse_args(argv), quick=QUICK, full=FULL)
     if args.velocities is None:
         args.velocities = common.velocity_grid(args.start_velocity, args.stop_velocity, args.factor)
@@ -117,7 +131,8 @@ def main(argv=None):
         if protocol in args.protocols:
             common.run_points(rec, args, args.frequencies, args.velocities, protocol)
 
-    fit, fit_error = fit_points(rec.rows, protocols=tuple(args.fit_protocols), n_boot=args.n_boot, seed=args.seed)
+    fit, fit_error = fit_points(rec.rows, protocols=tuple(args.fit_protocols), n_boot=args.n_boot, seed=args.seed,
+                                max_mismatch=args.max_mismatch)
     if fit is not None:
         print(f"fig3: fit C_g = {fit['C_g']:.3g} +- {fit['C_g_err']:.2g} ({fit['n_gas']} gas points), "
               f"C_l = {fit['C_l']:.3g} +- {fit['C_l_err']:.2g} ({fit['n_liquid']} liquid points), "

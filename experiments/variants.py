@@ -35,20 +35,30 @@ QUICK = dict(frequencies=[40.0], velocities=[400.0, 278.0], discard=1.0, average
 def main(argv=None):
     p = common.parser(__doc__.splitlines()[0], quick=QUICK, full=FULL)
     p.add_argument("--variants", nargs="+", choices=VARIANT_NAMES, default=list(VARIANT_NAMES))
+    p.add_argument("--max-mismatch", type=float, default=fig3.MAX_MISMATCH,
+                   help="fit only steady points (two dissipation estimates within this; default 0.1)")
+    p.add_argument("--refit", action="store_true",
+                   help="no simulation: refit and redraw from <out-dir>/variants.csv")
     args = common.resolve(p.parse_args(argv), quick=QUICK, full=FULL)
     total = len(args.variants) * len(args.frequencies) * len(args.velocities)
     rec = common.Recorder(args.out_dir, "variants", args, total)
     results = {}
     all_rows = []
+    stored = common.read_csv(os.path.join(args.out_dir, "variants.csv")) if args.refit else None
     for variant in args.variants:
         args.variant = variant
-        rows = common.run_points(rec, args, args.frequencies, args.velocities, "fast")
+        if stored is not None:
+            rows = [r for r in stored if r["variant"] == variant]
+        else:
+            rows = common.run_points(rec, args, args.frequencies, args.velocities, "fast")
         for r in rows:
             r["variant"] = variant
         all_rows += rows
-        fit, err = fig3.fit_points(rows, protocols=("fast",), n_boot=100, seed=args.seed)
+        fit, err = fig3.fit_points(rows, protocols=("fast",), n_boot=100, seed=args.seed,
+                                   max_mismatch=args.max_mismatch)
         lab_rows = [dict(r, damping=r["damping_lab_frame"]) for r in rows]
-        fit_lab, err_lab = fig3.fit_points(lab_rows, protocols=("fast",), n_boot=100, seed=args.seed)
+        fit_lab, err_lab = fig3.fit_points(lab_rows, protocols=("fast",), n_boot=100, seed=args.seed,
+                                           max_mismatch=args.max_mismatch)
         ok = [r for r in rows if r["status"] == "ok"]
         at600 = min(ok, key=lambda r: abs(math.log(r["velocity"] / 600.0)), default=None)
         results[variant] = {
@@ -59,6 +69,7 @@ def main(argv=None):
             "b_near_600": None if at600 is None else {"velocity": at600["velocity"], "damping": at600["damping"],
                                                        "damping_lab_frame": at600["damping_lab_frame"]},
             "n_ok": len(ok), "n_failed": len(rows) - len(ok),
+            "n_fitted": sum(r["power_mismatch"] <= args.max_mismatch for r in ok),
         }
         print(f"variants: {variant}: C_g = {results[variant]['C_g']}, C_l = {results[variant]['C_l']}, "
               f"minimum at {results[variant]['minimum_velocity']} cm/s; {len(ok)} ok", flush=True)
@@ -69,8 +80,11 @@ def main(argv=None):
             data = json.load(fh)
     data["variants"] = results
     data["variants_setup"] = {"frequencies": args.frequencies, "discard": args.discard, "average": args.average,
-                              "grains": args.grains, "protocol": "fast", "mode": args.mode}
+                              "grains": args.grains, "protocol": "fast", "mode": args.mode,
+                              "fit_max_mismatch": args.max_mismatch}
     common.write_json(path, data)
+    if stored is not None:
+        rec.rows = all_rows
     from granjax import plot
 
     png = os.path.join(args.out_dir, "variants.png")

@@ -33,7 +33,8 @@ SCRIPT_TIMEOUT = 240  # s; each takes 10-25 s alone on 2 cores
 RUNS = {
     "fig1": ["experiments/fig1.py", "--quick"],
     "fig2": ["experiments/fig2.py", "--quick"],
-    "fig3": ["experiments/fig3.py", "--quick"],
+    # 1 + 1 cycles are far from steady (mismatch up to 150 %): fit every point here
+    "fig3": ["experiments/fig3.py", "--quick", "--max-mismatch", "inf"],
     "fig4": ["experiments/fig4.py", "--quick"],
     # A omega = 2000 cm/s at 10 Hz: grains are crushed through each other in the first cycle
     # (README, "This material is soft") -> SimulationError; both protocols must record it.
