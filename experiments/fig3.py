@@ -17,6 +17,7 @@ Gamma > 1), their bootstrap uncertainties, and "variants": {} for later model va
 """
 from __future__ import annotations
 
+import json
 import math
 import os
 import statistics
@@ -141,7 +142,14 @@ def main(argv=None):
     else:
         print(f"fig3: no fit: {fit_error}", flush=True)
     json_path = os.path.join(args.out_dir, "fig3_fit.json")
-    common.write_json(json_path, summary_json(rec.rows, fit, fit_error, args))
+    summary = summary_json(rec.rows, fit, fit_error, args)
+    if os.path.exists(json_path):  # keep what experiments/variants.py wrote there
+        with open(json_path) as fh:
+            previous = json.load(fh)
+        for key in ("variants", "variants_setup"):
+            if previous.get(key):
+                summary[key] = previous[key]
+    common.write_json(json_path, summary)
 
     from granjax import plot
 
