@@ -215,9 +215,24 @@ def read_store(path) -> SweepStore:
 
 
 def columns(store: SweepStore) -> dict:
-    """The store's points as numpy columns (what :mod:`granjax.plot` draws)."""
-    keys = store.records[0].keys() if store.records else ()
-    return {k: np.asarray([r.get(k) for r in store.records]) for k in keys}
+    """The store's points as numpy columns (what :mod:`granjax.plot` draws).
+
+    Values a point does not have (a failed point's observables and field) are NaN.
+    """
+    keys = list(dict.fromkeys(k for r in store.records for k in r))
+    out = {}
+    for k in keys:
+        values = [r.get(k) for r in store.records]
+        shapes = [np.shape(v) for v in values if v is not None and np.ndim(v) > 0]
+        if shapes:  # per-point arrays (velocity fields)
+            values = [np.asarray(v, np.float64) if v is not None and np.shape(v) == shapes[0]
+                      else np.full(shapes[0], np.nan) for v in values]
+        elif all(v is None or isinstance(v, (int, float, np.number)) for v in values):
+            values = [np.nan if v is None else v for v in values]
+        else:
+            values = ["" if v is None else v for v in values]
+        out[k] = np.asarray(values)
+    return out
 
 
 # --- running -----------------------------------------------------------------------

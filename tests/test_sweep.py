@@ -150,3 +150,15 @@ def test_a_sweep_the_scene_rules_refuse_stops_before_any_compute(tmp_path):
                  "--grains", "20", "--dtype", "float32", "--out", str(path))
     assert r.returncode == 2 and "float32" in r.stderr and "Traceback" not in r.stderr
     assert not path.exists()
+
+
+def test_columns_fill_what_failed_points_lack():
+    spec = sw.grid_spec([40.0], [100.0, 200.0], discard=0, average=1, n_grains=20, field_cells=3)
+    store = sw.SweepStore("unused.h5", spec, [
+        dict(frequency=40.0, velocity=100.0, status="ok", damping=1.0, field_vx=np.ones((3, 3))),
+        dict(frequency=40.0, velocity=200.0, status="failed", message="boom"),
+    ], {})
+    cols = sw.columns(store)
+    assert cols["field_vx"].shape == (2, 3, 3) and np.isnan(cols["field_vx"][1]).all()
+    assert cols["damping"][0] == 1.0 and np.isnan(cols["damping"][1])
+    assert list(cols["status"]) == ["ok", "failed"]
