@@ -12,7 +12,7 @@ cost  wall seconds per simulated second of the paper scene (500 grains, f = 20 H
       neighbour maintenance is paid per distance moved, i.e. per simulated time (verlet float64:
       2.95 times the k = 50 figure at k = 10, 0.59 times at k = 400). So seconds_per_step is
       measured at every k (cost), over the same stretch of simulated time as at k = 50
-      (benchmark's steps scaled by k / 50), and at 300 cm/s for the (d) grid (cost_300).
+      (benchmark's steps scaled by k / 50), and at the gas point for the (d) grid (cost_gas).
 (a)   a binary collision against the independent scipy reference (tests/reference.py): two
       R = 0.6 grains (the lightest pair, the one t_c is taken from), head-on at the planned
       impact speed of the paper point (1643 cm/s), paper damping, meeting near x = 95 cm (float32
@@ -26,7 +26,8 @@ cost  wall seconds per simulated second of the paper scene (500 grains, f = 20 H
 (c)   the energy-balance residual (granjax.observables.balance_error) of the shaken paper scene
       over its first 2 cycles from the fluidized start, mean over seeds.
 (d)   the damping b (eq. 4, container frame; point_summary(discard, average)["damping"]) at two
-      points of the paper, f = 20 Hz at A omega = 600 and 300 cm/s, against a reference run
+      points of the paper, a convective point (f = 20 Hz, A omega = 600 cm/s: Fig. 1c's rolls)
+      and a gas point (f = 40 Hz, A omega = 1000 cm/s, Gamma = 256), against a reference run
       (gear, float64, the smallest dt of this part), on the same seeds: the relative error is the
       seed average of the paired differences b(k) - b_ref over the mean b_ref, the error bar
       their standard error (the dynamics are chaotic: averages are compared, not trajectories).
@@ -71,15 +72,15 @@ QUICK_OUT_DIR = os.path.join(tempfile.gettempdir(), "granjax-speed-accuracy-quic
 INTEGRATORS = ("verlet", "gear", "euler")
 DTYPES = ("float32", "float64")
 PARTS = ("cost", "a", "b", "c", "d")
-MAIN_VELOCITY = 600.0  # cm/s: the paper scene of the cost and of (c)
+MAIN = "conv"  # the point of the cost and of (c): cfg["points"]["conv"] = [f (Hz), A omega (cm/s)]
 REFERENCE = ("gear", "float64")  # (d)'s reference, at the smallest k of (d)
 
-FULL = dict(ks=[10, 20, 50, 150, 400], d_ks=[10, 20, 50], ref_k=150, velocities=[600.0, 300.0], seeds=6,
+FULL = dict(ks=[10, 20, 50, 150, 400], d_ks=[10, 20, 50], ref_k=150, points={"conv": [20.0, 600.0], "gas": [40.0, 1000.0]}, seeds=6,
             c_seeds=2, discard=3, average=5, grains=500, box=100.0, neighbors="list", bench_steps=2000,
-            bench_repeats=5, phases=8, b_cycles=1, frequency=20.0, bench_300=True, bench_scale_steps=True)
-QUICK = dict(ks=[25, 35, 50], d_ks=[25, 35], ref_k=50, velocities=[600.0, 300.0], seeds=2, c_seeds=2,
+            bench_repeats=5, phases=8, b_cycles=1, frequency=20.0, bench_gas=True, bench_scale_steps=True)
+QUICK = dict(ks=[25, 35, 50], d_ks=[25, 35], ref_k=50, points={"conv": [80.0, 600.0], "gas": [160.0, 1000.0]}, seeds=2, c_seeds=2,
              discard=1, average=1, grains=20, box=20.0, neighbors="all_pairs", bench_steps=100,
-             bench_repeats=3, phases=8, b_cycles=2, frequency=80.0, bench_300=False, bench_scale_steps=False)
+             bench_repeats=3, phases=8, b_cycles=2, frequency=80.0, bench_gas=False, bench_scale_steps=False)
 
 # (a): the lightest pair of the paper scene at its planned impact speed
 COLLISION_RADIUS = 0.6
@@ -87,12 +88,12 @@ COLLISION_X = 95.0
 DEFAULT_K = 50.0
 
 CSV_COLUMNS = (
-    "integrator", "dtype", "steps_per_contact", "dt", "dt_300", "seconds_per_step", "seconds_per_step_300",
-    "cost", "cost_model", "cost_300",
+    "integrator", "dtype", "steps_per_contact", "dt", "dt_gas", "seconds_per_step", "seconds_per_step_gas",
+    "cost", "cost_model", "cost_gas",
     "restitution_error", "contact_time_error", "energy_drift", "balance_residual", "balance_residual_sd",
     "c_seeds_ok",
-    "damping_600", "damping_600_sd", "damping_error_600", "damping_error_600_se", "d_seeds_ok_600",
-    "damping_300", "damping_300_sd", "damping_error_300", "damping_error_300_se", "d_seeds_ok_300",
+    "damping_conv", "damping_conv_sd", "damping_error_conv", "damping_error_conv_se", "d_seeds_ok_conv",
+    "damping_gas", "damping_gas_sd", "damping_error_gas", "damping_error_gas_se", "d_seeds_ok_gas",
     "d_reference", "failures",
 )
 MEASURES = (  # (column, panel title, error-bar column)
@@ -100,8 +101,8 @@ MEASURES = (  # (column, panel title, error-bar column)
     ("contact_time_error", "(a) collision: |t_c / t_ref - 1|", None),
     ("energy_drift", "(b) conservative paper scene, 1 period: max |E - E0| / E0", None),
     ("balance_residual", "(c) paper scene, 2 cycles: balance residual", None),
-    ("damping_error_600", "(d) b at 20 Hz, 600 cm/s: |b / b_ref - 1|", "damping_error_600_se"),
-    ("damping_error_300", "(d) b at 20 Hz, 300 cm/s: |b / b_ref - 1|", "damping_error_300_se"),
+    ("damping_error_conv", "(d) b, convective point ({conv}): |b / b_ref - 1|", "damping_error_conv_se"),
+    ("damping_error_gas", "(d) b, gas point ({gas}): |b / b_ref - 1|", "damping_error_gas_se"),
 )
 
 
@@ -117,16 +118,16 @@ def planned_impact(velocity, box):
 
 
 def measure_cost(cfg, scene_kw):
-    """granjax.bench.benchmark's seconds_per_step per integrator x dtype x k (x velocity).
+    """granjax.bench.benchmark's seconds_per_step per integrator x dtype x k (x point).
 
     The issue's model measures it once, at k = 50, and divides by dt (a step costs the same at
     any dt). It does not hold here (neighbour maintenance is paid per distance moved, so per
     simulated time, not per step): so every k is measured, over the same stretch of simulated
     time as at k = 50 (benchmark's ``steps`` scaled by k / 50: its untimed first call and each
     of its timed repeats then cover the same part of the run from the fluidized start). The
-    model's cost is kept beside the measured one. At 300 cm/s the (d) grid only. (--quick, all
-    pairs, no neighbour list: the same steps at every k, one compilation per scheme; 300 cm/s
-    not measured, the 600 cm/s figure used.)"""
+    model's cost is kept beside the measured one. At the gas point the (d) grid only. (--quick,
+    all pairs, no neighbour list: the same steps at every k, one compilation per scheme; the gas
+    point not measured, the convective point's seconds per step used.)"""
     import jax
 
     from granjax.bench import benchmark
@@ -135,16 +136,17 @@ def measure_cost(cfg, scene_kw):
     for name in INTEGRATORS:
         for dtype in DTYPES:
             t0 = time.perf_counter()
-            for v in cfg["velocities"] if cfg["bench_300"] else [MAIN_VELOCITY]:
-                ks = cfg["ks"] if v == MAIN_VELOCITY else cfg["d_ks"]
+            for pt in cfg["points"] if cfg["bench_gas"] else [MAIN]:
+                f, v = cfg["points"][pt]
+                ks = cfg["ks"] if pt == MAIN else cfg["d_ks"]
                 for k in sorted(ks, key=lambda k: k != DEFAULT_K):  # k = 50 first
                     steps = max(int(round(cfg["bench_steps"] * k / DEFAULT_K)), 20) if cfg["bench_scale_steps"] \
                         else cfg["bench_steps"]
                     r = benchmark(dtype, steps=steps, repeats=cfg["bench_repeats"], integrator=name,
-                                  steps_per_contact=float(k), frequency=cfg["frequency"], velocity=v, **scene_kw)
-                    out["per_step"][f"{name}/{dtype}/{k}/{v:g}"] = r["seconds_per_step"]
-            ps = {k: out["per_step"][f"{name}/{dtype}/{k}/{MAIN_VELOCITY:g}"] for k in cfg["ks"]}
-            log(f"cost {name:6s} {dtype}: us/step at 600 cm/s " + ", ".join(f"k={k}: {t * 1e6:.0f}" for k, t in ps.items())
+                                  steps_per_contact=float(k), frequency=f, velocity=v, **scene_kw)
+                    out["per_step"][f"{name}/{dtype}/{k}/{pt}"] = r["seconds_per_step"]
+            ps = {k: out["per_step"][f"{name}/{dtype}/{k}/{MAIN}"] for k in cfg["ks"]}
+            log(f"cost {name:6s} {dtype}: us/step at the convective point " + ", ".join(f"k={k}: {t * 1e6:.0f}" for k, t in ps.items())
                 + f"; at k = 50 {cfg['grains'] * 1 / ps[DEFAULT_K]:.3g} particle-steps/s"
                 + f" ({time.perf_counter() - t0:.1f} s)")
             release(jax)
@@ -169,7 +171,7 @@ def collision_errors(cfg, box):
     from reference import collision as reference_collision
 
     r = COLLISION_RADIUS
-    speed = planned_impact(MAIN_VELOCITY, box)
+    speed = planned_impact(cfg["points"][MAIN][1], box)
     m = PAPER_DENSITY * math.pi * r * r
     m_eff, r_eff = m / 2, r / 2
     t_c = hertz_contact_time(m_eff, r_eff, speed, PAPER_YOUNGS)
@@ -245,9 +247,9 @@ def conservative_scene(cfg, seed, k, name, dtype, scene_kw):
 
 
 def paper_runs(cfg, scene_kw, parts, runs, save):
-    """Batches of seeds per integrator x dtype x k (x velocity). (b): the conservative scene,
-    ``b_cycles`` cycles; (d) grid and reference: discard + average cycles at every velocity;
-    (c): the first 2 cycles at 600 cm/s of those, or a 2-cycle run where (d) has none.
+    """Batches of seeds per integrator x dtype x k (x point). (b): the conservative scene,
+    ``b_cycles`` cycles; (d) grid and reference: discard + average cycles at both points;
+    (c): the first 2 cycles at the convective point of those, or a 2-cycle run where (d) has none.
     Each batch is added to ``runs`` and ``save()`` called; a batch already in ``runs`` is
     skipped (--resume)."""
     import jax
@@ -306,14 +308,14 @@ def paper_runs(cfg, scene_kw, parts, runs, save):
                                        for s in range(cfg["c_seeds"])], cfg["b_cycles"], energy_drift)
                 is_ref = (name, dtype) == REFERENCE and k == cfg["ref_k"]
                 in_d = "d" in parts and (k in cfg["d_ks"] or is_ref)
-                for v in cfg["velocities"]:
-                    if not in_d and (v != MAIN_VELOCITY or "c" not in parts):
+                for pt, (f, v) in cfg["points"].items():
+                    if not in_d and (pt != MAIN or "c" not in parts):
                         continue
                     seeds = range(cfg["seeds"] if in_d else cfg["c_seeds"])
-                    scenes = [gj.paper_scene(frequency=cfg["frequency"], velocity=v, seed=s,
+                    scenes = [gj.paper_scene(frequency=f, velocity=v, seed=s,
                                              steps_per_contact=float(k), integrator=name, dtype=dtype, **scene_kw)
                               for s in seeds]
-                    batch(f"{'d' if in_d else 'c'}/{tag}/{v:g}", scenes, n_cycles if in_d else 2, shaken(in_d))
+                    batch(f"{'d' if in_d else 'c'}/{tag}/{pt}", scenes, n_cycles if in_d else 2, shaken(in_d))
             release(jax)
     return runs
 
@@ -349,10 +351,10 @@ def build_rows(cfg, results, scene_kw):
     import granjax as gj
 
     dts = {}
-    for v in cfg["velocities"]:
+    for pt, (f, v) in cfg["points"].items():
         for k in cfg["ks"]:
-            dts[k, v] = float(gj.paper_scene(frequency=cfg["frequency"], velocity=v, seed=0, steps_per_contact=float(k),
-                                             **scene_kw).params.dt)
+            dts[k, pt] = float(gj.paper_scene(frequency=f, velocity=v, seed=0, steps_per_contact=float(k),
+                                              **scene_kw).params.dt)
     runs = results.get("paper", {"runs": {}})["runs"]
     rows = []
     for name in INTEGRATORS:
@@ -360,14 +362,13 @@ def build_rows(cfg, results, scene_kw):
             for k in cfg["ks"]:
                 key = f"{name}/{dtype}/{k}"
                 per_step = results.get("cost", {}).get("per_step", {})
-                sps = per_step.get(f"{key}/{MAIN_VELOCITY:g}", math.nan)
-                sps_50 = per_step.get(f"{name}/{dtype}/{DEFAULT_K:g}/{MAIN_VELOCITY:g}", math.nan)
-                sps_300 = per_step.get(f"{key}/300", sps)
-                row = dict(integrator=name, dtype=dtype, steps_per_contact=k, dt=dts[k, MAIN_VELOCITY],
-                           dt_300=dts.get((k, 300.0), math.nan), seconds_per_step=sps,
-                           seconds_per_step_300=sps_300, cost=sps / dts[k, MAIN_VELOCITY],
-                           cost_model=sps_50 / dts[k, MAIN_VELOCITY],
-                           cost_300=sps_300 / dts[k, 300.0] if (k, 300.0) in dts else math.nan)
+                sps = per_step.get(f"{key}/{MAIN}", math.nan)
+                sps_50 = per_step.get(f"{name}/{dtype}/{DEFAULT_K:g}/{MAIN}", math.nan)
+                sps_gas = per_step.get(f"{key}/gas", sps)
+                row = dict(integrator=name, dtype=dtype, steps_per_contact=k, dt=dts[k, MAIN],
+                           dt_gas=dts[k, "gas"], seconds_per_step=sps,
+                           seconds_per_step_gas=sps_gas, cost=sps / dts[k, MAIN],
+                           cost_model=sps_50 / dts[k, MAIN], cost_gas=sps_gas / dts[k, "gas"])
                 a = results.get("a", {}).get("rows", {}).get(key, {})
                 row["restitution_error"] = a.get("restitution_error", math.nan)
                 row["contact_time_error"] = a.get("contact_time_error", math.nan)
@@ -377,15 +378,14 @@ def build_rows(cfg, results, scene_kw):
                         failures += [f"{rk}: {f}" for f in run["failures"] if f]
                 drift = np.asarray(runs.get(f"b/{key}", {}).get("values", {}).get("energy_drift", []), float)
                 row["energy_drift"] = float(np.nanmean(drift)) if np.any(np.isfinite(drift)) else math.nan
-                main = runs.get(f"d/{key}/{MAIN_VELOCITY:g}") or runs.get(f"c/{key}/{MAIN_VELOCITY:g}")
+                main = runs.get(f"d/{key}/{MAIN}") or runs.get(f"c/{key}/{MAIN}")
                 bal = np.asarray((main or {}).get("values", {}).get("balance_2_cycles", [])[: cfg["c_seeds"]], float)
                 row["balance_residual"] = float(np.nanmean(bal)) if np.any(np.isfinite(bal)) else math.nan
                 row["balance_residual_sd"] = float(np.nanstd(bal, ddof=1)) if np.sum(np.isfinite(bal)) > 1 \
                     else math.nan
                 row["c_seeds_ok"] = int(np.sum(np.isfinite(bal)))
                 row["d_reference"] = int((name, dtype) == REFERENCE and k == cfg["ref_k"])
-                for v in cfg["velocities"]:
-                    tag = f"{v:g}"
+                for tag in cfg["points"]:
                     cols = {f"damping_{tag}": math.nan, f"damping_{tag}_sd": math.nan,
                             f"damping_error_{tag}": math.nan, f"damping_error_{tag}_se": math.nan,
                             f"d_seeds_ok_{tag}": 0}
@@ -419,19 +419,18 @@ def write_csv(path, rows):
             w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
 
 
-def markdown_table(rows, velocities):
+def markdown_table(rows, points):
     def f(x, fmt=".1e"):
         return "" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, fmt)
 
     head = ["integrator", "dtype", "k", "dt (s)", "cost (s/s)", "(a) e", "(a) t_c", "(b) drift", "(c) balance"]
-    head += [f"(d) b {v:g}" for v in velocities]
+    head += [f"(d) b {pt} ({f:g} Hz, {v:g} cm/s)" for pt, (f, v) in points.items()]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [r["integrator"], r["dtype"], str(r["steps_per_contact"]), f(r["dt"], ".3g"), f(r["cost"], ".3g"),
                  f(r["restitution_error"]), f(r["contact_time_error"]), f(r["energy_drift"]),
                  f(r["balance_residual"])]
-        for v in velocities:
-            tag = f"{v:g}"
+        for tag in points:
             if r["d_reference"]:
                 cells.append(f"reference: b = {f(r[f'damping_{tag}'], '.4f')}")
             elif math.isfinite(r.get(f"damping_error_{tag}", math.nan)):
@@ -457,7 +456,7 @@ def pareto(points):
     return sorted(keep, key=lambda i: points[i][0])
 
 
-def plot(rows, path, title):
+def plot(rows, path, title, points):
     from matplotlib.ticker import NullFormatter
 
     from granjax.plot import _figure, _legend, _save
@@ -466,7 +465,7 @@ def plot(rows, path, title):
     fig = _figure(15.0, 9.0)
     axes = fig.subplots(2, 3)
     for ax, (col, label, se_col) in zip(axes.ravel(), MEASURES):
-        cost_col = "cost_300" if col.endswith("_300") else "cost"
+        cost_col = "cost_gas" if col.endswith("_gas") else "cost"
         everything = []
         for name in INTEGRATORS:
             for dtype in DTYPES:
@@ -508,9 +507,9 @@ def plot(rows, path, title):
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.xaxis.set_minor_formatter(NullFormatter())
-        ax.set_title(label, fontsize=9)
-        ax.set_xlabel("cost: wall s per simulated s (paper scene" + (", 300 cm/s)" if cost_col == "cost_300"
-                                                                       else ", 600 cm/s)"), fontsize=8)
+        ax.set_title(label.format(**{pt: f"{f:g} Hz, {v:g} cm/s" for pt, (f, v) in points.items()}), fontsize=9)
+        ax.set_xlabel("cost: wall s per simulated s (paper scene, " + ("gas point)" if cost_col == "cost_gas"
+                                                                        else "convective point)"), fontsize=8)
         ax.grid(True, which="major", alpha=0.3)
         ax.tick_params(labelsize=7)
     _legend(axes[0, 0], fontsize=7, loc="best")
@@ -594,9 +593,9 @@ def main(argv=None):
     write_csv(os.path.join(out_dir, "speed_accuracy.csv"), rows)
     plot(rows, os.path.join(out_dir, "speed_accuracy.png"),
          f"granjax speed against accuracy ({cfg['grains']} grains{', quick' if args.quick else ''}): "
-         f"filled float64, open float32; lines: Pareto front of each integrator and dtype")
+         f"filled float64, open float32; lines: Pareto front of each integrator and dtype", cfg["points"])
     timings["total"] = time.perf_counter() - t_start
-    results["table"] = markdown_table(rows, cfg["velocities"])
+    results["table"] = markdown_table(rows, cfg["points"])
     save()
     log(results["table"])
     log(f"wrote {out_dir}/speed_accuracy.csv, .png, .json; parts {', '.join(f'{k} {v:.0f} s' for k, v in timings.items())}")

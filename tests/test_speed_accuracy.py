@@ -23,7 +23,7 @@ DTYPES = ("float32", "float64")
 QUICK_KS = (25, 35, 50)
 QUICK_D_KS = (25, 35)
 ERRORS = ("restitution_error", "contact_time_error", "energy_drift", "balance_residual")
-D_ERRORS = ("damping_error_600", "damping_error_300")
+D_ERRORS = ("damping_error_conv", "damping_error_gas")
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +57,7 @@ def test_quick_table_is_complete(quick):
         if k in QUICK_D_KS or is_ref:
             for key in D_ERRORS:
                 assert math.isfinite(number(r, key)), (key, r)
-            assert number(r, "damping_600") > 0 and number(r, "damping_300") > 0
+            assert number(r, "damping_conv") > 0 and number(r, "damping_gas") > 0
         assert r["failures"] == "", r
     # cost = seconds per step / dt, with dt = t_c / k (timings themselves are not asserted:
     # a timed test fails on a busy machine; the benchmark is the place for them)
