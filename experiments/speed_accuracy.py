@@ -457,8 +457,6 @@ def pareto(points):
 
 
 def plot(rows, path, title, points):
-    from matplotlib.ticker import NullFormatter
-
     from granjax.plot import _figure, _legend, _save
 
     colours = {"verlet": "C0", "gear": "C1", "euler": "C2"}
@@ -506,7 +504,6 @@ def plot(rows, path, title, points):
                            label="2 x median std. error")
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_title(label.format(**{pt: f"{f:g} Hz, {v:g} cm/s" for pt, (f, v) in points.items()}), fontsize=9)
         ax.set_xlabel("cost: wall s per simulated s (paper scene, " + ("gas point)" if cost_col == "cost_gas"
                                                                         else "convective point)"), fontsize=8)
