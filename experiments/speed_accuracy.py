@@ -142,8 +142,14 @@ def measure_cost(cfg, scene_kw):
                 for k in sorted(ks, key=lambda k: k != DEFAULT_K):  # k = 50 first
                     steps = max(int(round(cfg["bench_steps"] * k / DEFAULT_K)), 20) if cfg["bench_scale_steps"] \
                         else cfg["bench_steps"]
-                    r = benchmark(dtype, steps=steps, repeats=cfg["bench_repeats"], integrator=name,
-                                  steps_per_contact=float(k), frequency=f, velocity=v, **scene_kw)
+                    try:
+                        r = benchmark(dtype, steps=steps, repeats=cfg["bench_repeats"], integrator=name,
+                                      steps_per_contact=float(k), frequency=f, velocity=v, **scene_kw)
+                    except RuntimeError as err:  # the scheme fails at this dt: no cost to chart
+                        out.setdefault("failures", {})[f"{name}/{dtype}/{k}/{pt}"] = str(err)
+                        log(f"cost {name} {dtype} k={k} at the {pt} point: {err}")
+                        out["per_step"][f"{name}/{dtype}/{k}/{pt}"] = math.nan
+                        continue
                     out["per_step"][f"{name}/{dtype}/{k}/{pt}"] = r["seconds_per_step"]
             ps = {k: out["per_step"][f"{name}/{dtype}/{k}/{MAIN}"] for k in cfg["ks"]}
             log(f"cost {name:6s} {dtype}: us/step at the convective point " + ", ".join(f"k={k}: {t * 1e6:.0f}" for k, t in ps.items())
@@ -372,7 +378,8 @@ def build_rows(cfg, results, scene_kw):
                 a = results.get("a", {}).get("rows", {}).get(key, {})
                 row["restitution_error"] = a.get("restitution_error", math.nan)
                 row["contact_time_error"] = a.get("contact_time_error", math.nan)
-                failures = []
+                failures = [f"cost/{ck}: {msg}" for ck, msg in results.get("cost", {}).get("failures", {}).items()
+                            if ck.startswith(key + "/")]
                 for rk, run in runs.items():
                     if rk.split("/", 1)[1].startswith(key + "/") or rk.split("/", 1)[1] == key:
                         failures += [f"{rk}: {f}" for f in run["failures"] if f]
@@ -457,6 +464,8 @@ def pareto(points):
 
 
 def plot(rows, path, title, points):
+    from matplotlib.ticker import FuncFormatter
+
     from granjax.plot import _figure, _legend, _save
 
     colours = {"verlet": "C0", "gear": "C1", "euler": "C2"}
@@ -504,6 +513,9 @@ def plot(rows, path, title, points):
                            label="2 x median std. error")
         ax.set_xscale("log")
         ax.set_yscale("log")
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:g}"))
+        ax.xaxis.set_minor_formatter(FuncFormatter(  # label 2, 3, 5 x 10^n only
+            lambda x, _: f"{x:g}" if round(x / 10 ** math.floor(math.log10(x))) in (2, 3, 5) else ""))
         ax.set_title(label.format(**{pt: f"{f:g} Hz, {v:g} cm/s" for pt, (f, v) in points.items()}), fontsize=9)
         ax.set_xlabel("cost: wall s per simulated s (paper scene, " + ("gas point)" if cost_col == "cost_gas"
                                                                         else "convective point)"), fontsize=8)
@@ -550,7 +562,7 @@ def main(argv=None):
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     import granjax  # noqa: F401  (x64)
 
-    results = {}
+    results, timings = {}, {}
     if args.resume or set(parts) != set(PARTS):
         if os.path.exists(json_path):
             with open(json_path) as fh:
@@ -558,10 +570,10 @@ def main(argv=None):
             if old.get("config") != cfg:
                 raise SystemExit(f"{json_path} was written with other options; run all parts")
             results = {k: v for k, v in old.get("results", {}).items() if args.resume or k not in parts}
+            timings.update({k: v for k, v in old.get("timings", {}).items() if k in results or k == "b+c+d"})
             drop = set() if args.resume else set(parts) | ({"c", "d"} if {"c", "d"} & set(parts) else set())
             runs = results.get("paper", {}).get("runs", {})
             results["paper"] = {"runs": {k: v for k, v in runs.items() if k.split("/")[0] not in drop}}
-    timings = {}
     scene_kw = dict(n_grains=cfg["grains"], box_side=cfg["box"], neighbors=cfg["neighbors"])
     log(f"speed_accuracy ({'quick' if args.quick else 'full'}): k = {cfg['ks']}, (d) at k = {cfg['d_ks']} against "
         f"{REFERENCE[0]} {REFERENCE[1]} k = {cfg['ref_k']}, {cfg['seeds']} seeds, {cfg['grains']} grains; "
@@ -583,7 +595,8 @@ def main(argv=None):
         t0 = time.perf_counter()
         results["paper"] = {"runs": results.get("paper", {}).get("runs", {})}
         paper_runs(cfg, scene_kw, parts, results["paper"]["runs"], save)
-        timings["b+c+d"] = time.perf_counter() - t0
+        prev = timings.get("b+c+d", 0.0) if args.resume else 0.0  # a resumed run adds its part
+        timings["b+c+d"] = (prev if isinstance(prev, float) else 0.0) + time.perf_counter() - t0
         save()
 
     rows = build_rows(cfg, results, scene_kw)
@@ -595,7 +608,7 @@ def main(argv=None):
     results["table"] = markdown_table(rows, cfg["points"])
     save()
     log(results["table"])
-    log(f"wrote {out_dir}/speed_accuracy.csv, .png, .json; parts {', '.join(f'{k} {v:.0f} s' for k, v in timings.items())}")
+    log(f"wrote {out_dir}/speed_accuracy.csv, .png, .json; parts {', '.join(f'{k} {v:.0f} s' for k, v in timings.items() if isinstance(v, float))}")
 
 
 if __name__ == "__main__":

@@ -49,15 +49,16 @@ def _marker(frequency, seen):
     return OTHER_MARKERS[seen % len(OTHER_MARKERS)]
 
 
-def _columns(points):
-    """A list of point dicts or a dict of columns -> dict of numpy columns, ok points only."""
+def _columns(points, ok_only=True):
+    """A list of point dicts or a dict of columns -> dict of numpy columns, ok points only
+    unless ``ok_only`` is false."""
     if isinstance(points, dict):
         cols = {k: np.asarray(v) for k, v in points.items()}
     else:
         points = list(points)
         keys = set().union(*(p.keys() for p in points)) if points else set()
         cols = {k: np.asarray([p.get(k, np.nan) for p in points]) for k in keys}
-    if "status" in cols:
+    if ok_only and "status" in cols:
         ok = np.asarray([str(s) == "ok" for s in cols["status"]])
         cols = {k: v[ok] for k, v in cols.items()}
     return cols
@@ -198,24 +199,35 @@ def damping(points, path, *, x="velocity", fit=None, L=100.0, g=981.0):
     return _save(fig, path)
 
 
-def phase_diagram(points, path, *, L=100.0, g=981.0, grain_radius=1.0):
+def phase_diagram(points, path, *, L=100.0, g=981.0, grain_radius=1.0, max_mismatch=0.1):
     """The paper's Fig. 4: b in grey scale over the scaled frequency omega/sqrt(g/L) (x) and
     the scaled amplitude A/L (y), log-log, with the regime lines Gamma = 1, A omega = sqrt(R g)
-    (R the mean grain radius), A omega = sqrt(L g) and A = L. Darker = more damping."""
+    (R the mean grain radius), A omega = sqrt(L g) and A = L. Lighter = more damping (white
+    highest, as in the paper's Fig. 4a). Points
+    whose two dissipation estimates differ by more than ``max_mismatch`` (not steady) carry a
+    dot; failed points are red crosses."""
     from matplotlib.colors import LogNorm
 
-    cols = _columns(points)
+    cols = _columns(points, ok_only=False)
     omega = 2 * math.pi * cols["frequency"].astype(float)
-    a = cols["amplitude"].astype(float) / L
+    a = cols["velocity"].astype(float) / omega / L  # failed points have no measured columns
     w = omega / math.sqrt(g / L)
     b = cols["damping"].astype(float)
     fig = _figure(6.0, 5.0)
     ax = fig.add_subplot()
     keep = np.isfinite(b) & (b > 0)
     if keep.any():
-        art = ax.scatter(w[keep], a[keep], c=b[keep], cmap="Greys", norm=LogNorm(), marker="s", s=140,
-                         edgecolors="0.6", linewidths=0.3)
+        art = ax.scatter(w[keep], a[keep], c=b[keep], cmap="Greys_r", norm=LogNorm(), marker="s", s=140,
+                         edgecolors="0.3", linewidths=0.5)
         fig.colorbar(art, ax=ax, label="b (1/s)")
+    if "power_mismatch" in cols:  # eq. (4) is a steady-state rate: mark where the bed was not steady
+        unsteady = keep & (cols["power_mismatch"].astype(float) > max_mismatch)
+        if unsteady.any():
+            ax.scatter(w[unsteady], a[unsteady], marker=".", s=12, color="tab:blue",
+                       label=f"not steady (power mismatch > {max_mismatch:.0%})")
+    failed = ~keep
+    if failed.any():
+        ax.scatter(w[failed], a[failed], marker="x", s=50, color="tab:red", label="run stopped (failed)")
     ws = np.geomspace(min(w.min(), 0.3) if len(w) else 0.3, max(w.max(), 30.0) if len(w) else 30.0, 200)
     lines = [
         (1.0 / ws**2, r"$\Gamma = 1$", "-"),
@@ -231,7 +243,7 @@ def phase_diagram(points, path, *, L=100.0, g=981.0, grain_radius=1.0):
         ax.set_ylim(min(a.min(), 1e-3) / 1.5, max(a.max(), 1.0) * 1.5)
     ax.set_xlabel(r"$\omega / \sqrt{g/L}$")
     ax.set_ylabel(r"$A / L$")
-    _legend(ax, fontsize=7, loc="lower left")
+    _legend(ax, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=3)  # below: no point hidden
     return _save(fig, path)
 
 
