@@ -40,7 +40,8 @@ static fields), so the script turns on JAX's persistent compilation cache in a t
 (``--compile-cache`` to keep one), which makes a recompilation of the same program a load, and
 drops the jit caches when the process holds too many memory mappings (``release``).
 
-Writes <out-dir>/speed_accuracy.csv (one row per integrator, dtype and k), speed_accuracy.png
+Writes <out-dir>/speed_accuracy.csv (one row per integrator, dtype and k), .md (the table),
+speed_accuracy.png
 (error against cost, one panel per error measure, Pareto fronts per integrator and dtype) and
 speed_accuracy.json (everything: per-seed values, timings, options).
 
@@ -607,6 +608,15 @@ def main(argv=None):
     timings["total"] = time.perf_counter() - t_start
     results["table"] = markdown_table(rows, cfg["points"])
     save()
+    with open(os.path.join(out_dir, "speed_accuracy.md"), "w") as fh:
+        fh.write(f"# Speed against accuracy\n\nWritten by `python experiments/speed_accuracy.py {' '.join(sys.argv[1:])}` "
+                 f"on {time.strftime('%Y-%m-%d')}; parts' wall times (s): "
+                 f"{json.dumps({k: v for k, v in timings.items() if k != 'total'})}. "
+                 "The measures are defined in the script's docstring; cost in wall s per simulated s; (d) the paired "
+                 "relative difference of b from the reference, +- its standard error over seeds.\n\n"
+                 + results["table"] + "\n\nRuns that stopped:\n\n"
+                 + "".join(f"- {r['integrator']} {r['dtype']} k = {r['steps_per_contact']}: {r['failures']}\n"
+                           for r in rows if r["failures"]) + "\n")
     log(results["table"])
     log(f"wrote {out_dir}/speed_accuracy.csv, .png, .json; parts {', '.join(f'{k} {v:.0f} s' for k, v in timings.items() if isinstance(v, float))}")
 
