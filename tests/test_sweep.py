@@ -162,3 +162,23 @@ def test_columns_fill_what_failed_points_lack():
     assert cols["field_vx"].shape == (2, 3, 3) and np.isnan(cols["field_vx"][1]).all()
     assert cols["damping"][0] == 1.0 and np.isnan(cols["damping"][1])
     assert list(cols["status"]) == ["ok", "failed"]
+
+
+def test_phase_diagram_draws_failed_and_unsteady_points(tmp_path):
+    """A failed point (no observables) is drawn as a cross where its drive puts it; an unsteady
+    one (power mismatch above 10 %) carries a dot; b is grey-scaled with white highest."""
+    from granjax import plot
+
+    cols = dict(frequency=np.array([20.0, 20.0, 40.0]), velocity=np.array([100.0, 600.0, 1900.0]),
+                damping=np.array([1.0, 2.0, np.nan]), power_mismatch=np.array([0.02, 0.5, np.nan]),
+                status=np.array(["ok", "ok", "failed"]))
+    fig = plot.phase_diagram(cols, tmp_path / "fig4.png")
+    assert (tmp_path / "fig4.png").stat().st_size > 0
+    ax = fig.axes[0]
+    labels = ax.get_legend_handles_labels()[1]
+    offsets = {lab: h.get_offsets() for h, lab in zip(*ax.get_legend_handles_labels()) if hasattr(h, "get_offsets")}
+    omega = 2 * np.pi * 40.0
+    assert np.allclose(offsets["run stopped (failed)"], [[omega / np.sqrt(981.0 / 100.0), 1900.0 / omega / 100.0]])
+    assert len(offsets[[lab for lab in labels if lab.startswith("not steady")][0]]) == 1
+    squares = ax.collections[0]
+    assert squares.get_cmap().name == "Greys_r" and len(squares.get_offsets()) == 2
