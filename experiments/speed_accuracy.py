@@ -354,6 +354,18 @@ def release(jax):
 # --- the table ------------------------------------------------------------------------------
 
 
+def seed_mean(x):
+    """Mean over the seeds that ran (NaN marks a stopped seed); NaN when none did."""
+    x = np.asarray(x, float)
+    return float(np.nanmean(x)) if np.any(np.isfinite(x)) else math.nan
+
+
+def seed_sd(x):
+    """Sample standard deviation over the seeds that ran; NaN below two."""
+    x = np.asarray(x, float)
+    return float(np.nanstd(x, ddof=1)) if np.sum(np.isfinite(x)) > 1 else math.nan
+
+
 def build_rows(cfg, results, scene_kw):
     import granjax as gj
 
@@ -385,12 +397,10 @@ def build_rows(cfg, results, scene_kw):
                     if rk.split("/", 1)[1].startswith(key + "/") or rk.split("/", 1)[1] == key:
                         failures += [f"{rk}: {f}" for f in run["failures"] if f]
                 drift = np.asarray(runs.get(f"b/{key}", {}).get("values", {}).get("energy_drift", []), float)
-                row["energy_drift"] = float(np.nanmean(drift)) if np.any(np.isfinite(drift)) else math.nan
+                row["energy_drift"] = seed_mean(drift)
                 main = runs.get(f"d/{key}/{MAIN}") or runs.get(f"c/{key}/{MAIN}")
                 bal = np.asarray((main or {}).get("values", {}).get("balance_2_cycles", [])[: cfg["c_seeds"]], float)
-                row["balance_residual"] = float(np.nanmean(bal)) if np.any(np.isfinite(bal)) else math.nan
-                row["balance_residual_sd"] = float(np.nanstd(bal, ddof=1)) if np.sum(np.isfinite(bal)) > 1 \
-                    else math.nan
+                row["balance_residual"], row["balance_residual_sd"] = seed_mean(bal), seed_sd(bal)
                 row["c_seeds_ok"] = int(np.sum(np.isfinite(bal)))
                 row["d_reference"] = int((name, dtype) == REFERENCE and k == cfg["ref_k"])
                 for tag in cfg["points"]:
@@ -403,9 +413,7 @@ def build_rows(cfg, results, scene_kw):
                         b = np.asarray(run["values"].get("damping", [math.nan] * len(run["seeds"])), float)
                         b_ref = np.asarray(ref["values"].get("damping", [math.nan] * len(ref["seeds"])), float)
                         ok = np.isfinite(b) & np.isfinite(b_ref)
-                        cols[f"damping_{tag}"] = float(np.nanmean(b)) if np.any(np.isfinite(b)) else math.nan
-                        cols[f"damping_{tag}_sd"] = float(np.nanstd(b, ddof=1)) if np.sum(np.isfinite(b)) > 1 \
-                            else math.nan
+                        cols[f"damping_{tag}"], cols[f"damping_{tag}_sd"] = seed_mean(b), seed_sd(b)
                         cols[f"d_seeds_ok_{tag}"] = int(ok.sum())
                         if ok.any():
                             diff = b[ok] - b_ref[ok]
