@@ -78,6 +78,10 @@ def parser(description, *, quick, full):
                    help="a reading of the paper where it is ambiguous (granjax.scene.VARIANTS; default literal)")
     p.add_argument("--resume", action="store_true",
                    help="continue the sweep stores of an interrupted run of the same script and options")
+    p.add_argument("--reuse", metavar="CSV", action="append", default=[],
+                   help="take points from an earlier run's CSV (fig2's or fig3's; repeatable) instead of "
+                        "running them again: a frequency's chain of points is reused when the CSV holds every "
+                        "velocity of it with this run's protocol, grains, seed, dtype, cycles and variant")
     return p
 
 
@@ -106,6 +110,9 @@ def resolve(args, *, quick, full):
         problems.append("--discard and --average must be whole numbers of cycles")
     if args.batch_size < 1:
         problems.append(f"--batch-size must be >= 1, got {args.batch_size}")
+    for path in args.reuse:
+        if not os.path.isfile(path):
+            problems.append(f"--reuse {path}: no such file")
     if problems:
         usage_error("; ".join(problems))
     args.mode = "quick" if args.quick else "full"
@@ -262,13 +269,59 @@ def write_json(path, data):
 # --- the points, on the batched sweep engine ----------------------------------------------------
 
 
+def _same(a, b):
+    return math.isclose(float(a), float(b), rel_tol=1e-9)
+
+
+def reusable_rows(args, frequency, velocities, protocol):
+    """The rows of ``args.reuse`` CSVs that stand for this frequency's points, or None.
+
+    All or nothing per frequency (a slow-cooling chain cannot be cut): every velocity must be
+    there, run with this protocol, grain count, seed, dtype, cycle counts and variant."""
+    wanted = dict(protocol=protocol, n_grains=args.grains, seed=args.seed, dtype=args.dtype,
+                  discard_cycles=args.discard, average_cycles=args.average,
+                  variant=getattr(args, "variant", "literal"))
+    for path in args.reuse:
+        rows = [r for r in read_csv(path) if _same(r["frequency"], frequency)
+                and all((r[k] == v) if isinstance(v, str) else _same(r[k], v) for k, v in wanted.items())]
+        found = []
+        for v in velocities:
+            match = [r for r in rows if _same(r["velocity"], v)]
+            if not match:
+                break
+            row = dict(match[0], chain_start=bool(match[0]["chain_start"]), reused_from=path)
+            found.append(row)
+        else:
+            return found
+    return None
+
+
 def run_points(recorder, args, frequencies, velocities, protocol, *, keep_field=False, progress=True):
     """Every frequency with every velocity, by ``protocol``, on :func:`granjax.sweep.run_sweep`.
 
     Fast cooling: each point from the same fluidized start. Slow cooling: one chain per
     frequency down the velocities (largest first); after a failed point (recorded with its
-    reason) the chain starts afresh, ``chain_start`` = True. Returns the rows, in store order.
+    reason) the chain starts afresh, ``chain_start`` = True. Frequencies whose points an
+    ``--reuse`` CSV holds are taken from it, not run. Returns the rows, in frequency order.
     """
+    if keep_field and args.reuse:
+        usage_error("--reuse: a CSV holds no velocity fields; run these points")
+    reused = {f: reusable_rows(args, f, velocities, protocol) for f in frequencies}
+    to_run = [f for f in frequencies if reused[f] is None]
+    for f in frequencies:
+        if reused[f] is not None:
+            print(f"{recorder.name}: f = {f:g} Hz, {protocol} cooling: {len(velocities)} points reused from "
+                  f"{reused[f][0]['reused_from']}", flush=True)
+    new = _run_sweep_points(recorder.name, args, to_run, velocities, protocol, keep_field, progress) if to_run else []
+    rows = []
+    for f in frequencies:
+        for row, field in (((r, None) for r in reused[f]) if reused[f] is not None else
+                           ((r, fd) for r, fd in new if _same(r["frequency"], f))):
+            rows.append(recorder.add(row, field))
+    return rows
+
+
+def _run_sweep_points(name, args, frequencies, velocities, protocol, keep_field, progress):
     from granjax import sweep as sw
 
     spec = sw.grid_spec(frequencies, velocities, protocol=protocol, discard=int(args.discard),
@@ -276,7 +329,7 @@ def run_points(recorder, args, frequencies, velocities, protocol, *, keep_field=
                         field_cells=20, variant=getattr(args, "variant", "literal"))
     variant = getattr(args, "variant", "literal")
     tag = "" if variant == "literal" else f"-{variant}"
-    path = os.path.join(args.out_dir, f"{recorder.name}{tag}-{protocol}-sweep.h5")
+    path = os.path.join(args.out_dir, f"{name}{tag}-{protocol}-sweep.h5")
     if os.path.exists(path) and not args.resume:
         os.remove(path)
     try:
@@ -284,7 +337,7 @@ def run_points(recorder, args, frequencies, velocities, protocol, *, keep_field=
     except Exception as e:  # a store of other options: say so, do not mix
         usage_error(f"{e}")
     sw.run_sweep(store, batch_size=args.batch_size, progress=progress)
-    rows = []
+    out = []
     L, g = 100.0, 981.0
     for r in store.records:
         row = {k: math.nan for k in COLUMNS if k not in TEXT_COLUMNS}
@@ -306,8 +359,8 @@ def run_points(recorder, args, frequencies, velocities, protocol, *, keep_field=
             centres = (np.arange(cells) + 0.5) * L / cells
             field = {"vx": r["field_vx"], "vy": r["field_vy"], "occupancy": r["field_occupancy"],
                      "x": centres, "y": centres, "max_collective_velocity": r["max_collective_velocity"]}
-        rows.append(recorder.add(row, field))
-    return rows
+        out.append((row, field))
+    return out
 
 
 def ok_rows(rows):

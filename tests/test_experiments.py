@@ -158,6 +158,36 @@ def test_fig2_quick(runs):
     check_png(run.out_dir / "fig2.png")
 
 
+def test_reuse_takes_points_from_an_earlier_csv_and_only_matching_ones(runs, tmp_path):
+    """fig3 --reuse fig2.csv: the same protocol, grains, cycles and grid -> the points are
+    copied (no sweep is run, no store written); any other option -> nothing is reused."""
+    import argparse
+
+    fig2_dir = runs["fig2"].out_dir
+    runs["fig2"].wait()
+    csv_path = str(fig2_dir / "fig2.csv")
+    out = subprocess.run([sys.executable, "experiments/fig3.py", "--quick", "--frequencies", "40",
+                          "--velocities", "300,30", "--protocols", "fast", "--fit-protocols", "fast",
+                          "--max-mismatch", "inf", "--n-boot", "10", "--reuse", csv_path, "--out-dir", str(tmp_path)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=SCRIPT_TIMEOUT)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "2 points reused from" in out.stdout
+    assert not [p for p in os.listdir(tmp_path) if p.endswith("-sweep.h5")]  # nothing was run
+    before, after = read_csv(fig2_dir / "fig2.csv")[1], check_table(tmp_path, "fig3", 2)
+    for key in ("velocity", "damping", "max_collective_velocity", "power_mismatch", "status"):
+        assert [r[key] for r in after] == [r[key] for r in before]
+
+    args = argparse.Namespace(reuse=[csv_path], grains=60, seed=0, dtype="float64", discard=1.0, average=1.0,
+                              variant="literal")
+    assert common.reusable_rows(args, 40.0, [300.0, 30.0], "fast") is not None
+    for change in (dict(grains=61), dict(average=2.0), dict(dtype="float32"), dict(variant="fill_20")):
+        assert common.reusable_rows(argparse.Namespace(**{**vars(args), **change}), 40.0, [300.0, 30.0],
+                                    "fast") is None, change
+    assert common.reusable_rows(args, 40.0, [300.0, 30.0], "slow") is None
+    assert common.reusable_rows(args, 40.0, [300.0, 31.0], "fast") is None  # a velocity it lacks
+    assert common.reusable_rows(args, 20.0, [300.0, 30.0], "fast") is None
+
+
 def test_fig3_quick(runs):
     run = runs["fig3"]
     run.wait()
