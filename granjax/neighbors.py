@@ -185,39 +185,44 @@ def allocate(config: Config, params, positions_all, *, coarse_extra: int = 0, pa
 
 
 def update(config: Config, params, nbrs: Neighbors, positions_all) -> Neighbors:
-    """Keep both levels valid for these positions (jittable, ``lax.cond`` rebuilds)."""
+    """Keep both levels valid for these positions (jittable, ``lax.cond`` rebuilds).
+
+    Only the pair list is checked every step. The jax-md list is read only when
+    pairs are built, so it is checked (and rebuilt when a disk has moved more than
+    (coarse_skin - skin)/2 since its build) only then: inside the pair rebuild.
+    That is the same guarantee as checking it every step, for one check in ~10 steps.
+    """
     if config.neighbors == "all_pairs":
         return nbrs
     n = config.n_grains
-    shifted = _shift(config, positions_all)
-
-    def max_move(a, b):
-        # column by column: XLA on CPU is slow at reducing a trailing axis of 2
-        dx, dy = a[:n, 0] - b[:n, 0], a[:n, 1] - b[:n, 1]
-        return jnp.max(dx * dx + dy * dy)
-
-    # jax-md checks the same criterion inside .update(); checking it here first
-    # skips jax-md's own (slower) check on the steps where nothing is rebuilt.
-    coarse_limit = (0.5 * (config.coarse_skin - config.skin)) ** 2
-    coarse = lax.cond(
-        max_move(shifted, nbrs.coarse.reference_position) > coarse_limit,
-        lambda c: c.update(shifted),
-        lambda c: c,
-        nbrs.coarse,
-    )
     grains = positions_all[:n]
-    moved = max_move(grains, nbrs.reference)
+    moved = _max_move(config, grains, nbrs.reference)
 
     def rebuild(_):
+        shifted = _shift(config, positions_all)
+        coarse = lax.cond(
+            _max_move(config, shifted, nbrs.coarse.reference_position) > _coarse_limit(config),
+            lambda c: _forced(c).update(shifted),  # the check is done: skip jax-md's own
+            lambda c: c,
+            nbrs.coarse,
+        )
         radii = _radii_all(config, params.radius, params.wall_radius)
         pi, pj, overflow = build_pairs(config, coarse, positions_all, radii, nbrs.i.shape[0])
-        return pi, pj, grains, overflow | nbrs.overflow
+        return coarse, pi, pj, grains, overflow | nbrs.overflow
 
     def keep(_):
-        return nbrs.i, nbrs.j, nbrs.reference, nbrs.overflow
+        return nbrs.coarse, nbrs.i, nbrs.j, nbrs.reference, nbrs.overflow
 
-    pi, pj, ref, overflow = lax.cond(moved > (0.5 * config.skin) ** 2, rebuild, keep, None)
+    coarse, pi, pj, ref, overflow = lax.cond(moved > _pair_limit(config), rebuild, keep, None)
     return Neighbors(coarse, pi, pj, ref, overflow)
+
+
+def _pair_limit(config: Config):
+    return (0.5 * config.skin) ** 2
+
+
+def _coarse_limit(config: Config):
+    return (0.5 * (config.coarse_skin - config.skin)) ** 2
 
 
 def overflowed(config: Config, nbrs: Neighbors) -> bool:
@@ -301,36 +306,37 @@ def update_batch(config: Config, params_b, nbrs_b: Neighbors, positions_b, activ
     """:func:`update` for a batch (jittable): one rebuild decision per level for all members.
 
     ``active_b`` (B,) masks members that are finished or failed: their moves do
-    not trigger rebuilds and their overflow flags are not raised.
+    not trigger rebuilds and their overflow flags are not raised. As in
+    :func:`update`, the jax-md lists are checked only when the pair lists are rebuilt.
     """
     import jax
 
     if config.neighbors == "all_pairs":
         return nbrs_b
-    shifted = _shift(config, positions_b)
-    coarse_limit = (0.5 * (config.coarse_skin - config.skin)) ** 2
-    coarse_moved = jax.vmap(lambda a, b: _max_move(config, a, b))(shifted, nbrs_b.coarse.reference_position)
-    coarse = lax.cond(
-        jnp.any(active_b & (coarse_moved > coarse_limit)),
-        lambda c: jax.vmap(lambda ci, p: _forced(ci).update(p))(c, shifted),
-        lambda c: c,
-        nbrs_b.coarse,
-    )
     grains = positions_b[:, : config.n_grains]
     moved = jax.vmap(lambda a, b: _max_move(config, a, b))(grains, nbrs_b.reference)
 
     def rebuild(_):
+        shifted = _shift(config, positions_b)
+        coarse_moved = jax.vmap(lambda a, b: _max_move(config, a, b))(shifted, nbrs_b.coarse.reference_position)
+        coarse = lax.cond(
+            jnp.any(active_b & (coarse_moved > _coarse_limit(config))),
+            lambda c: jax.vmap(lambda ci, p: _forced(ci).update(p))(c, shifted),
+            lambda c: c,
+            nbrs_b.coarse,
+        )
+
         def one(p, c, x, old_overflow):
             radii = _radii_all(config, p.radius, p.wall_radius)
             pi, pj, overflow = build_pairs(config, c, x, radii, nbrs_b.i.shape[1])
             return pi, pj, x[: config.n_grains], overflow | old_overflow
 
-        return jax.vmap(one)(params_b, coarse, positions_b, nbrs_b.overflow)
+        return (coarse, *jax.vmap(one)(params_b, coarse, positions_b, nbrs_b.overflow))
 
     def keep(_):
-        return nbrs_b.i, nbrs_b.j, nbrs_b.reference, nbrs_b.overflow
+        return nbrs_b.coarse, nbrs_b.i, nbrs_b.j, nbrs_b.reference, nbrs_b.overflow
 
-    pi, pj, ref, overflow = lax.cond(jnp.any(active_b & (moved > (0.5 * config.skin) ** 2)), rebuild, keep, None)
+    coarse, pi, pj, ref, overflow = lax.cond(jnp.any(active_b & (moved > _pair_limit(config))), rebuild, keep, None)
     return Neighbors(coarse, pi, pj, ref, overflow)
 
 
