@@ -3,7 +3,7 @@
 V is the longest arrow of the cycle-averaged velocity field (Fig. 1), for f = 5, 10, 20, 40,
 80 Hz; A omega from 2000 cm/s down to 10 cm/s, divided by 1.2 per point; fast cooling by
 default (30 cycles discarded, 30 averaged). The onset of convection (A omega)_cr is estimated
-per frequency as the smallest A omega with V >= threshold * A omega
+per frequency as the smallest A omega with V >= threshold * A omega over the steady points
 (:func:`granjax.fit.critical_velocity`). Writes <out-dir>/fig2.h5, fig2.csv and fig2.png.
 
     python experiments/fig2.py --quick            # seconds: 60 grains, 1 + 1 cycles, 2 points
@@ -22,16 +22,23 @@ FULL = dict(frequencies=[5.0, 10.0, 20.0, 40.0, 80.0], velocities=None, discard=
             start_velocity=2000.0, stop_velocity=10.0)
 QUICK = dict(frequencies=[40.0], velocities=[300.0, 30.0], discard=1.0, average=1.0, grains=60,
              start_velocity=300.0, stop_velocity=30.0)
-THRESHOLD = 0.1
+THRESHOLD = 0.5  # granjax.fit.critical_velocity
 
 
-def critical_by_frequency(rows, threshold=THRESHOLD):
-    """{frequency: (A omega)_cr or None} from the ok rows (see granjax.fit.critical_velocity)."""
+MAX_MISMATCH = 0.1  # as fig3's fit: V of a bed still relaxing from its start is not the steady flow
+
+
+def critical_by_frequency(rows, threshold=THRESHOLD, max_mismatch=MAX_MISMATCH):
+    """{frequency: (A omega)_cr or None} from the ok, steady rows (see granjax.fit.critical_velocity).
+
+    Steady: the two dissipation estimates agree within ``max_mismatch`` (at 40 and 80 Hz the
+    slow fast-cooling points are not: their V is the fluidized start still settling)."""
     from granjax.fit import critical_velocity
 
     out = {}
     for f in sorted({r["frequency"] for r in rows}):
-        sel = [r for r in rows if r["frequency"] == f and r["status"] == "ok"]
+        sel = [r for r in rows if r["frequency"] == f and r["status"] == "ok"
+               and (max_mismatch is None or r["power_mismatch"] <= max_mismatch)]
         out[f] = critical_velocity([r["velocity"] for r in sel], [r["max_collective_velocity"] for r in sel],
                                    threshold=threshold)
     return out

@@ -25,6 +25,7 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import common  # noqa: E402
+import fig2  # noqa: E402
 
 FULL = dict(frequencies=[2.5, 5.0, 10.0, 20.0, 40.0, 80.0], velocities=None, discard=30.0, average=30.0,
             grains=500, start_velocity=2000.0, stop_velocity=1.0)
@@ -65,8 +66,6 @@ def critical_from_fig2(out_dir, threshold):
     path = os.path.join(out_dir, "fig2.csv")
     if not os.path.exists(path):
         return None, {}, None
-    import fig2
-
     per_f = fig2.critical_by_frequency(common.read_csv(path), threshold)
     found = [v for v in per_f.values() if v is not None]
     median = statistics.median(found) if found else None
@@ -89,7 +88,8 @@ def summary_json(rows, fit, fit_error, args):
     out.update(
         critical_velocity=critical,
         critical_velocity_by_frequency=per_f,
-        critical_velocity_rule=f"smallest A omega with V >= {args.threshold:g} A omega (granjax.fit.critical_velocity)",
+        critical_velocity_rule=f"smallest A omega with V >= {args.threshold:g} A omega over the steady points "
+                               f"(power mismatch <= {fig2.MAX_MISMATCH:g}; granjax.fit.critical_velocity)",
         critical_velocity_source=source,
         power_mismatch_max=power_mismatch_max(rows),
         fit_error=fit_error,
@@ -118,8 +118,9 @@ def main(argv=None):
                    help="which cooling protocols to run (default both)")
     p.add_argument("--fit-protocols", nargs="+", choices=("fast", "slow"), default=["fast", "slow"],
                    help="points of which protocols the fit uses (default both)")
-    p.add_argument("--threshold", type=float, default=0.1,
-                   help="onset of convection read from fig2.csv: V >= threshold * A omega (default 0.1)")
+    p.add_argument("--threshold", type=float, default=fig2.THRESHOLD,
+                   help="onset of convection read from fig2.csv: V >= threshold * A omega, steady points "
+                        f"(default {fig2.THRESHOLD:g})")
     p.add_argument("--n-boot", type=int, default=200, help="bootstrap resamples of the fit (default 200)")
     p.add_argument("--max-mismatch", type=float, default=MAX_MISMATCH,
                    help="fit only points whose two dissipation estimates agree within this (default 0.1: "

@@ -276,8 +276,14 @@ def fit_laws(velocity, damping, *, gamma=None, L=BOX_SIDE, g=GRAVITY, gas_min=No
     return out
 
 
-def critical_velocity(velocity, collective_velocity, *, threshold=0.1) -> Optional[float]:
+def critical_velocity(velocity, collective_velocity, *, threshold=0.5) -> Optional[float]:
     """Onset of convection (Fig. 2): the smallest A omega at which V >= threshold * A omega.
+
+    The paper: "below (A omega)_cr there is slow collective motion in the system, but close
+    to this point there is a transition into a rapid convective regime". The default 0.5
+    reads "rapid" as a flow speed comparable to the drive's: measured at 20 Hz (fast
+    cooling, steady points), V / A omega is 0.17-0.45 below the jump and 0.6-1.1 above it,
+    so 0.1 (the first default) lay under the slow motion and never bracketed the onset.
 
     Points are sorted by A omega; the onset counts only when it is bracketed, i.e. some
     smaller A omega has V below the threshold (otherwise the jump lies below the grid and

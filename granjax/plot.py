@@ -132,16 +132,30 @@ def velocity_fields(fields, titles, path, *, columns=None):
     return _save(fig, path)
 
 
-def collective_velocity(points, path, *, critical=None):
+def collective_velocity(points, path, *, critical=None, max_mismatch=0.1):
     """V (longest cycle-averaged arrow) over A omega per frequency, log-log (Fig. 2).
-    ``critical`` (cm/s), when given, is drawn as a dotted vertical line."""
+    ``critical`` (cm/s), when given, is drawn as a dotted vertical line. Points whose two
+    dissipation estimates differ by more than ``max_mismatch`` (the bed not yet steady) are
+    drawn pale, joined by a dotted line."""
     cols = _columns(points)
     fig = _figure()
     ax = fig.add_subplot()
+    any_unsteady = False
     for f, marker, colour, idx in _by_frequency(cols):
         order = idx[np.argsort(cols["velocity"][idx].astype(float))]
-        ax.plot(cols["velocity"][order].astype(float), cols["max_collective_velocity"][order].astype(float),
-                marker=marker, color=colour, mfc="none", ls="-", lw=0.8, label=f"{f:g} Hz")
+        v, V = cols["velocity"][order].astype(float), cols["max_collective_velocity"][order].astype(float)
+        steady = np.ones(len(order), bool)
+        if "power_mismatch" in cols:
+            steady = ~(cols["power_mismatch"][order].astype(float) > max_mismatch)
+        ax.plot(v, V, color=colour, ls=":", lw=0.8)
+        ax.plot(np.where(steady, v, np.nan), V, marker=marker, color=colour, mfc="none", ls="-", lw=0.8,
+                label=f"{f:g} Hz")
+        if not steady.all():
+            any_unsteady = True
+            ax.plot(v[~steady], V[~steady], marker=marker, color=colour, mfc="none", ls="none", alpha=0.35)
+    if any_unsteady:
+        ax.plot([], [], color="0.6", ls=":", marker="o", mfc="none", alpha=0.6,
+                label=f"not steady (mismatch > {max_mismatch:.0%})")
     if critical is not None and np.isfinite(critical):
         ax.axvline(critical, color="k", ls=":", lw=1, label=f"onset {critical:.3g} cm/s")
     ax.set_xscale("log")

@@ -255,14 +255,17 @@ def test_failed_points_are_recorded_and_the_script_goes_on(runs):
 
 def test_critical_velocity_is_read_from_fig2(tmp_path):
     """fig3 reads (A omega)_cr from fig2.csv: per frequency the first A omega with
-    V >= 0.1 A omega above one below it; the median over frequencies."""
+    V >= threshold A omega above one below it, steady points only; the median over frequencies."""
     import fig3
 
     rows = []
     for f, onset in ((20.0, 60.0), (40.0, 80.0), (80.0, 100.0)):
         for v in (30.0, 50.0, 60.0, 80.0, 100.0, 200.0):
             rows.append({"frequency": f, "velocity": v, "max_collective_velocity": (0.3 if v >= onset else 0.01) * v,
-                         "status": "ok"})
+                         "status": "ok", "power_mismatch": 0.02})
+    # a bed still relaxing from its start (mismatch 50 %) moves fast: not taken for the onset
+    rows.append({"frequency": 20.0, "velocity": 40.0, "max_collective_velocity": 100.0, "status": "ok",
+                 "power_mismatch": 0.5})
     with open(tmp_path / "fig2.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
@@ -371,10 +374,13 @@ def test_fit_edge_cases():
 def test_critical_velocity_rule():
     v = np.array([10.0, 20.0, 40.0, 60.0, 100.0, 600.0])
     jump = np.where(v >= 60.0, 0.4 * v, 0.02 * v)
-    assert fit.critical_velocity(v[::-1], jump[::-1]) == 60.0  # order does not matter
-    assert fit.critical_velocity(v, 0.4 * v) is None  # jump below the grid
-    assert fit.critical_velocity(v, 0.02 * v) is None  # no convection
+    assert fit.critical_velocity(v[::-1], jump[::-1], threshold=0.1) == 60.0  # order does not matter
+    assert fit.critical_velocity(v, 0.4 * v, threshold=0.1) is None  # jump below the grid
+    assert fit.critical_velocity(v, 0.02 * v, threshold=0.1) is None  # no convection
     assert fit.critical_velocity(v, jump, threshold=0.5) is None
+    # the default (0.5): slow collective motion (V ~ 0.3 A omega, as measured at 20 Hz) is not the onset
+    measured = np.where(v >= 40.0, 0.8 * v, 0.3 * v)
+    assert fit.critical_velocity(v, measured) == 40.0
 
 
 # --- the figures ----------------------------------------------------------------------------------
