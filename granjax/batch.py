@@ -198,8 +198,13 @@ def init_batch(config: Config, scenes: Sequence[Scene]):
     spin = jnp.stack([jnp.asarray(s.spin, f) for s in scenes])
     positions_all = jax.vmap(lambda p, x: _all_particles(config, p, x))(params_b, position)
     nbrs = nb.allocate_batch(config, params_b, positions_all)
-    state_b = jax.jit(jax.vmap(functools.partial(initial_state, config)))(params_b, position, velocity, spin, nbrs)
+    state_b = _initial_states_fn(config)(params_b, position, velocity, spin, nbrs)
     return params_b, state_b
+
+
+@functools.lru_cache(maxsize=64)
+def _initial_states_fn(config: Config):
+    return jax.jit(jax.vmap(functools.partial(initial_state, config)))
 
 
 def run_batch(scenes: Sequence[Scene], *, cycles: int, snapshot_every_chunk: bool = False,

@@ -164,6 +164,39 @@ def _all_pairs(config: Config):
     return jnp.asarray(i, jnp.int32), jnp.asarray(j, jnp.int32)
 
 
+def _round_up(value: int, multiple: int) -> int:
+    return -(-int(value) // multiple) * multiple
+
+
+_STATIC_FNS: dict = {}
+
+
+def _normalized(config: Config, box_side: float, coarse):
+    """A freshly allocated jax-md list with static fields that repeat across allocations.
+
+    jax-md keeps in a list's static (pytree auxiliary) fields the functions it made at
+    allocation (the cell list's and the update's) and its capacities; every allocation makes
+    new functions and slightly different capacities, so every jitted program that carries a
+    fresh list would be traced and compiled again (each sweep batch, each slow-cooling rung)
+    and keep one more executable. Here the functions are the first ones made for this
+    configuration and box (they close over the same box, cell size and cutoff), the cell
+    capacity is rounded up to a multiple of 4 and the neighbour slots to a multiple of 8
+    (empty slots, as jax-md pads them). More room never loses a neighbour.
+    """
+    key = (config, float(box_side))
+    cell_list_fn, update_fn = _STATIC_FNS.setdefault(key, (coarse.cell_list_fn, coarse.update_fn))
+    cap = coarse.cell_list_capacity
+    if cap is not None:
+        cap = _round_up(cap, 4)
+    n_total = coarse.idx.shape[0]
+    width = 9 * cap if cap is not None else n_total  # candidate columns of a rebuild (3 x 3 cells in 2D)
+    k = coarse.idx.shape[1]
+    slots = max(k, min(_round_up(max(k, 1), 8), width))
+    idx = jnp.pad(coarse.idx, ((0, 0), (0, slots - k)), constant_values=n_total)
+    return coarse.set(idx=idx, max_occupancy=slots, cell_list_capacity=cap, cell_list_fn=cell_list_fn,
+                      update_fn=update_fn)
+
+
 def _shift(config, positions_all):
     return positions_all + list_margin(config)
 
@@ -175,11 +208,12 @@ def allocate(config: Config, params, positions_all, *, coarse_extra: int = 0, pa
         i, j = _all_pairs(config)
         return Neighbors(None, i, j, grains, jnp.zeros((), bool))
     fns = neighbor_fns(config, float(params.box_side))
-    coarse = fns.allocate(_shift(config, positions_all), extra_capacity=coarse_extra)
+    coarse = _normalized(config, box_side=float(params.box_side),
+                         coarse=fns.allocate(_shift(config, positions_all), extra_capacity=coarse_extra))
     radii = _radii_all(config, params.radius, params.wall_radius)
     if pair_capacity is None:
         count = int(jnp.sum(_kept_candidates(config, coarse.idx, positions_all, radii)[1]))
-        pair_capacity = max(int(count * config.capacity_multiplier) + 32, config.n_grains, 64)
+        pair_capacity = _round_up(max(int(count * config.capacity_multiplier) + 32, config.n_grains), 64)
     pi, pj, overflow = build_pairs(config, coarse, positions_all, radii, int(pair_capacity))
     return Neighbors(coarse, pi, pj, grains, overflow)
 
@@ -257,6 +291,25 @@ def _forced(coarse):
     return coarse.set(reference_position=coarse.reference_position + 1e9)
 
 
+def _forced_update_all_impl(template, shifted_b):
+    import jax
+
+    return jax.vmap(lambda p: _forced(template).update(p))(shifted_b)
+
+
+def _forced_update_all(template, shifted_b):
+    """Each member's list from the template (jitted once per template shape, see _normalized)."""
+    import jax
+
+    global _forced_update_all_jit
+    if _forced_update_all_jit is None:
+        _forced_update_all_jit = jax.jit(_forced_update_all_impl)
+    return _forced_update_all_jit(template, shifted_b)
+
+
+_forced_update_all_jit = None
+
+
 def _max_move(config: Config, a, b):
     n = config.n_grains
     dx, dy = a[:n, 0] - b[:n, 0], a[:n, 1] - b[:n, 1]
@@ -285,8 +338,8 @@ def allocate_batch(config: Config, params_b, positions_b, *, coarse_extra: int =
     shifted = _shift(config, positions_b)
     extra = int(coarse_extra)
     for _ in range(8):
-        template = fns.allocate(shifted[0], extra_capacity=extra)
-        coarse = jax.jit(jax.vmap(lambda p: _forced(template).update(p)))(shifted)
+        template = _normalized(config, box_side, fns.allocate(shifted[0], extra_capacity=extra))
+        coarse = _forced_update_all(template, shifted)
         if not bool(jnp.any(coarse.did_buffer_overflow)):
             break
         extra = max(2 * extra, 8)
@@ -296,7 +349,7 @@ def allocate_batch(config: Config, params_b, positions_b, *, coarse_extra: int =
     if pair_capacity is None:
         counts = jax.vmap(lambda c, x, r: jnp.sum(_kept_candidates(config, c.idx, x, r)[1]))(
             coarse, positions_b, radii)
-        pair_capacity = max(int(int(jnp.max(counts)) * config.capacity_multiplier) + 32, config.n_grains, 64)
+        pair_capacity = _round_up(max(int(int(jnp.max(counts)) * config.capacity_multiplier) + 32, config.n_grains), 64)
     pi, pj, overflow = jax.vmap(lambda c, x, r: build_pairs(config, c, x, r, int(pair_capacity)))(
         coarse, positions_b, radii)
     return Neighbors(coarse, pi, pj, positions_b[:, : config.n_grains], overflow)

@@ -350,6 +350,11 @@ def _as_array(name, value):
         raise SceneError(f"{name} must be numeric") from None
 
 
+def _round_up_2_digits(x: float) -> float:
+    scale = 10.0 ** (math.floor(math.log10(x)) - 1)
+    return math.ceil(x / scale - 1e-9) * scale
+
+
 def make_scene(
     position,
     radius,
@@ -505,6 +510,10 @@ def make_scene(
 
     rmax = float(radius.max())
     cutoff = 2.0 * rmax if wall_kind != "rough" else rmax + max(rmax, wall_radius)
+    # Rounded up to two significant digits: the cutoff is static (it shapes the neighbour
+    # list), so scenes drawn with other seeds share one Config, one batch and one compiled
+    # program; a reach up to 10 % longer only adds candidate pairs, never drops one.
+    cutoff = _round_up_2_digits(cutoff)
     # smooth walls are the backstop alone, by default with the grains' own stiffness
     flat_walls = dict(backstop=True, backstop_stiffness=wall_stiffness) if wall_kind == "smooth" else dict(
         backstop=bool(backstop and wall_kind == "rough"))

@@ -56,3 +56,33 @@ def test_overflow_is_detected_and_run_matches_all_pairs():
     assert r1.reallocations >= 1
     np.testing.assert_allclose(np.asarray(r1.state.position), np.asarray(r2.state.position), atol=1e-8)
     np.testing.assert_allclose(r1.records["total_lab"], r2.records["total_lab"], rtol=1e-9)
+
+
+def test_fresh_allocations_repeat_static_fields_so_programs_are_not_traced_again():
+    """Scenes of one configuration, allocated apart: the same pytree structure and shapes, so
+    a jitted program that carries their states is traced once (jax-md's own allocations differ
+    in static functions and capacities: each would retrace). Capacities are rounded up, not
+    fixed: an allocation that needs more room still gets its own (larger) shape."""
+    import jax
+
+    from granjax.scene import paper_scene
+    from granjax.simulate import init_state, rollout
+
+    states = [init_state(paper_scene(n_grains=100, seed=seed, dtype="float32")) for seed in (0, 1, 3)]
+    scene = paper_scene(n_grains=100, seed=0, dtype="float32")
+    traces = []
+
+    def short(state):
+        traces.append(1)
+        return rollout(scene.config, scene.params, state, 3)
+
+    fn = jax.jit(short)
+    shapes = [jax.tree_util.tree_map(lambda x: x.shape, s) for s in states]
+    assert all(jax.tree_util.tree_structure(s) == jax.tree_util.tree_structure(states[0]) for s in states)
+    assert all(sh == shapes[0] for sh in shapes), shapes
+    for s in states:
+        jax.block_until_ready(fn(s).position)
+    assert len(traces) == 1
+    for s in states:
+        assert s.nbrs.coarse.max_occupancy % 8 == 0 and s.nbrs.coarse.cell_list_capacity % 4 == 0
+        assert s.nbrs.i.shape[0] % 64 == 0
