@@ -3,21 +3,28 @@
 Two levels, because on a CPU the force kernel's cost grows with the number of
 slots it visits and jax-md's rebuild costs about 1 ms for the paper scene:
 
-1. ``coarse``: a jax-md Dense neighbour list (cell list inside) over grains *and*
-   wall disks, with cutoff ``max(R_i + R_j) + skin`` and its own extra skin
-   ``coarse_skin - skin``; jax-md rebuilds it (``lax.cond`` inside the jitted
-   step) when a disk has moved more than ``(coarse_skin - skin) / 2`` since its
-   last build. Rows of wall disks are masked out (walls need no forces).
+1. ``coarse``: a jax-md Dense neighbour list (cell list inside) over the grains,
+   with cutoff ``max(R_i + R_j) + skin`` and its own extra skin
+   ``coarse_skin - skin``; rebuilt when a grain has moved more than
+   ``(coarse_skin - skin) / 2`` since its last build (checked when pairs are built).
 2. ``i, j``: each pair once (i a grain; j a grain with j > i, or a wall disk),
-   kept when |r_i - r_j| < R_i + R_j + skin. It is rebuilt from ``coarse`` (a
-   cheap compaction) when a grain has moved more than ``skin / 2`` since the
-   last pair build.
+   kept when |r_i - r_j| < R_i + R_j + skin. It is rebuilt (a cheap compaction)
+   when a grain has moved more than ``skin / 2`` since the last pair build, from
+   ``coarse`` for grain pairs and, for wall disks, from the geometry: the wall
+   disks are fixed in the container frame (:mod:`granjax.walls`), evenly spaced
+   along the sides, so the ones a grain can reach are a window of ``m``
+   consecutive disks along its nearest vertical and its nearest horizontal side
+   (``Neighbors.wall_window``). Keeping the 200 wall disks of the paper scene out
+   of the jax-md list makes its rebuild 2.6 times cheaper (measured).
 
-Why no contact is ever missed: at a pair build every pair within
+Why no contact is ever missed: at a pair build every grain pair within
 R_i + R_j + skin is in ``coarse`` (jax-md's guarantee with the cutoff above),
-so it is in the pair list; until the next pair build no grain moves more than
-skin/2, so a pair left out (farther than R_i + R_j + skin) cannot touch.
-Wall disks never move (container frame, see :mod:`granjax.walls`).
+and every wall disk within R_i + R_w + skin of a grain is in its window (the
+window spans 2 (cutoff + skin) along the side; a grain within that reach of a
+side is nearer to it than to the opposite side while L >= 2 (cutoff + skin),
+else every grain gets every wall disk); so it is in the pair list. Until the
+next pair build no grain moves more than skin/2, so a pair left out (farther
+than R_i + R_j + skin) cannot touch.
 
 Capacity: the jax-md list and the pair list have fixed sizes. When a rebuild
 needs more room, jax-md sets ``did_buffer_overflow`` and the pair build sets
@@ -35,6 +42,7 @@ from __future__ import annotations
 
 import functools
 import importlib
+import math
 import importlib.util
 import sys
 import types
@@ -85,6 +93,7 @@ class Neighbors:
     j: Any  # (P,) int32, a grain > i or a wall disk (>= n_grains); empty slots hold n_total
     reference: Any  # (N, 2) grain positions at the last pair build
     overflow: Any  # bool: a pair build needed more than P slots
+    wall_window: Any  # (m,) int32 0..m-1: wall disks a grain may reach along a side; (0,) without wall disks
 
 
 def list_margin(config: Config) -> float:
@@ -97,12 +106,6 @@ def neighbor_fns(config: Config, box_side: float):
     """jax-md ``NeighborListFns`` for this configuration (cached: one per scene kind)."""
     partition, space = jax_md_modules()
     displacement, _ = space.free()
-    n_grains, n_total = config.n_grains, config.n_total
-
-    def mask_wall_rows(idx):
-        rows = jnp.arange(idx.shape[0])[:, None]
-        return jnp.where(rows >= n_grains, n_total, idx)
-
     box = box_side + 2.0 * list_margin(config)
     return partition.neighbor_list(
         displacement,
@@ -110,7 +113,6 @@ def neighbor_fns(config: Config, box_side: float):
         r_cutoff=config.cutoff + config.skin,
         dr_threshold=config.coarse_skin - config.skin,
         capacity_multiplier=config.capacity_multiplier,
-        custom_mask_function=mask_wall_rows,
         format=partition.NeighborListFormat.Dense,
     )
 
@@ -121,10 +123,64 @@ def _radii_all(config: Config, radius, wall_radius):
     return jnp.concatenate([radius, jnp.full((config.n_wall,), wall_radius, radius.dtype)])
 
 
-def _kept_candidates(config: Config, coarse_idx, positions_all, radii_all):
-    """(N, K) mask over the grains' jax-md rows: j > i, a real particle, within R_i + R_j + skin."""
+def wall_window(config: Config, box_side: float):
+    """Offsets 0..m-1 of the wall disks a grain may reach along one side (host side).
+
+    ``box_side``: the smallest container side the window must serve (a batch's smallest).
+    m = floor(2 (cutoff + skin) / spacing) + 2 covers every disk whose centre lies within
+    cutoff + skin of the grain's projection on the side. In a box too small for the
+    nearest-side rule (L < 2 (cutoff + skin)), or when the window would hold every disk,
+    m = n_wall: every grain gets every wall disk.
+    """
+    if not config.walls or config.n_wall == 0:
+        return jnp.zeros((0,), jnp.int32)
+    reach = config.cutoff + config.skin
+    spacing = box_side / config.wall_per_side
+    m = int(math.floor(2.0 * reach / spacing)) + 2
+    if box_side < 2.0 * reach or 2 * m >= config.n_wall:
+        m = config.n_wall
+    return jnp.arange(m, dtype=jnp.int32)
+
+
+def _wall_candidates(config: Config, grains, box_side, window):
+    """(N, 2m) columns (n_grains + g) of the wall disks g near each grain's nearest sides.
+
+    Wall disk g sits at perimeter coordinate u = g L / per_side, counter-clockwise from
+    (0, 0) (:func:`granjax.walls.wall_positions`): bottom u = x, right u = L + y,
+    top u = 3L - x, left u = 4L - y, modulo 4L (the corners close the loop). A disk of
+    the horizontal side's window that is also in the vertical side's (near a corner) is
+    dropped (n_total), so no pair appears twice.
+    """
+    n, n_total, nw = config.n_grains, config.n_total, config.n_wall
+    m = window.shape[0]
+    if m == 0:
+        return jnp.zeros((n, 0), jnp.int32)
+    if m == nw:
+        return jnp.broadcast_to(n + window, (n, nw))
+    L = jnp.asarray(box_side, grains.dtype)
+    spacing = L / config.wall_per_side
+    reach = config.cutoff + config.skin
+    x, y = grains[:, 0], grains[:, 1]
+    u_vertical = jnp.where(x < 0.5 * L, 4.0 * L - y, L + y)
+    u_horizontal = jnp.where(y < 0.5 * L, x, 3.0 * L - x)
+    start_v = jnp.floor((u_vertical - reach) / spacing).astype(jnp.int32)
+    start_h = jnp.floor((u_horizontal - reach) / spacing).astype(jnp.int32)
+    g_v = jnp.mod(start_v[:, None] + window, nw)
+    g_h = jnp.mod(start_h[:, None] + window, nw)
+    twice = jnp.mod(g_h - start_v[:, None], nw) < m
+    return jnp.concatenate([n + g_v, jnp.where(twice, n_total, n + g_h)], 1)
+
+
+def _candidates(config: Config, coarse_idx, grains, box_side, window):
+    """(N, K + 2m) candidate partners of each grain: jax-md's grain neighbours, then wall disks."""
     n, n_total = config.n_grains, config.n_total
-    j = coarse_idx[:n]
+    j = jnp.where(coarse_idx < n, coarse_idx, n_total)  # jax-md marks empty slots with n_grains
+    return jnp.concatenate([j, _wall_candidates(config, grains, box_side, window)], 1)
+
+
+def _kept_candidates(config: Config, j, positions_all, radii_all):
+    """(N, C) mask over the candidates ``j``: j > i, a real particle, within R_i + R_j + skin."""
+    n, n_total = config.n_grains, config.n_total
     jc = jnp.minimum(j, n_total - 1)
     x, y = positions_all[:, 0], positions_all[:, 1]
     dx = x[:n, None] - x[jc]
@@ -134,24 +190,40 @@ def _kept_candidates(config: Config, coarse_idx, positions_all, radii_all):
     return j, (j < n_total) & (j > rows) & (dx * dx + dy * dy < reach * reach)
 
 
-def build_pairs(config: Config, coarse, positions_all, radii_all, capacity: int):
-    """Compact the pair list from the jax-md list; returns (i, j, overflow).
+def build_pairs(config: Config, coarse, positions_all, radii_all, capacity: int, box_side, window):
+    """Compact the pair list from the jax-md list and the wall windows; returns (i, j, overflow).
 
     Slot s holds the (s+1)-th kept candidate in row-major order, found by a
     binary search in the running count (gathers only: scatters are slow on CPUs).
     """
-    j, keep = _kept_candidates(config, coarse.idx, positions_all, radii_all)
+    grains = positions_all[: config.n_grains]
+    j, keep = _kept_candidates(config, _candidates(config, coarse.idx, grains, box_side, window),
+                               positions_all, radii_all)
     k = j.shape[1]
     if k == 0:  # jax-md allocated no slots (nothing near anything): an empty pair list
         return (jnp.full((capacity,), config.n_grains, jnp.int32),
                 jnp.full((capacity,), config.n_total, jnp.int32), jnp.zeros((), bool))
-    running = jnp.cumsum(keep.ravel().astype(jnp.int32))
+    running = _row_major_running_count(keep)
     wanted = jnp.arange(1, capacity + 1, dtype=jnp.int32)
     slot = jnp.minimum(jnp.searchsorted(running, wanted, method="scan"), running.shape[0] - 1)
     filled = wanted <= running[-1]
     pi = jnp.where(filled, slot // k, config.n_grains).astype(jnp.int32)
     pj = jnp.where(filled, j.ravel()[slot], config.n_total).astype(jnp.int32)
     return pi, pj, running[-1] > capacity
+
+
+def _row_major_running_count(keep):
+    """``jnp.cumsum(keep.ravel())`` for an (N, K) mask, as K column adds and an N-long cumsum.
+
+    XLA on a CPU lowers a cumsum to a reduce-window whose cost grows with its length: over the
+    N * K = 500 * 27 flat mask of the paper scene it is most of the pair build.
+    """
+    within = [keep[:, 0].astype(jnp.int32)]
+    for col in range(1, keep.shape[1]):
+        within.append(within[-1] + keep[:, col])
+    within = jnp.stack(within, 1)
+    counts = within[:, -1]
+    return ((jnp.cumsum(counts) - counts)[:, None] + within).ravel()
 
 
 def _all_pairs(config: Config):
@@ -206,16 +278,19 @@ def allocate(config: Config, params, positions_all, *, coarse_extra: int = 0, pa
     grains = positions_all[: config.n_grains]
     if config.neighbors == "all_pairs":
         i, j = _all_pairs(config)
-        return Neighbors(None, i, j, grains, jnp.zeros((), bool))
-    fns = neighbor_fns(config, float(params.box_side))
-    coarse = _normalized(config, box_side=float(params.box_side),
-                         coarse=fns.allocate(_shift(config, positions_all), extra_capacity=coarse_extra))
+        return Neighbors(None, i, j, grains, jnp.zeros((), bool), jnp.zeros((0,), jnp.int32))
+    box_side = float(params.box_side)
+    fns = neighbor_fns(config, box_side)
+    coarse = _normalized(config, box_side, fns.allocate(_shift(config, grains), extra_capacity=coarse_extra))
+    window = wall_window(config, box_side)
     radii = _radii_all(config, params.radius, params.wall_radius)
     if pair_capacity is None:
-        count = int(jnp.sum(_kept_candidates(config, coarse.idx, positions_all, radii)[1]))
+        candidates = _candidates(config, coarse.idx, grains, params.box_side, window)
+        count = int(jnp.sum(_kept_candidates(config, candidates, positions_all, radii)[1]))
         pair_capacity = _round_up(max(int(count * config.capacity_multiplier) + 32, config.n_grains), 64)
-    pi, pj, overflow = build_pairs(config, coarse, positions_all, radii, int(pair_capacity))
-    return Neighbors(coarse, pi, pj, grains, overflow)
+    pi, pj, overflow = build_pairs(config, coarse, positions_all, radii, int(pair_capacity), params.box_side,
+                                   window)
+    return Neighbors(coarse, pi, pj, grains, overflow, window)
 
 
 def update(config: Config, params, nbrs: Neighbors, positions_all) -> Neighbors:
@@ -233,7 +308,7 @@ def update(config: Config, params, nbrs: Neighbors, positions_all) -> Neighbors:
     moved = _max_move(config, grains, nbrs.reference)
 
     def rebuild(_):
-        shifted = _shift(config, positions_all)
+        shifted = _shift(config, grains)
         coarse = lax.cond(
             _max_move(config, shifted, nbrs.coarse.reference_position) > _coarse_limit(config),
             lambda c: _forced(c).update(shifted),  # the check is done: skip jax-md's own
@@ -241,14 +316,15 @@ def update(config: Config, params, nbrs: Neighbors, positions_all) -> Neighbors:
             nbrs.coarse,
         )
         radii = _radii_all(config, params.radius, params.wall_radius)
-        pi, pj, overflow = build_pairs(config, coarse, positions_all, radii, nbrs.i.shape[0])
+        pi, pj, overflow = build_pairs(config, coarse, positions_all, radii, nbrs.i.shape[0], params.box_side,
+                                       nbrs.wall_window)
         return coarse, pi, pj, grains, overflow | nbrs.overflow
 
     def keep(_):
         return nbrs.coarse, nbrs.i, nbrs.j, nbrs.reference, nbrs.overflow
 
     coarse, pi, pj, ref, overflow = lax.cond(moved > _pair_limit(config), rebuild, keep, None)
-    return Neighbors(coarse, pi, pj, ref, overflow)
+    return Neighbors(coarse, pi, pj, ref, overflow, nbrs.wall_window)
 
 
 def _pair_limit(config: Config):
@@ -335,7 +411,9 @@ def allocate_batch(config: Config, params_b, positions_b, *, coarse_extra: int =
     if box_side is None:
         box_side = float(np.max(np.asarray(params_b.box_side)))
     fns = neighbor_fns(config, box_side)
-    shifted = _shift(config, positions_b)
+    grains_b = positions_b[:, : config.n_grains]
+    shifted = _shift(config, grains_b)
+    window = wall_window(config, float(np.min(np.asarray(params_b.box_side))))
     extra = int(coarse_extra)
     for _ in range(8):
         template = _normalized(config, box_side, fns.allocate(shifted[0], extra_capacity=extra))
@@ -347,12 +425,16 @@ def allocate_batch(config: Config, params_b, positions_b, *, coarse_extra: int =
         raise RuntimeError("could not allocate a neighbour list for every member of the batch")
     radii = jax.vmap(lambda p: _radii_all(config, p.radius, p.wall_radius))(params_b)
     if pair_capacity is None:
-        counts = jax.vmap(lambda c, x, r: jnp.sum(_kept_candidates(config, c.idx, x, r)[1]))(
-            coarse, positions_b, radii)
+        def count(c, x, r, side):
+            candidates = _candidates(config, c.idx, x[: config.n_grains], side, window)
+            return jnp.sum(_kept_candidates(config, candidates, x, r)[1])
+
+        counts = jax.vmap(count)(coarse, positions_b, radii, params_b.box_side)
         pair_capacity = _round_up(max(int(int(jnp.max(counts)) * config.capacity_multiplier) + 32, config.n_grains), 64)
-    pi, pj, overflow = jax.vmap(lambda c, x, r: build_pairs(config, c, x, r, int(pair_capacity)))(
-        coarse, positions_b, radii)
-    return Neighbors(coarse, pi, pj, positions_b[:, : config.n_grains], overflow)
+    pi, pj, overflow = jax.vmap(lambda c, x, r, side: build_pairs(config, c, x, r, int(pair_capacity), side, window))(
+        coarse, positions_b, radii, params_b.box_side)
+    windows = jnp.broadcast_to(window, (positions_b.shape[0],) + window.shape)
+    return Neighbors(coarse, pi, pj, grains_b, overflow, windows)
 
 
 def update_batch(config: Config, params_b, nbrs_b: Neighbors, positions_b, active_b) -> Neighbors:
@@ -370,7 +452,7 @@ def update_batch(config: Config, params_b, nbrs_b: Neighbors, positions_b, activ
     moved = jax.vmap(lambda a, b: _max_move(config, a, b))(grains, nbrs_b.reference)
 
     def rebuild(_):
-        shifted = _shift(config, positions_b)
+        shifted = _shift(config, grains)
         coarse_moved = jax.vmap(lambda a, b: _max_move(config, a, b))(shifted, nbrs_b.coarse.reference_position)
         coarse = lax.cond(
             jnp.any(active_b & (coarse_moved > _coarse_limit(config))),
@@ -379,18 +461,18 @@ def update_batch(config: Config, params_b, nbrs_b: Neighbors, positions_b, activ
             nbrs_b.coarse,
         )
 
-        def one(p, c, x, old_overflow):
+        def one(p, c, x, old_overflow, window):
             radii = _radii_all(config, p.radius, p.wall_radius)
-            pi, pj, overflow = build_pairs(config, c, x, radii, nbrs_b.i.shape[1])
+            pi, pj, overflow = build_pairs(config, c, x, radii, nbrs_b.i.shape[1], p.box_side, window)
             return pi, pj, x[: config.n_grains], overflow | old_overflow
 
-        return (coarse, *jax.vmap(one)(params_b, coarse, positions_b, nbrs_b.overflow))
+        return (coarse, *jax.vmap(one)(params_b, coarse, positions_b, nbrs_b.overflow, nbrs_b.wall_window))
 
     def keep(_):
         return nbrs_b.coarse, nbrs_b.i, nbrs_b.j, nbrs_b.reference, nbrs_b.overflow
 
     coarse, pi, pj, ref, overflow = lax.cond(jnp.any(active_b & (moved > _pair_limit(config))), rebuild, keep, None)
-    return Neighbors(coarse, pi, pj, ref, overflow)
+    return Neighbors(coarse, pi, pj, ref, overflow, nbrs_b.wall_window)
 
 
 def overflowed_members(config: Config, nbrs_b: Neighbors) -> np.ndarray:

@@ -68,7 +68,7 @@ def test_fresh_allocations_repeat_static_fields_so_programs_are_not_traced_again
     from granjax.scene import paper_scene
     from granjax.simulate import init_state, rollout
 
-    states = [init_state(paper_scene(n_grains=100, seed=seed, dtype="float32")) for seed in (0, 1, 3)]
+    states = [init_state(paper_scene(n_grains=100, seed=seed, dtype="float32")) for seed in (0, 2, 4)]
     scene = paper_scene(n_grains=100, seed=0, dtype="float32")
     traces = []
 
@@ -86,3 +86,52 @@ def test_fresh_allocations_repeat_static_fields_so_programs_are_not_traced_again
     for s in states:
         assert s.nbrs.coarse.max_occupancy % 8 == 0 and s.nbrs.coarse.cell_list_capacity % 4 == 0
         assert s.nbrs.i.shape[0] % 64 == 0
+
+
+def test_running_count_equals_cumsum():
+    import jax
+
+    from granjax.neighbors import _row_major_running_count
+
+    for shape, p in (((500, 27), 0.05), ((7, 1), 0.5), ((3, 40), 0.9), ((1, 5), 0.0)):
+        keep = np.asarray(jax.random.uniform(jax.random.PRNGKey(shape[1]), shape) < p)
+        np.testing.assert_array_equal(np.asarray(_row_major_running_count(jnp.asarray(keep))),
+                                      np.cumsum(keep.ravel()))
+
+
+@pytest.mark.parametrize("box, wall_radius, wall_gap", [(30.0, 1.0, 0.0), (23.0, 0.7, 1.3), (4.0, 1.0, 0.0)])
+def test_pair_list_holds_every_grain_and_wall_pair_within_reach_once(box, wall_radius, wall_gap):
+    """Grains along every side and in every corner (where the wall windows of two sides meet):
+    the pair list holds exactly the pairs within R_i + R_j + skin that brute force finds, each
+    once. Walls of touching disks, of gapped disks, and a box too small for the nearest-side
+    rule (every grain gets every wall disk)."""
+    rng = np.random.default_rng(5)
+    r = 0.6
+    c = wall_radius + r + 0.1  # clear of the wall disks, within the skin of them
+    corners = [(c, c), (box - c, c), (box - c, box - c), (c, box - c)]
+    edges = [(box / 2, c), (box - c, box / 3), (box / 3, box - c - 0.2), (c + 0.3, 2 * box / 3)]
+    pos = np.array(corners + edges if box > 10 else [(box / 2, box / 2)])
+    if box > 10:
+        extra = rng.uniform(c, box - c, (200, 2))
+        for p in extra:  # add non-overlapping grains anywhere
+            if np.all(np.hypot(*(pos - p).T) > 2 * r + 0.01):
+                pos = np.vstack([pos, p])
+    rad = np.full(len(pos), r)
+    scene = gj.make_scene(pos, rad, box_side=box, wall_radius=wall_radius, wall_gap=wall_gap, dtype="float64")
+    cfg, p = scene.config, scene.params
+    allp = np.asarray(sim._all_particles(cfg, p, jnp.asarray(pos)))
+    nbrs = nb.allocate(cfg, p, jnp.asarray(allp))
+    radii = np.concatenate([rad, np.full(cfg.n_wall, wall_radius)])
+    n = cfg.n_grains
+    d = np.hypot(allp[:n, None, 0] - allp[None, :, 0], allp[:n, None, 1] - allp[None, :, 1])
+    within = d < radii[:n, None] + radii[None, :] + cfg.skin
+    expected = {(i, j) for i, j in zip(*np.nonzero(within)) if j > i}
+    i, j = np.asarray(nbrs.i), np.asarray(nbrs.j)
+    listed = [(a, b) for a, b in zip(i, j) if b < cfg.n_total]
+    assert len(listed) == len(set(listed))  # no pair twice
+    assert set(listed) == expected
+    assert any(b >= n for _, b in expected)  # wall pairs are tested
+    if box < 10:
+        assert nbrs.wall_window.shape[0] == cfg.n_wall
+    else:
+        assert nbrs.wall_window.shape[0] < cfg.n_wall // 2
