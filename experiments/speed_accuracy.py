@@ -328,10 +328,11 @@ def paper_runs(cfg, scene_kw, parts, runs, save):
 
 
 def release(jax):
-    """Drop the compiled programs kept by jit caches. Every run from a fresh neighbour allocation
-    retraces and keeps one more executable (jax-md stores a new cell-list function in the list's
-    static fields), about 530 memory mappings each on this CPU: after ~120 runs in one process
-    LLVM cannot map more (vm.max_map_count 65530) and the process dies. The persistent cache
+    """Drop the compiled programs kept by jit caches. A run whose fresh neighbour allocation has
+    new shapes (granjax.neighbors._normalized rounds capacities up, so most do not; before it,
+    every one did) retraces and keeps one more executable, about 530 memory mappings each on this
+    CPU: after ~120 such runs in one process LLVM cannot map more (vm.max_map_count 65530) and the
+    process dies. Kept as a guard. The persistent cache
     makes the next load of the same program cheap. Done when the process holds more than
     20000 mappings (Linux; never elsewhere), since it also drops the small eager programs."""
     import gc
