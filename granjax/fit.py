@@ -277,26 +277,35 @@ def fit_laws(velocity, damping, *, gamma=None, L=BOX_SIDE, g=GRAVITY, gas_min=No
 
 
 def critical_velocity(velocity, collective_velocity, *, threshold=0.5) -> Optional[float]:
-    """Onset of convection (Fig. 2): the smallest A omega at which V >= threshold * A omega.
+    """Onset of convection (Fig. 2): where V falls below threshold * A omega, coming down
+    from the rolls.
 
     The paper: "below (A omega)_cr there is slow collective motion in the system, but close
-    to this point there is a transition into a rapid convective regime". The default 0.5
-    reads "rapid" as a flow speed comparable to the drive's: measured at 20 Hz (fast
-    cooling, steady points), V / A omega is 0.17-0.45 below the jump and 0.6-1.1 above it,
-    so 0.1 (the first default) lay under the slow motion and never bracketed the onset.
+    to this point there is a transition into a rapid convective regime". Points are sorted
+    by A omega; from the point of largest V / A omega (the rolls) the rule walks down in
+    A omega while V >= threshold * A omega; the onset is the last point it reaches. It counts
+    only when bracketed, i.e. the next smaller A omega has V below the threshold (otherwise
+    the jump lies below the grid and None is returned; None also when V never reaches it).
+    Walking down from the rolls, not up from the bottom, keeps a single noisy point of the
+    slow side from being taken for the onset. NaN values of V are ignored.
 
-    Points are sorted by A omega; the onset counts only when it is bracketed, i.e. some
-    smaller A omega has V below the threshold (otherwise the jump lies below the grid and
-    None is returned; None also when V never reaches it). NaN values of V are ignored.
+    The default 0.5 reads "rapid" as a flow speed comparable to the drive's: measured at 20,
+    40, 80 Hz (slow cooling, 30 + 30 cycles, steady), V / A omega is 0.1-0.45 on the slow
+    side and 0.6-1.5 past the jump, so 0.1 (the first default) lay under the slow motion and
+    never bracketed the onset.
     """
     v = np.asarray(velocity, np.float64).reshape(-1)
     V = np.asarray(collective_velocity, np.float64).reshape(-1)
     keep = np.isfinite(v) & np.isfinite(V) & (v > 0)
     v, V = v[keep], V[keep]
+    if len(v) == 0:
+        return None
     order = np.argsort(v)
     v, V = v[order], V[order]
-    above = V >= threshold * v
-    if not above.any():
+    ratio = V / v
+    k = int(np.argmax(ratio))
+    if ratio[k] < threshold:
         return None
-    first = int(np.argmax(above))
-    return float(v[first]) if first > 0 else None
+    while k > 0 and ratio[k - 1] >= threshold:
+        k -= 1
+    return float(v[k]) if k > 0 else None

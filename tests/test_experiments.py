@@ -381,6 +381,13 @@ def test_critical_velocity_rule():
     # the default (0.5): slow collective motion (V ~ 0.3 A omega, as measured at 20 Hz) is not the onset
     measured = np.where(v >= 40.0, 0.8 * v, 0.3 * v)
     assert fit.critical_velocity(v, measured) == 40.0
+    # a noisy point on the slow side (10 cm/s) is not the onset; the gas end (600 cm/s, V small
+    # against A omega: no organised flow) does not stop the walk down from the rolls
+    noisy = np.where(v >= 40.0, 0.8 * v, 0.3 * v)
+    noisy[v == 10.0] = 0.6 * 10.0
+    noisy[v == 600.0] = 0.2 * 600.0
+    assert fit.critical_velocity(v, noisy) == 40.0
+    assert fit.critical_velocity([], []) is None
 
 
 # --- the figures ----------------------------------------------------------------------------------
