@@ -92,6 +92,8 @@ def summary_json(rows, fit, fit_error, args):
                                f"(power mismatch <= {fig2.MAX_MISMATCH:g}; granjax.fit.critical_velocity)",
         critical_velocity_source=source,
         power_mismatch_max=power_mismatch_max(rows),
+        power_mismatch_max_by_protocol={p: power_mismatch_max([r for r in rows if r["protocol"] == p])
+                                        for p in args.protocols},
         fit_error=fit_error,
         fit_protocols=args.fit_protocols,
         fit_max_mismatch=args.max_mismatch,
