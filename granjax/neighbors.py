@@ -48,6 +48,7 @@ import sys
 import types
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
@@ -240,6 +241,11 @@ def _round_up(value: int, multiple: int) -> int:
     return -(-int(value) // multiple) * multiple
 
 
+def _pair_capacity(config: Config, count: int) -> int:
+    """Pair slots for ``count`` kept pairs: spare room, rounded up (see _normalized)."""
+    return _round_up(max(int(count * config.capacity_multiplier) + 32, config.n_grains), 64)
+
+
 _STATIC_FNS: dict = {}
 
 
@@ -287,7 +293,7 @@ def allocate(config: Config, params, positions_all, *, coarse_extra: int = 0, pa
     if pair_capacity is None:
         candidates = _candidates(config, coarse.idx, grains, params.box_side, window)
         count = int(jnp.sum(_kept_candidates(config, candidates, positions_all, radii)[1]))
-        pair_capacity = _round_up(max(int(count * config.capacity_multiplier) + 32, config.n_grains), 64)
+        pair_capacity = _pair_capacity(config, count)
     pi, pj, overflow = build_pairs(config, coarse, positions_all, radii, int(pair_capacity), params.box_side,
                                    window)
     return Neighbors(coarse, pi, pj, grains, overflow, window)
@@ -367,23 +373,10 @@ def _forced(coarse):
     return coarse.set(reference_position=coarse.reference_position + 1e9)
 
 
-def _forced_update_all_impl(template, shifted_b):
-    import jax
-
-    return jax.vmap(lambda p: _forced(template).update(p))(shifted_b)
-
-
+@jax.jit
 def _forced_update_all(template, shifted_b):
-    """Each member's list from the template (jitted once per template shape, see _normalized)."""
-    import jax
-
-    global _forced_update_all_jit
-    if _forced_update_all_jit is None:
-        _forced_update_all_jit = jax.jit(_forced_update_all_impl)
-    return _forced_update_all_jit(template, shifted_b)
-
-
-_forced_update_all_jit = None
+    """Each member's list from the template (compiled once per template shape, see _normalized)."""
+    return jax.vmap(lambda p: _forced(template).update(p))(shifted_b)
 
 
 def _max_move(config: Config, a, b):
@@ -402,8 +395,6 @@ def allocate_batch(config: Config, params_b, positions_b, *, coarse_extra: int =
     template's room grows until no member overflows. ``box_side``: the largest
     container side of the batch (the cell list covers it).
     """
-    import jax
-
     if config.neighbors == "all_pairs":
         single = allocate(config, jax.tree_util.tree_map(lambda x: x[0], params_b), positions_b[0])
         b = positions_b.shape[0]
@@ -430,7 +421,7 @@ def allocate_batch(config: Config, params_b, positions_b, *, coarse_extra: int =
             return jnp.sum(_kept_candidates(config, candidates, x, r)[1])
 
         counts = jax.vmap(count)(coarse, positions_b, radii, params_b.box_side)
-        pair_capacity = _round_up(max(int(int(jnp.max(counts)) * config.capacity_multiplier) + 32, config.n_grains), 64)
+        pair_capacity = _pair_capacity(config, int(jnp.max(counts)))
     pi, pj, overflow = jax.vmap(lambda c, x, r, side: build_pairs(config, c, x, r, int(pair_capacity), side, window))(
         coarse, positions_b, radii, params_b.box_side)
     windows = jnp.broadcast_to(window, (positions_b.shape[0],) + window.shape)
@@ -444,8 +435,6 @@ def update_batch(config: Config, params_b, nbrs_b: Neighbors, positions_b, activ
     not trigger rebuilds and their overflow flags are not raised. As in
     :func:`update`, the jax-md lists are checked only when the pair lists are rebuilt.
     """
-    import jax
-
     if config.neighbors == "all_pairs":
         return nbrs_b
     grains = positions_b[:, : config.n_grains]
