@@ -34,6 +34,9 @@ COLUMNS = (
     "chain_start", "status", "error", "error_step", "error_time", "variant",
 )
 TEXT_COLUMNS = ("protocol", "dtype", "status", "error", "variant")
+# Eq. (4) is a steady-state rate: a point counts as steady (for the fits and the onset of
+# convection) when its two dissipation estimates agree this well.
+STEADY_MISMATCH = 0.1
 
 
 # --- arguments ---------------------------------------------------------------------------
@@ -273,16 +276,18 @@ def _same(a, b):
     return math.isclose(float(a), float(b), rel_tol=1e-9)
 
 
-def reusable_rows(args, frequency, velocities, protocol):
+def reusable_rows(args, frequency, velocities, protocol, tables=None):
     """The rows of ``args.reuse`` CSVs that stand for this frequency's points, or None.
 
     All or nothing per frequency (a slow-cooling chain cannot be cut): every velocity must be
-    there, run with this protocol, grain count, seed, dtype, cycle counts and variant."""
+    there, run with this protocol, grain count, seed, dtype, cycle counts and variant.
+    ``tables``: {path: rows} already read (else each CSV is read here)."""
     wanted = dict(protocol=protocol, n_grains=args.grains, seed=args.seed, dtype=args.dtype,
                   discard_cycles=args.discard, average_cycles=args.average,
                   variant=getattr(args, "variant", "literal"))
     for path in args.reuse:
-        rows = [r for r in read_csv(path) if _same(r["frequency"], frequency)
+        table = tables[path] if tables is not None else read_csv(path)
+        rows = [r for r in table if _same(r["frequency"], frequency)
                 and all((r[k] == v) if isinstance(v, str) else _same(r[k], v) for k, v in wanted.items())]
         found = []
         for v in velocities:
@@ -306,7 +311,8 @@ def run_points(recorder, args, frequencies, velocities, protocol, *, keep_field=
     """
     if keep_field and args.reuse:
         usage_error("--reuse: a CSV holds no velocity fields; run these points")
-    reused = {f: reusable_rows(args, f, velocities, protocol) for f in frequencies}
+    tables = {path: read_csv(path) for path in args.reuse}
+    reused = {f: reusable_rows(args, f, velocities, protocol, tables) for f in frequencies}
     to_run = [f for f in frequencies if reused[f] is None]
     for f in frequencies:
         if reused[f] is not None:

@@ -3,8 +3,8 @@
 V is the longest arrow of the cycle-averaged velocity field (Fig. 1), for f = 5, 10, 20, 40,
 80 Hz; A omega from 2000 cm/s down to 10 cm/s, divided by 1.2 per point; fast cooling by
 default (30 cycles discarded, 30 averaged). The onset of convection (A omega)_cr is estimated
-per frequency as the smallest A omega with V >= threshold * A omega over the steady points
-(:func:`granjax.fit.critical_velocity`). Writes <out-dir>/fig2.h5, fig2.csv and fig2.png.
+per frequency over the steady points: walking down in A omega from the rolls (the largest
+V / A omega), the last point with V >= threshold * A omega (:func:`granjax.fit.critical_velocity`). Writes <out-dir>/fig2.h5, fig2.csv and fig2.png.
 
     python experiments/fig2.py --quick            # seconds: 60 grains, 1 + 1 cycles, 2 points
     python experiments/fig2.py                    # the paper's frequencies and range
@@ -22,10 +22,9 @@ FULL = dict(frequencies=[5.0, 10.0, 20.0, 40.0, 80.0], velocities=None, discard=
             start_velocity=2000.0, stop_velocity=10.0)
 QUICK = dict(frequencies=[40.0], velocities=[300.0, 30.0], discard=1.0, average=1.0, grains=60,
              start_velocity=300.0, stop_velocity=30.0)
-THRESHOLD = 0.5  # granjax.fit.critical_velocity
-
-
-MAX_MISMATCH = 0.1  # as fig3's fit: V of a bed still relaxing from its start is not the steady flow
+THRESHOLD = 0.5  # = granjax.fit.ONSET_THRESHOLD (not imported here: the import of granjax is slow)
+# V of a bed still relaxing from its start is not the steady flow
+MAX_MISMATCH = common.STEADY_MISMATCH
 
 
 def critical_by_frequency(rows, threshold=THRESHOLD, max_mismatch=MAX_MISMATCH):

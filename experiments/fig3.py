@@ -36,7 +36,7 @@ BOX_SIDE = 100.0  # cm, the paper scene's L
 GRAVITY = 981.0
 
 
-MAX_MISMATCH = 0.1  # a point enters the fit only when its two dissipation estimates agree this well
+MAX_MISMATCH = common.STEADY_MISMATCH  # a point enters the fit only when steady
 
 
 def fit_points(rows, *, protocols=("fast", "slow"), n_boot=200, seed=0, max_mismatch=MAX_MISMATCH):
@@ -88,7 +88,8 @@ def summary_json(rows, fit, fit_error, args):
     out.update(
         critical_velocity=critical,
         critical_velocity_by_frequency=per_f,
-        critical_velocity_rule=f"smallest A omega with V >= {args.threshold:g} A omega over the steady points "
+        critical_velocity_rule=f"walking down from the largest V / A omega, the last A omega with "
+                               f"V >= {args.threshold:g} A omega, steady points "
                                f"(power mismatch <= {fig2.MAX_MISMATCH:g}; granjax.fit.critical_velocity)",
         critical_velocity_source=source,
         power_mismatch_max=power_mismatch_max(rows),

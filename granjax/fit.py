@@ -276,7 +276,10 @@ def fit_laws(velocity, damping, *, gamma=None, L=BOX_SIDE, g=GRAVITY, gas_min=No
     return out
 
 
-def critical_velocity(velocity, collective_velocity, *, threshold=0.5) -> Optional[float]:
+ONSET_THRESHOLD = 0.5  # V / A omega of "a rapid convective regime" (see critical_velocity)
+
+
+def critical_velocity(velocity, collective_velocity, *, threshold=ONSET_THRESHOLD) -> Optional[float]:
     """Onset of convection (Fig. 2): where V falls below threshold * A omega, coming down
     from the rolls.
 

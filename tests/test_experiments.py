@@ -388,6 +388,9 @@ def test_critical_velocity_rule():
     noisy[v == 600.0] = 0.2 * 600.0
     assert fit.critical_velocity(v, noisy) == 40.0
     assert fit.critical_velocity([], []) is None
+    import fig2
+
+    assert fig2.THRESHOLD == fit.ONSET_THRESHOLD  # the script's default is the library's
 
 
 # --- the figures ----------------------------------------------------------------------------------
