@@ -183,10 +183,11 @@ def _kept_candidates(config: Config, j, positions_all, radii_all):
     """(N, C) mask over the candidates ``j``: j > i, a real particle, within R_i + R_j + skin."""
     n, n_total = config.n_grains, config.n_total
     jc = jnp.minimum(j, n_total - 1)
-    x, y = positions_all[:, 0], positions_all[:, 1]
-    dx = x[:n, None] - x[jc]
-    dy = y[:n, None] - y[jc]
-    reach = radii_all[:n, None] + radii_all[jc] + config.skin
+    table = jnp.concatenate([positions_all, radii_all[:, None]], 1)  # one row gather per candidate
+    other = table[jc]
+    dx = positions_all[:n, 0, None] - other[..., 0]
+    dy = positions_all[:n, 1, None] - other[..., 1]
+    reach = radii_all[:n, None] + other[..., 2] + config.skin
     rows = jnp.arange(n, dtype=j.dtype)[:, None]
     return j, (j < n_total) & (j > rows) & (dx * dx + dy * dy < reach * reach)
 

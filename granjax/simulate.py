@@ -79,16 +79,19 @@ LEDGER_FIELDS = (
 
 @pytree_dataclass
 class Ledger:
-    """Cumulative works (erg), or their rates (erg/s). Always float64."""
+    """Cumulative works (erg), or their rates (erg/s). Always float64.
 
-    wall_work: Any
-    inertial_work: Any
-    normal_gg: Any
-    tangential_gg: Any
-    normal_gw: Any
-    tangential_gw: Any
-    mv2_time: Any
-    mv2_time_lab: Any
+    Stored as one vector ``values`` (..., 8) in the order of :data:`LEDGER_FIELDS`, read by
+    name (``ledger.wall_work``): the step updates all eight with one operation instead of
+    eight (on a CPU each small operation of the step costs about as much as its arithmetic).
+    """
+
+    values: Any  # (..., len(LEDGER_FIELDS)) float64
+
+    @staticmethod
+    def of(**fields):
+        """A ledger from its fields by name (every field of LEDGER_FIELDS)."""
+        return Ledger(jnp.stack([jnp.asarray(fields[k], jnp.float64) for k in LEDGER_FIELDS], -1))
 
     @property
     def dissipated(self):
@@ -96,8 +99,16 @@ class Ledger:
 
     @staticmethod
     def zeros():
-        z = jnp.zeros((), jnp.float64)
-        return Ledger(*([z] * len(LEDGER_FIELDS)))
+        return Ledger(jnp.zeros((len(LEDGER_FIELDS),), jnp.float64))
+
+
+def _ledger_field(index):
+    return property(lambda self: self.values[..., index])
+
+
+for _index, _name in enumerate(LEDGER_FIELDS):
+    setattr(Ledger, _name, _ledger_field(_index))
+del _index, _name
 
 
 @pytree_dataclass
@@ -136,37 +147,56 @@ def _all_particles(config: Config, params: Params, position):
     return jnp.concatenate([position, walls], 0)
 
 
+# Columns of the particle table that the pair kernel gathers from (one row per particle).
+X, Y, VX, VY, SPIN, RADIUS, INV_MASS = range(7)
+
+
+def _particle_table(config: Config, params: Params, position, velocity, spin):
+    """(N + n_wall + 1, 7): x, y, vx, vy, Omega, R, 1/m of every grain, then of every wall
+    disk (fixed, infinite mass, no spin), then a padding row that empty pair slots point to
+    (far away; 1/m = 1 so that m_eff stays finite there).
+
+    Two row gathers (i and j of every pair) then fetch all a pair needs: on a CPU each
+    gather is a separate operation, and per-column gathers were 14 of them.
+    """
+    f = position.dtype
+    grains = jnp.stack([position[:, 0], position[:, 1], velocity[:, 0], velocity[:, 1], spin,
+                        params.radius, 1.0 / params.mass], -1)
+    rows = [grains]
+    if config.walls:
+        w = wall_positions(params.box_side, config.wall_per_side).astype(f)
+        zeros = jnp.zeros((config.n_wall,), f)
+        rows.append(jnp.stack([w[:, 0], w[:, 1], zeros, zeros, zeros,
+                               jnp.broadcast_to(params.wall_radius.astype(f), zeros.shape), zeros], -1))
+    rows.append(jnp.asarray([[-1e6, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0]], f))
+    return jnp.concatenate(rows, 0)
+
+
 def contact_forces(config: Config, params: Params, position, velocity, spin, t, nbrs):
     """Accelerations of all grains and the energy-bookkeeping rates at one instant.
 
     ``nbrs`` is a :class:`granjax.neighbors.Neighbors` (only its pair list is
     read). Returns (accel (N,2), spin_accel (N,), aux dict).
+
+    Written for few, large operations (each small one costs ~0.3 us on a CPU): one
+    table, two gathers, the pair kernel, one scatter of forces and torques, one sum
+    of every ledger rate.
     """
     n = config.n_grains
     f = position.dtype
     mat = material(params)
     inv_mass = 1.0 / params.mass
 
-    # Columns of every particle: grains, wall disks (fixed, infinite mass), one
-    # padding row for empty pair slots.
-    nw = config.n_wall
-    zeros = jnp.zeros((nw + 1,), f)
-    walls = wall_positions(params.box_side, config.wall_per_side).astype(f) if config.walls else jnp.zeros((0, 2), f)
-    x = jnp.concatenate([position[:, 0], walls[:, 0], jnp.full((1,), -1e6, f)])
-    y = jnp.concatenate([position[:, 1], walls[:, 1], jnp.zeros((1,), f)])
-    vx = jnp.concatenate([velocity[:, 0], zeros])
-    vy = jnp.concatenate([velocity[:, 1], zeros])
-    w = jnp.concatenate([spin, zeros])
-    radius = jnp.concatenate([params.radius, jnp.full((nw,), params.wall_radius, f), jnp.ones((1,), f)])
-    inv_m = jnp.concatenate([inv_mass, zeros])
-
+    table = _particle_table(config, params, position, velocity, spin)
     i, j = nbrs.i, nbrs.j
+    a, b = table[i], table[j]
     valid = j < config.n_total
-    r_i, r_j = radius[i], radius[j]
+    r_i, r_j = a[:, RADIUS], b[:, RADIUS]
     c = disk_contact(
-        x[i] - x[j], y[i] - y[j], vx[i] - vx[j], vy[i] - vy[j], w[i], w[j], r_i, r_j,
+        a[:, X] - b[:, X], a[:, Y] - b[:, Y], a[:, VX] - b[:, VX], a[:, VY] - b[:, VY], a[:, SPIN], b[:, SPIN],
+        r_i, r_j,
         # m_eff enters only the shear force, eq. (2); without it gamma_S is in g/s
-        1.0 / (inv_m[i] + inv_m[j]) if config.shear_mass else jnp.ones_like(r_i), valid, mat,
+        1.0 / (a[:, INV_MASS] + b[:, INV_MASS]) if config.shear_mass else jnp.ones_like(r_i), valid, mat,
         friction=config.friction, attractive=config.attractive,
     )
     # Newton's third law: +F on i, -F on j; torques -R F_S on both. Wall disks
@@ -179,13 +209,16 @@ def contact_forces(config: Config, params: Params, position, velocity, spin, t, 
     summed = jnp.zeros((n, 3), f).at[jnp.concatenate([i, j_grain])].add(per_pair, mode="drop")
     force, torque = summed[:, :2], summed[:, 2]
 
-    is_wall = valid & (j >= n)
-    wall_force = jnp.stack([jnp.sum(jnp.where(is_wall, c.fx, 0.0)), jnp.sum(jnp.where(is_wall, c.fy, 0.0))])
-    normal_gg = jnp.sum(jnp.where(is_wall, 0.0, c.normal_dissipation))
-    tangential_gg = jnp.sum(jnp.where(is_wall, 0.0, c.tangential_dissipation))
-    normal_gw = jnp.sum(jnp.where(is_wall, c.normal_dissipation, 0.0))
-    tangential_gw = jnp.sum(jnp.where(is_wall, c.tangential_dissipation, 0.0))
-    elastic = jnp.sum(c.elastic_energy)
+    # Ledger rates, summed at once as one product of (values x pairs) and (pairs x kind):
+    # the force of the walls on the grains (x, y), normal and tangential dissipation and
+    # elastic energy, each split into grain-wall and grain-grain pairs.
+    is_wall = (valid & (j >= n)).astype(f)
+    by_kind = jnp.stack([c.fx, c.fy, c.normal_dissipation, c.tangential_dissipation, c.elastic_energy]) @ \
+        jnp.stack([is_wall, 1.0 - is_wall], 1)  # (5, 2): [wall, grain] per value
+    wall_force = by_kind[:2, 0]
+    normal_gg, tangential_gg = by_kind[2, 1], by_kind[3, 1]
+    normal_gw, tangential_gw = by_kind[2, 0], by_kind[3, 0]
+    elastic = by_kind[4, 0] + by_kind[4, 1]
     # Depth of the deepest contact as a fraction of its contact distance R_i + R_j:
     # 0 = touching, 0.5 = the centre of one of two equal disks on the other's rim,
     # 1 = coincident centres.
@@ -206,9 +239,11 @@ def contact_forces(config: Config, params: Params, position, velocity, spin, t, 
         # pushes inward: +x from the left backstop, -x from the right, and so on
         f_back = jnp.stack([f_b[:, 0] - f_b[:, 1], f_b[:, 2] - f_b[:, 3]], -1)
         force = force + f_back
-        wall_force = wall_force + jnp.sum(f_back, 0)
-        normal_gw = normal_gw + jnp.sum(d_b)
-        elastic = elastic + jnp.sum(e_b)
+        back_force_x, back_force_y, back_dissipation, back_elastic = _row_sums(
+            jnp.stack([f_back[:, 0], f_back[:, 1], jnp.sum(d_b, -1), jnp.sum(e_b, -1)]))
+        wall_force = wall_force + jnp.stack([back_force_x, back_force_y])
+        normal_gw = normal_gw + back_dissipation
+        elastic = elastic + back_elastic
 
     accel = force * inv_mass[:, None]
     drive_accel = -container_acceleration(t, params.amplitude, params.omega)
@@ -229,41 +264,56 @@ def contact_forces(config: Config, params: Params, position, velocity, spin, t, 
     return accel, spin_accel, aux
 
 
-def _rates(params: Params, t, velocity, aux) -> Ledger:
+def _row_sums(rows):
+    """Sums along the last axis of a stack of rows, as one matrix-vector product.
+
+    On a CPU, XLA splits each reduction into two passes (a windowed one, then the rest):
+    a product with a vector of ones is one fast operation for all rows at once.
+    """
+    return rows @ jnp.ones((rows.shape[-1],), rows.dtype)
+
+
+def _grain_sums(params: Params, position, velocity):
+    """(P_x, sum m v^2, disks outside the container, a probe that is finite iff every
+    position and velocity is) of the grains, in one pass."""
+    m = params.mass
+    x, y = position[:, 0], position[:, 1]
+    vx, vy = velocity[:, 0], velocity[:, 1]
+    side = params.box_side
+    outside = (x < 0.0) | (x > side) | (y < 0.0) | (y > side)
+    return _row_sums(jnp.stack([m * vx, m * (vx * vx + vy * vy), outside.astype(x.dtype), x + y + vx + vy]))
+
+
+def _rates(params: Params, t, sums, aux) -> Ledger:
     """Power of walls (lab frame) and inertial force (container frame); dissipation rates;
-    sum m v^2 in both frames (its time integral is the denominator of eq. 4)."""
-    f64 = jnp.float64
+    sum m v^2 in both frames (its time integral is the denominator of eq. 4).
+    ``sums``: :func:`_grain_sums` of the state."""
     drive_accel = -container_acceleration(t, params.amplitude, params.omega)
     u = container_velocity(t, params.amplitude, params.omega)
-    m = params.mass
-    vx, vy = velocity[:, 0], velocity[:, 1]
-    momentum_x = jnp.sum(m * vx)
-    mv2 = jnp.sum(m * (vx * vx + vy * vy))
+    momentum_x, mv2 = sums[0], sums[1]
     # lab frame: v + u e_x, so sum m |v_lab|^2 = sum m v^2 + 2 u P_x + M u^2
-    mv2_lab = mv2 + 2.0 * u * momentum_x + jnp.sum(m) * u * u
-    return Ledger(
-        wall_work=(aux["wall_force"][0] * u).astype(f64),
-        inertial_work=(drive_accel * momentum_x).astype(f64),
-        normal_gg=aux["normal_gg"].astype(f64),
-        tangential_gg=aux["tangential_gg"].astype(f64),
-        normal_gw=aux["normal_gw"].astype(f64),
-        tangential_gw=aux["tangential_gw"].astype(f64),
-        mv2_time=mv2.astype(f64),
-        mv2_time_lab=mv2_lab.astype(f64),
+    mv2_lab = mv2 + 2.0 * u * momentum_x + jnp.sum(params.mass) * u * u
+    return Ledger.of(
+        wall_work=aux["wall_force"][0] * u,
+        inertial_work=drive_accel * momentum_x,
+        normal_gg=aux["normal_gg"],
+        tangential_gg=aux["tangential_gg"],
+        normal_gw=aux["normal_gw"],
+        tangential_gw=aux["tangential_gw"],
+        mv2_time=mv2,
+        mv2_time_lab=mv2_lab,
     )
 
 
-def _faults(config: Config, params: Params, position, velocity, overlap):
-    # NaN fails every comparison, so one min/max per column catches NaN and
-    # escapes together (and avoids reducing a trailing axis of 2, slow on CPUs).
-    lo = jnp.minimum(jnp.min(position[:, 0]), jnp.min(position[:, 1]))
-    hi = jnp.maximum(jnp.max(position[:, 0]), jnp.max(position[:, 1]))
-    speed = jnp.maximum(jnp.max(jnp.abs(velocity[:, 0])), jnp.max(jnp.abs(velocity[:, 1])))
-    finite = jnp.isfinite(lo) & jnp.isfinite(hi) & jnp.isfinite(speed)
-    code = jnp.where(finite, 0, FAULT_NONFINITE)
+def _faults(config: Config, sums, overlap):
+    """Fault bits from :func:`_grain_sums` and the deepest overlap.
+
+    A NaN or infinity in any position or velocity makes the probe sum non-finite;
+    a disk centre outside [0, L]^2 is counted (a NaN one is caught by the probe).
+    """
+    code = jnp.where(jnp.isfinite(sums[3]), 0, FAULT_NONFINITE)
     code = code | jnp.where(overlap >= config.fault_overlap, FAULT_DEEP_OVERLAP, 0)
-    inside = (lo >= 0.0) & (hi <= params.box_side)
-    code = code | jnp.where(inside, 0, FAULT_OUTSIDE)
+    code = code | jnp.where(sums[2] > 0, FAULT_OUTSIDE, 0)
     return code.astype(jnp.int32)
 
 
@@ -300,10 +350,11 @@ def advance(config: Config, params: Params, state: State, ev: Evaluation, nbrs) 
                                         state.spin_accel, state.extra, ev.position, ev.velocity,
                                         ev.spin, a1, alpha1, dt)
     t1 = time_of(state, params) + dt
-    rates = _rates(params, t1, v1, aux)
+    sums = _grain_sums(params, x1, v1)
+    rates = _rates(params, t1, sums, aux)
     half_dt = 0.5 * dt.astype(jnp.float64)
-    work = jax.tree_util.tree_map(lambda w, r0, r1: w + half_dt * (r0 + r1), state.work, state.rates, rates)
-    code = _faults(config, params, x1, v1, aux["overlap"])
+    work = Ledger(state.work.values + half_dt * (state.rates.values + rates.values))
+    code = _faults(config, sums, aux["overlap"])
     new_fault = (state.fault_code == 0) & (code != 0)
     return State(
         position=x1,
@@ -350,7 +401,7 @@ def initial_state(config: Config, params: Params, position, velocity, spin, nbrs
         step=jnp.zeros((), jnp.int32),
         nbrs=nbrs,
         work=Ledger.zeros(),
-        rates=_rates(params, t0, velocity, aux),
+        rates=_rates(params, t0, _grain_sums(params, position, velocity), aux),
         elastic_energy=aux["elastic"],
         max_overlap=jnp.asarray(aux["overlap"], position.dtype),
         fault_code=jnp.zeros((), jnp.int32),
