@@ -47,3 +47,23 @@ def test_energy_balance_in_shaken_paper_box(dtype):
     lhs = rec["total"][-1] - ini["total"]
     w = rec["inertial_work"][-1] - ini["inertial_work"]
     assert abs(lhs - (w - d)) / max(abs(w), d) < TOL[dtype]["balance"]
+
+
+def test_ledger_fields_read_their_own_entry_single_and_batched():
+    """The ledger is one float64 vector: each named field reads its own entry, for one
+    scene and for a batch (leading axis), and `dissipated` sums the four contact terms."""
+    import jax
+    import jax.numpy as jnp
+
+    from granjax.simulate import LEDGER_FIELDS, Ledger
+
+    values = {name: (k + 1) * 10.0 ** k for k, name in enumerate(LEDGER_FIELDS)}
+    ledger = Ledger.of(**values)
+    assert ledger.values.dtype == jnp.float64
+    for name, v in values.items():
+        assert float(getattr(ledger, name)) == v
+    contact = ("normal_gg", "tangential_gg", "normal_gw", "tangential_gw")
+    assert float(ledger.dissipated) == sum(values[k] for k in contact)
+    batched = jax.vmap(lambda s: Ledger.of(**{k: s * v for k, v in values.items()}))(jnp.arange(3.0))
+    for name, v in values.items():
+        np.testing.assert_array_equal(np.asarray(getattr(batched, name)), np.arange(3.0) * v)

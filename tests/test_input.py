@@ -1,6 +1,7 @@
 """Bad input is refused before any compute; a run that blows up stops with a clear error."""
 import math
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -72,3 +73,37 @@ def test_forced_unstable_dt_stops_with_step_time_and_last_good_state():
     assert int(e.state.step) == e.step - 1
     assert np.all(np.isfinite(np.asarray(e.state.position)))
     assert e.time == pytest.approx(e.step * 3e-3)
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_fault_bits_of_each_failure_from_the_one_pass_sums(dtype):
+    """The step's fault checks (one pass of sums over the grains): each kind of failure
+    sets its own bit, a healthy state none; a NaN or infinity anywhere is caught, and a
+    centre past any of the four sides."""
+    from granjax.simulate import FAULT_DEEP_OVERLAP, FAULT_NONFINITE, FAULT_OUTSIDE, _faults, _grain_sums
+
+    s = gj.make_scene([[10.0, 10.0], [20.0, 10.0], [15.0, 20.0]], [1.0, 1.0, 1.0],
+                      [[5.0, -3.0], [0.0, 2.0], [-1.0, 0.0]], box_side=30.0, walls=False, gravity=False,
+                      dtype=dtype)
+    cfg, params = s.config, s.params
+    pos0 = np.asarray(s.position, dtype)
+    vel0 = np.asarray(s.velocity, dtype)
+
+    def code(pos=pos0, vel=vel0, overlap=0.1):
+        sums = _grain_sums(params, jnp.asarray(pos, dtype), jnp.asarray(vel, dtype))
+        return int(_faults(cfg, sums, jnp.asarray(overlap, dtype)))
+
+    assert code() == 0
+    for index, value in [((1, 0), np.nan), ((2, 1), np.inf), ((0, 1), -np.inf)]:
+        bad = pos0.copy()
+        bad[index] = value
+        assert code(pos=bad) & FAULT_NONFINITE
+        bad = vel0.copy()
+        bad[index] = value
+        assert code(vel=bad) == FAULT_NONFINITE
+    for index, value in [((0, 0), -0.01), ((1, 0), 30.01), ((2, 1), -1e-3), ((2, 1), 31.0)]:
+        bad = pos0.copy()
+        bad[index] = value
+        assert code(pos=bad) == FAULT_OUTSIDE
+    assert code(overlap=cfg.fault_overlap) == FAULT_DEEP_OVERLAP
+    assert code(overlap=0.99 * cfg.fault_overlap) == 0
