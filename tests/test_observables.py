@@ -75,8 +75,14 @@ def test_velocity_field_of_a_uniform_drift():
 
 def test_two_dissipation_estimates_agree_at_the_convective_point():
     """f = 20 Hz, A omega = 600 cm/s: wall power (i) and contact dissipation (ii) within 3 %
-    over the averaging window (10 cycles discarded, 10 averaged)."""
-    point, result = fast_cooling(20.0, 600.0, discard=10, average=10)
+    over the averaging window (10 cycles discarded, 30 averaged).
+
+    Their difference over a window is the change of the stored energy across it (the ledger
+    balances to 5e-4), divided by the work in the window: a fluctuation that falls as
+    1 / window. Measured on seeds 0-6 (2026-12-16): over 10 averaged cycles 0.1-4.0 %
+    (two seeds above 3 %), over 30 cycles 0.5-1.2 %; the first 2 cycles after the fluidized
+    start differ by ~130 % (the start's energy draining), hence the discarded cycles."""
+    point, result = fast_cooling(20.0, 600.0, discard=10, average=30)
     assert point["power_mismatch"] < 0.03
     assert point["damping"] > 0 and point["damping_lab_frame"] > point["damping"]
     assert point["balance_error"] < 1e-3
