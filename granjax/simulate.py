@@ -239,11 +239,12 @@ def contact_forces(config: Config, params: Params, position, velocity, spin, t, 
         # pushes inward: +x from the left backstop, -x from the right, and so on
         f_back = jnp.stack([f_b[:, 0] - f_b[:, 1], f_b[:, 2] - f_b[:, 3]], -1)
         force = force + f_back
-        back_force_x, back_force_y, back_dissipation, back_elastic = _row_sums(
-            jnp.stack([f_back[:, 0], f_back[:, 1], jnp.sum(d_b, -1), jnp.sum(e_b, -1)]))
-        wall_force = wall_force + jnp.stack([back_force_x, back_force_y])
-        normal_gw = normal_gw + back_dissipation
-        elastic = elastic + back_elastic
+        # one product for the ten sums over grains (rows: force x, y; dissipation and elastic
+        # energy at each of the four backstops), none over a short trailing axis
+        back = _row_sums(jnp.concatenate([f_back.T, d_b.T, e_b.T]))
+        wall_force = wall_force + back[:2]
+        normal_gw = normal_gw + jnp.sum(back[2:6])
+        elastic = elastic + jnp.sum(back[6:])
 
     accel = force * inv_mass[:, None]
     drive_accel = -container_acceleration(t, params.amplitude, params.omega)
