@@ -301,6 +301,20 @@ def reusable_rows(args, frequency, velocities, protocol, tables=None):
     return None
 
 
+_REUSE_TABLES: dict = {}
+
+
+def _reuse_table(path):
+    """A ``--reuse`` CSV as it was when first read in this process. The output CSV may be one
+    of them (``--reuse experiments/results/fig3.csv`` writing to experiments/results): the
+    recorder rewrites it after every point, so a second protocol's pass must not read it again
+    (it would find only the first protocol's rows and run the second's points anew)."""
+    key = os.path.realpath(path)
+    if key not in _REUSE_TABLES:
+        _REUSE_TABLES[key] = read_csv(path)
+    return _REUSE_TABLES[key]
+
+
 def run_points(recorder, args, frequencies, velocities, protocol, *, keep_field=False, progress=True):
     """Every frequency with every velocity, by ``protocol``, on :func:`granjax.sweep.run_sweep`.
 
@@ -311,7 +325,7 @@ def run_points(recorder, args, frequencies, velocities, protocol, *, keep_field=
     """
     if keep_field and args.reuse:
         usage_error("--reuse: a CSV holds no velocity fields; run these points")
-    tables = {path: read_csv(path) for path in args.reuse}
+    tables = {path: _reuse_table(path) for path in args.reuse}
     reused = {f: reusable_rows(args, f, velocities, protocol, tables) for f in frequencies}
     to_run = [f for f in frequencies if reused[f] is None]
     for f in frequencies:

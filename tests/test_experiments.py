@@ -188,6 +188,26 @@ def test_reuse_takes_points_from_an_earlier_csv_and_only_matching_ones(runs, tmp
     assert common.reusable_rows(args, 20.0, [300.0, 30.0], "fast") is None
 
 
+def test_reuse_of_the_output_csv_itself_keeps_both_protocols(runs, tmp_path):
+    """fig3 --reuse DIR/fig3.csv --out-dir DIR (both protocols): every point is taken from the
+    CSV as it was at the start, although the script rewrites that file after each point (a
+    second read would find only the first protocol's rows and run the slow chain anew)."""
+    import shutil
+
+    runs["fig3"].wait()
+    shutil.copy(runs["fig3"].out_dir / "fig3.csv", tmp_path / "fig3.csv")
+    before = read_csv(tmp_path / "fig3.csv")[1]
+    out = subprocess.run([sys.executable, "experiments/fig3.py", "--quick", "--max-mismatch", "inf", "--n-boot", "10",
+                          "--reuse", str(tmp_path / "fig3.csv"), "--out-dir", str(tmp_path)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=SCRIPT_TIMEOUT)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "fast cooling: 3 points reused" in out.stdout and "slow cooling: 3 points reused" in out.stdout
+    assert not [p for p in os.listdir(tmp_path) if p.endswith("-sweep.h5")]  # nothing was run
+    after = check_table(tmp_path, "fig3", 6)
+    for key in ("protocol", "velocity", "damping", "power_mismatch", "status"):
+        assert [r[key] for r in after] == [r[key] for r in before]
+
+
 def test_fig3_quick(runs):
     run = runs["fig3"]
     run.wait()
