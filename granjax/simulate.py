@@ -151,7 +151,7 @@ def _all_particles(config: Config, params: Params, position):
 X, Y, VX, VY, SPIN, RADIUS, INV_MASS = range(7)
 
 
-def _particle_table(config: Config, params: Params, position, velocity, spin):
+def _particle_table(config: Config, params: Params, position, velocity, spin, inv_mass):
     """(N + n_wall + 1, 7): x, y, vx, vy, Omega, R, 1/m of every grain, then of every wall
     disk (fixed, infinite mass, no spin), then a padding row that empty pair slots point to
     (far away; 1/m = 1 so that m_eff stays finite there).
@@ -161,7 +161,7 @@ def _particle_table(config: Config, params: Params, position, velocity, spin):
     """
     f = position.dtype
     grains = jnp.stack([position[:, 0], position[:, 1], velocity[:, 0], velocity[:, 1], spin,
-                        params.radius, 1.0 / params.mass], -1)
+                        params.radius, inv_mass], -1)
     rows = [grains]
     if config.walls:
         w = wall_positions(params.box_side, config.wall_per_side).astype(f)
@@ -187,7 +187,7 @@ def contact_forces(config: Config, params: Params, position, velocity, spin, t, 
     mat = material(params)
     inv_mass = 1.0 / params.mass
 
-    table = _particle_table(config, params, position, velocity, spin)
+    table = _particle_table(config, params, position, velocity, spin, inv_mass)
     i, j = nbrs.i, nbrs.j
     a, b = table[i], table[j]
     valid = j < config.n_total
