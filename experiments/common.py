@@ -75,7 +75,11 @@ def parser(description, *, quick, full):
     # (positions in a 100 cm box cannot resolve a step of the container there)
     p.add_argument("--dtype", choices=("float32", "float64"), default="float64", help="default float64")
     p.add_argument("--out-dir", default=DEFAULT_OUT_DIR, help=f"output folder (default {DEFAULT_OUT_DIR})")
-    p.add_argument("--batch-size", type=int, default=16, help="points per batch of the sweep engine (default 16)")
+    p.add_argument("--batch-size", type=int, default=None,
+                   help="points per batch of the sweep engine (default: on a CPU one per host device, "
+                        "i.e. one scene per core; on an accelerator 16)")
+    p.add_argument("--devices", type=int, default=None,
+                   help="on a CPU: host devices to shard each batch over (default: one per core)")
     p.add_argument("--variant", default="literal",
                    choices=("literal", "shear_without_meff", "smooth_walls", "fill_20"),
                    help="a reading of the paper where it is ambiguous (granjax.scene.VARIANTS; default literal)")
@@ -111,15 +115,41 @@ def resolve(args, *, quick, full):
         problems.append(f"--grains must be >= 1, got {args.grains}")
     if args.discard != int(args.discard) or args.average != int(args.average):
         problems.append("--discard and --average must be whole numbers of cycles")
-    if args.batch_size < 1:
+    if args.batch_size is not None and args.batch_size < 1:
         problems.append(f"--batch-size must be >= 1, got {args.batch_size}")
+    if args.devices is not None and args.devices < 1:
+        problems.append(f"--devices must be >= 1, got {args.devices}")
     for path in args.reuse:
         if not os.path.isfile(path):
             problems.append(f"--reuse {path}: no such file")
     if problems:
         usage_error("; ".join(problems))
     args.mode = "quick" if args.quick else "full"
+    if args.batch_size is None:
+        args.batch_size = default_batch_size(args.devices)
     return args
+
+
+ACCELERATOR_BATCH = 16
+
+
+def default_batch_size(devices=None):
+    """One scene per device on a CPU, ``ACCELERATOR_BATCH`` on a GPU or TPU.
+
+    On a CPU a batch does not make a core faster: one device ran a batch of 16 at 0.37 times
+    the single scene's throughput and a batch of 4 in fast cooling at 0.68 times (every
+    member rebuilds when any member needs it, and the vmapped gathers vectorise poorly;
+    README "Batches"); the gain is the second core. So the CPU is split into one host device
+    per core (``--devices``; an ``XLA_FLAGS`` setting of the user's wins) and each batch holds
+    one scene per device. Must run before JAX starts its backend.
+    """
+    from granjax.cli import _host_devices
+
+    _host_devices(devices)
+    import jax
+
+    local = jax.local_devices()
+    return len(local) if local[0].platform == "cpu" else ACCELERATOR_BATCH
 
 
 def usage_error(message):

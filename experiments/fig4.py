@@ -58,15 +58,20 @@ def main(argv=None):
     # float64: the grid's slowest drives (A omega ~ 2 cm/s) are below what float32 resolves
     # in a 100 cm box (make_scene refuses them in float32)
     p.add_argument("--dtype", choices=("float32", "float64"), default="float64")
-    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--batch-size", type=int, default=None,
+                   help="points per batch (default: on a CPU one per host device, i.e. per core; else 16)")
+    p.add_argument("--devices", type=int, default=None, help="on a CPU: host devices (default: one per core)")
     p.add_argument("--resume", action="store_true", help="continue the store of an interrupted run")
     p.add_argument("--out-dir", default=common.DEFAULT_OUT_DIR)
     args = p.parse_args(argv)
     for k, v in (QUICK if args.quick else FULL).items():
         if getattr(args, k) is None:
             setattr(args, k, v)
-    if args.discard < 0 or args.average < 1 or args.grains < 1 or args.batch_size < 1:
-        common.usage_error("need --discard >= 0, --average >= 1, --grains >= 1, --batch-size >= 1")
+    if (args.discard < 0 or args.average < 1 or args.grains < 1 or (args.batch_size or 1) < 1
+            or (args.devices or 1) < 1):
+        common.usage_error("need --discard >= 0, --average >= 1, --grains >= 1, --batch-size >= 1, --devices >= 1")
+    if args.batch_size is None:
+        args.batch_size = common.default_batch_size(args.devices)
 
     from granjax import SceneError, plot
     from granjax import sweep as sw

@@ -171,6 +171,7 @@ class BatchResult:
     wall_seconds: float
     reallocations: int
     steps: int  # batch steps taken (the largest member's step count)
+    capacity: Optional[nb.Capacity] = None  # the neighbour capacities the batch ended with
 
     @property
     def ok(self):
@@ -189,15 +190,16 @@ def _mesh(n_members: int, devices=None):
     return padded, mesh, NamedSharding(mesh, PartitionSpec("batch"))
 
 
-def init_batch(config: Config, scenes: Sequence[Scene]):
-    """Stacked parameters and initial states (neighbour lists with shared capacities)."""
+def init_batch(config: Config, scenes: Sequence[Scene], known=()):
+    """Stacked parameters and initial states (neighbour lists with shared capacities; ``known``:
+    capacities they may take instead, :func:`granjax.neighbors.reusable`)."""
     f = config.jnp_dtype
     params_b = stack([s.params for s in scenes])
     position = jnp.stack([jnp.asarray(s.position, f) for s in scenes])
     velocity = jnp.stack([jnp.asarray(s.velocity, f) for s in scenes])
     spin = jnp.stack([jnp.asarray(s.spin, f) for s in scenes])
     positions_all = jax.vmap(lambda p, x: _all_particles(config, p, x))(params_b, position)
-    nbrs = nb.allocate_batch(config, params_b, positions_all)
+    nbrs = nb.allocate_batch(config, params_b, positions_all, known=known)
     state_b = _initial_states_fn(config)(params_b, position, velocity, spin, nbrs)
     return params_b, state_b
 
@@ -208,13 +210,18 @@ def _initial_states_fn(config: Config):
 
 
 def run_batch(scenes: Sequence[Scene], *, cycles: int, snapshot_every_chunk: bool = False,
-              progress: bool = False, desc: str = "batch", devices=None) -> BatchResult:
+              progress: bool = False, desc: str = "batch", devices=None, known_capacities=()) -> BatchResult:
     """Run every scene for ``cycles`` whole drive cycles, in lockstep, as one batch.
 
     Returns per-member :class:`RunResult` objects, which the observables
     (:func:`granjax.damping`, :func:`granjax.velocity_field`,
     :func:`granjax.protocols.point_summary`) read as they read a single run.
     ``devices``: the devices to shard the batch over (default: all local ones).
+    ``known_capacities``: neighbour capacities (:class:`granjax.neighbors.Capacity`) already
+    compiled, which the batch takes where one is at most a rung above what it needs
+    (:func:`granjax.neighbors.reusable`; a sweep passes them for short batches, where a compile
+    of 5-8 s on a CPU outweighs dearer steps). The result's ``capacity`` is what the batch
+    ended with.
     """
     scenes = list(scenes)
     config = batch_config(scenes)
@@ -228,7 +235,7 @@ def run_batch(scenes: Sequence[Scene], *, cycles: int, snapshot_every_chunk: boo
     n = len(scenes)
     padded, mesh, sharding = _mesh(n, devices)
     members = scenes + [scenes[0]] * (padded - n)
-    params_b, state_b = init_batch(config, members)
+    params_b, state_b = init_batch(config, members, known_capacities)
     every = np.array([s.steps_per_cycle // 20 for s in members], np.int32)
     active = np.arange(padded) < n
     if sharding is not None:
@@ -268,7 +275,7 @@ def run_batch(scenes: Sequence[Scene], *, cycles: int, snapshot_every_chunk: boo
             if over.any():
                 reallocations += 1
                 state_b = state_b.replace(nbrs=_grown_batch(config, params_b, state_b, new_state.nbrs,
-                                                             reallocations))
+                                                             reallocations, known_capacities))
                 if sharding is not None:
                     state_b = jax.device_put(state_b, sharding)
                 continue
@@ -314,14 +321,15 @@ def run_batch(scenes: Sequence[Scene], *, cycles: int, snapshot_every_chunk: boo
                                  int(np.asarray(state_b.step)[b]),
                                  wall, reallocations, record_every=int(every[b])))
     return BatchResult(results, failures[:n], wall, reallocations,
-                       int(np.max(np.asarray(state_b.step))))
+                       int(np.max(np.asarray(state_b.step))), nb.capacity_of(state_b.nbrs))
 
 
-def _grown_batch(config, params_b, state_b, over_nbrs, attempt):
+def _grown_batch(config, params_b, state_b, over_nbrs, attempt, known=()):
     """Reallocate every member's lists with more room in the level that overflowed."""
     coarse_extra = 0
     if config.neighbors != "all_pairs" and bool(jnp.any(over_nbrs.coarse.did_buffer_overflow)):
         coarse_extra = max(4, over_nbrs.coarse.idx.shape[-1] // 2) * attempt
     capacity = over_nbrs.i.shape[-1] * (2 if bool(jnp.any(over_nbrs.overflow)) else 1)
     positions = jax.vmap(lambda p, x: _all_particles(config, p, x))(params_b, state_b.position)
-    return nb.allocate_batch(config, params_b, positions, coarse_extra=coarse_extra, pair_capacity=capacity)
+    return nb.allocate_batch(config, params_b, positions, coarse_extra=coarse_extra, pair_capacity=capacity,
+                             known=known)

@@ -78,14 +78,22 @@ def _grid(text):
     return out
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (``taskset`` and cgroup CPU sets count), at least 1."""
+    try:
+        return max(len(os.sched_getaffinity(0)), 1)
+    except (AttributeError, OSError):  # no affinity interface (macOS, Windows)
+        return os.cpu_count() or 1
+
+
 def _host_devices(n):
-    """On a CPU, split it into ``n`` (default: one per core) host devices for sharding.
+    """On a CPU, split it into ``n`` (default: one per usable core) host devices for sharding.
 
     Must run before JAX starts its backend; an XLA_FLAGS setting of the user's wins.
     """
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" not in flags:
-        n = n or os.cpu_count() or 1
+        n = n or usable_cores()
         os.environ["XLA_FLAGS"] = (flags + f" --xla_force_host_platform_device_count={n}").strip()
 
 

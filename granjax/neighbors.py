@@ -46,7 +46,7 @@ import math
 import importlib.util
 import sys
 import types
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -242,12 +242,65 @@ def _round_up(value: int, multiple: int) -> int:
     return -(-int(value) // multiple) * multiple
 
 
+def _ladder(value: int, multiple: int = 1) -> int:
+    """The smallest rung of 1, 2, 3, 4, 6, 8, 12, 16, 24, ... (2^k and 3 2^(k-1)) that is at
+    least ``value``, rounded up to a multiple of ``multiple`` (see _normalized)."""
+    value = max(int(value), 1)
+    rung = 1
+    while rung < value:
+        if rung >= 2 and rung * 3 // 2 >= value:
+            rung = rung * 3 // 2
+            break
+        rung *= 2
+    return _round_up(rung, multiple)
+
+
 def _pair_capacity(config: Config, count: int) -> int:
-    """Pair slots for ``count`` kept pairs: spare room, rounded up (see _normalized)."""
-    return _round_up(max(int(count * config.capacity_multiplier) + 32, config.n_grains), 64)
+    """Pair slots for ``count`` kept pairs: spare room, rounded up a ladder (see _normalized)."""
+    return _ladder(max(int(count * config.capacity_multiplier) + 32, config.n_grains), 64)
 
 
 _STATIC_FNS: dict = {}
+
+
+class Capacity(NamedTuple):
+    """The sizes that shape a neighbour structure (and so the compiled step): jax-md's cell
+    capacity, its neighbour slots per grain, and the pair list's length."""
+
+    cell: int
+    slots: int
+    pairs: int
+
+    def covers(self, other) -> bool:
+        return all(a >= b for a, b in zip(self, other))
+
+    def next_rung(self):
+        """One rung up the ladder in every size (pairs in multiples of 64, slots of 8)."""
+        return Capacity(_ladder(self.cell + 1), _ladder(self.slots + 1, 8), _ladder(self.pairs + 1, 64))
+
+
+def reusable(needed: Capacity, known) -> Capacity:
+    """The smallest of ``known`` capacities that holds ``needed`` and is at most one ladder rung
+    above it in every size, else ``needed`` itself.
+
+    Why: every new capacity compiles the chunk and the allocation pieces again, about 7 s for
+    the paper scene on this project's CPU, while a capacity one rung up makes every step
+    dearer (measured 2026-12-16, float64, 20 Hz, batch of one: 74 us a step with cells of 12,
+    94 with 24, 106 with 32, 125 with 32 and 768 pairs). A sweep passes the capacities it has
+    compiled only for short batches, where a compile outweighs the dearer steps.
+    """
+    if not known:
+        return needed
+    top = needed.next_rung()
+    fits = [k for k in known if k.covers(needed) and top.covers(k)]
+    return min(fits, key=lambda k: (k.pairs, k.cell, k.slots)) if fits else needed
+
+
+def capacity_of(nbrs) -> Capacity:
+    """The :class:`Capacity` of a (single or stacked) neighbour structure."""
+    if nbrs.coarse is None:
+        return Capacity(0, 0, int(nbrs.i.shape[-1]))
+    return Capacity(int(nbrs.coarse.cell_list_capacity or 0), int(nbrs.coarse.idx.shape[-1]), int(nbrs.i.shape[-1]))
 
 
 def _normalized(config: Config, box_side: float, coarse):
@@ -258,19 +311,25 @@ def _normalized(config: Config, box_side: float, coarse):
     new functions and slightly different capacities, so every jitted program that carries a
     fresh list would be traced and compiled again (each sweep batch, each slow-cooling rung)
     and keep one more executable. Here the functions are the first ones made for this
-    configuration and box (they close over the same box, cell size and cutoff), the cell
-    capacity is rounded up to a multiple of 4 and the neighbour slots to a multiple of 8
-    (empty slots, as jax-md pads them). More room never loses a neighbour.
+    configuration and box (they close over the same box, cell size and cutoff), and the cell
+    capacity and the neighbour slots (empty slots, as jax-md pads them) are rounded up a
+    ladder of ratio 1.5 or less (8, 12, 16, 24, 32, 48, ...; :func:`_ladder`), and so is the
+    pair capacity. More room never loses a neighbour. Why a coarse ladder: a compile of the
+    chunk costs about 5-8 s (paper scene, this project's CPU), as much as a whole point at
+    40-80 Hz; with rounding to the next multiple of 4 and 8 the settling bed of a slow-cooling
+    chain met new capacities at nearly every rung and compiled again (measured 2026-12-16:
+    a sweep step cost about twice a bench step). The price is up to 1.5 times the slots in the
+    rebuilds and the pair kernel (the sweep weighs both, see :func:`reusable`).
     """
     key = (config, float(box_side))
     cell_list_fn, update_fn = _STATIC_FNS.setdefault(key, (coarse.cell_list_fn, coarse.update_fn))
     cap = coarse.cell_list_capacity
     if cap is not None:
-        cap = _round_up(cap, 4)
+        cap = _ladder(cap)
     n_total = coarse.idx.shape[0]
     width = 9 * cap if cap is not None else n_total  # candidate columns of a rebuild (3 x 3 cells in 2D)
     k = coarse.idx.shape[1]
-    slots = max(k, min(_round_up(max(k, 1), 8), width))
+    slots = max(k, min(_ladder(k, 8), width))
     idx = jnp.pad(coarse.idx, ((0, 0), (0, slots - k)), constant_values=n_total)
     return coarse.set(idx=idx, max_occupancy=slots, cell_list_capacity=cap, cell_list_fn=cell_list_fn,
                       update_fn=update_fn)
@@ -374,6 +433,55 @@ def _forced(coarse):
     return coarse.set(reference_position=coarse.reference_position + 1e9)
 
 
+_TEMPLATES: dict = {}
+
+
+def _template(config: Config, box_side: float, shifted):
+    """The first jax-md list allocated for this configuration and box: allocate_batch takes
+    its functions and static fields and sizes it (_sized) instead of allocating anew."""
+    key = (config, float(box_side))
+    if key not in _TEMPLATES:
+        _TEMPLATES[key] = _normalized(config, box_side, neighbor_fns(config, box_side).allocate(shifted))
+    return _TEMPLATES[key]
+
+
+def _sized(template, cell: int, slots: int):
+    """The template with these capacities, no error bits, and a reference that forces a rebuild."""
+    partition, _ = jax_md_modules()
+    n = template.idx.shape[0]
+    return template.set(idx=jnp.full((n, slots), n, jnp.int32), max_occupancy=slots, cell_list_capacity=cell,
+                        error=partition.PartitionError(jnp.zeros((), jnp.uint8)))
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2))
+def _cell_fill(config: Config, box_side: float, cell_size: float, shifted_b):
+    """(B,) the most grains in one cell of jax-md's cell list, per member."""
+    partition, _ = jax_md_modules()
+    box = box_side + 2.0 * list_margin(config)
+    return jax.vmap(lambda x: jnp.max(partition.count_cell_filling(x, box, cell_size)))(shifted_b)
+
+
+@jax.jit
+def _occupancy(idx_b):
+    """The most neighbours of any grain of any member (jax-md pads with the grain count)."""
+    return jnp.max(jnp.sum(idx_b < idx_b.shape[-2], axis=-1))
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _pair_counts(config: Config, coarse_b, positions_b, radii_b, sides_b, window):
+    def count(c, x, r, side):
+        candidates = _candidates(config, c.idx, x[: config.n_grains], side, window)
+        return jnp.sum(_kept_candidates(config, candidates, x, r)[1])
+
+    return jax.vmap(count)(coarse_b, positions_b, radii_b, sides_b)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _pairs_batch(config: Config, capacity: int, coarse_b, positions_b, radii_b, sides_b, window):
+    return jax.vmap(lambda c, x, r, side: build_pairs(config, c, x, r, capacity, side, window))(
+        coarse_b, positions_b, radii_b, sides_b)
+
+
 @jax.jit
 def _forced_update_all(template, shifted_b):
     """Each member's list from the template (compiled once per template shape, see _normalized)."""
@@ -387,14 +495,15 @@ def _max_move(config: Config, a, b):
 
 
 def allocate_batch(config: Config, params_b, positions_b, *, coarse_extra: int = 0, pair_capacity=None,
-                   box_side=None) -> Neighbors:
+                   box_side=None, known=()) -> Neighbors:
     """Stacked neighbour structures, one per member, with shared capacities (host side).
 
     ``params_b`` and ``positions_b`` carry a leading batch axis. One jax-md list
     is allocated (member 0) as the template; each member's list is then built by
     a forced update of the template, so all share its static capacities. The
     template's room grows until no member overflows. ``box_side``: the largest
-    container side of the batch (the cell list covers it).
+    container side of the batch (the cell list covers it). ``known``: capacities
+    (:class:`Capacity`) the batch may take instead of its own, see :func:`reusable`.
     """
     if config.neighbors == "all_pairs":
         single = allocate(config, jax.tree_util.tree_map(lambda x: x[0], params_b), positions_b[0])
@@ -402,29 +511,36 @@ def allocate_batch(config: Config, params_b, positions_b, *, coarse_extra: int =
         return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (b,) + jnp.shape(x)), single)
     if box_side is None:
         box_side = float(np.max(np.asarray(params_b.box_side)))
-    fns = neighbor_fns(config, box_side)
     grains_b = positions_b[:, : config.n_grains]
     shifted = _shift(config, grains_b)
     window = wall_window(config, float(np.min(np.asarray(params_b.box_side))))
     extra = int(coarse_extra)
+    base = _template(config, box_side, shifted[0])
+    mult = config.capacity_multiplier
+    # every piece below is compiled once per capacity rung (and reused by every later
+    # allocation on that rung): only the capacities, never the raw estimates, shape a program
+    fill = int(jnp.max(_cell_fill(config, box_side, base.cell_size, shifted)))
+    cell = _ladder(max(int(fill * mult) + extra, 1))
     for _ in range(8):
-        template = _normalized(config, box_side, fns.allocate(shifted[0], extra_capacity=extra))
-        coarse = _forced_update_all(template, shifted)
-        if not bool(jnp.any(coarse.did_buffer_overflow)):
+        full = _forced_update_all(_sized(base, cell, 9 * cell), shifted)
+        if not bool(jnp.any(full.did_buffer_overflow)):
             break
-        extra = max(2 * extra, 8)
+        cell = _ladder(cell + 1)
     else:
         raise RuntimeError("could not allocate a neighbour list for every member of the batch")
+    occupancy = int(_occupancy(full.idx))
+    slots = max(min(_ladder(max(int(occupancy * mult) + extra, 1), 8), 9 * cell), occupancy)
+    coarse = full.set(idx=full.idx[..., :slots], max_occupancy=slots)
     radii = jax.vmap(lambda p: _radii_all(config, p.radius, p.wall_radius))(params_b)
     if pair_capacity is None:
-        def count(c, x, r, side):
-            candidates = _candidates(config, c.idx, x[: config.n_grains], side, window)
-            return jnp.sum(_kept_candidates(config, candidates, x, r)[1])
-
-        counts = jax.vmap(count)(coarse, positions_b, radii, params_b.box_side)
+        counts = _pair_counts(config, coarse, positions_b, radii, params_b.box_side, window)
         pair_capacity = _pair_capacity(config, int(jnp.max(counts)))
-    pi, pj, overflow = jax.vmap(lambda c, x, r, side: build_pairs(config, c, x, r, int(pair_capacity), side, window))(
-        coarse, positions_b, radii, params_b.box_side)
+    got = reusable(Capacity(cell, slots, int(pair_capacity)), known)
+    if (got.cell, got.slots) != (cell, slots):  # more room, the same neighbours (padding)
+        n = coarse.idx.shape[-2]
+        idx = jnp.pad(coarse.idx, ((0, 0), (0, 0), (0, got.slots - slots)), constant_values=n)
+        coarse = coarse.set(idx=idx, max_occupancy=got.slots, cell_list_capacity=got.cell)
+    pi, pj, overflow = _pairs_batch(config, got.pairs, coarse, positions_b, radii, params_b.box_side, window)
     windows = jnp.broadcast_to(window, (positions_b.shape[0],) + window.shape)
     return Neighbors(coarse, pi, pj, grains_b, overflow, windows)
 

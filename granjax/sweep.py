@@ -13,7 +13,12 @@ per point (its parameters, the observables of :func:`granjax.protocols.point_sum
 a status and a message) and, for slow cooling, each chain's last end state.
 It is rewritten whole under a temporary name and renamed after every batch,
 so a killed sweep leaves either the previous or the new store, never a torn
-one; ``resume`` skips points already done. A store written for another
+one; ``resume`` skips points already done. The store also keeps the neighbour
+capacities its batches ended with: a short batch (a point at 20 Hz or faster)
+takes one of those when it is at most a ladder rung larger than it needs, so
+such a sweep compiles its chunk a few times, not at nearly every point (a
+compile costs about as much as a whole point at 40-80 Hz on a CPU), and a
+resumed sweep allocates exactly as the uninterrupted one would have. A store written for another
 spec is refused.
 """
 from __future__ import annotations
@@ -117,11 +122,15 @@ def check_spec(spec: SweepSpec):
 class SweepStore:
     """The points of a sweep and their results, in memory and in one HDF5 file."""
 
-    def __init__(self, path, spec: SweepSpec, records: list, chain_states: dict):
+    def __init__(self, path, spec: SweepSpec, records: list, chain_states: dict, capacities=()):
         self.path = os.fspath(path)
         self.spec = spec
         self.records = records  # one dict per point
         self.chain_states = chain_states  # chain index -> dict(position, velocity, spin, rung)
+        # the neighbour capacities the batches so far ended with (granjax.neighbors.Capacity),
+        # which short batches may take (run_sweep); stored with the points, so a resumed sweep
+        # allocates as the uninterrupted one did (the same numbers)
+        self.capacities = list(capacities)
 
     @classmethod
     def open(cls, path, spec: SweepSpec, *, resume: bool):
@@ -166,6 +175,7 @@ class SweepStore:
             f.attrs["spec"] = spec.to_json()
             f.attrs["granjax_version"] = __version__
             f.attrs["units"] = "CGS (cm, g, s, dyn, erg)"
+            f.attrs["capacities"] = np.asarray(self.capacities, np.int64).reshape(-1, 3)
             g = f.create_group("points")
             for k in ("frequency", "velocity", "amplitude", "gamma", "scaled_amplitude", "scaled_frequency",
                       "error_step", "error_time") + FIELDS:
@@ -197,6 +207,9 @@ def read_store(path) -> SweepStore:
             raise SceneError(f"{path} is not a granjax sweep store")
         spec_d = json.loads(f.attrs["spec"])
         spec = SweepSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in spec_d.items()})
+        from .neighbors import Capacity
+
+        capacities = [Capacity(*(int(c) for c in row)) for row in f.attrs.get("capacities", np.zeros((0, 3)))]
         g = f["points"]
         n = g["frequency"].shape[0]
         cols = {k: g[k][()] for k in g}
@@ -211,7 +224,7 @@ def read_store(path) -> SweepStore:
             x = v[i]
             r[k] = x.decode() if isinstance(x, bytes) else (x if np.ndim(x) else x.item())
         records.append(r)
-    return SweepStore(path, spec, records, chains)
+    return SweepStore(path, spec, records, chains, capacities)
 
 
 def columns(store: SweepStore) -> dict:
@@ -281,6 +294,19 @@ def batches_fast(store: SweepStore, batch_size: int):
     return [(g, [scenes[i] for i in g]) for g in groups]
 
 
+# A batch shorter than this many steps may take a capacity already compiled, up to a rung
+# larger than it needs (granjax.neighbors.reusable): a compile costs about 7 s, a rung up
+# 12-30 % more per step (about 10-25 us of ~90), and these balance near 3e5 steps (measured
+# 2026-12-16, paper scene, float64, one core: 20 Hz and faster drives reuse, 10 Hz and slower
+# allocate what they need).
+REUSE_STEPS = 300_000
+
+
+def _known(store: SweepStore, scenes):
+    steps = (store.spec.discard + store.spec.average) * max(s.steps_per_cycle for s in scenes)
+    return tuple(store.capacities) if steps < REUSE_STEPS else ()
+
+
 def run_sweep(store: SweepStore, *, batch_size: int = 16, progress: bool = True, devices=None,
               on_batch=None) -> SweepStore:
     """Run every pending point of ``store``, flushing it after each batch."""
@@ -297,6 +323,8 @@ def run_sweep(store: SweepStore, *, batch_size: int = 16, progress: bool = True,
                    unit="point", desc="sweep")
 
     def finish(indices, scenes, br):
+        if br.capacity is not None and br.capacity not in store.capacities:
+            store.capacities.append(br.capacity)
         for i, res, fail in zip(indices, br.results, br.failures):
             rec = store.records[i]
             if fail is not None:
@@ -315,7 +343,8 @@ def run_sweep(store: SweepStore, *, batch_size: int = 16, progress: bool = True,
         if spec.protocol == "fast":
             for indices, scenes in batches_fast(store, batch_size):
                 br = run_batch(scenes, cycles=cycles, snapshot_every_chunk=True, devices=devices,
-                               progress=progress, desc=f"batch of {len(indices)}")
+                               progress=progress, desc=f"batch of {len(indices)}",
+                               known_capacities=_known(store, scenes))
                 finish(indices, scenes, br)
                 store.flush()
                 if on_batch is not None:
@@ -341,6 +370,8 @@ def _run_slow(store, batch_size, progress, devices, finish, on_batch):
         _scene(spec, store.records[i]["frequency"], store.records[i]["velocity"])
     for rung in range(n_rungs):
         todo = [i for i, r in enumerate(store.records) if r["rung"] == rung and r["status"] == "pending"]
+        # members run in lockstep by cycles: chains of near frequencies share a batch
+        todo.sort(key=lambda i: (store.records[i]["frequency"], i))
         for start in range(0, len(todo), batch_size):
             indices, scenes = [], []
             for i in todo[start:start + batch_size]:
@@ -367,7 +398,8 @@ def _run_slow(store, batch_size, progress, devices, finish, on_batch):
                 store.flush()
                 continue
             br = run_batch(scenes, cycles=cycles, snapshot_every_chunk=True, devices=devices,
-                           progress=progress, desc=f"rung {rung + 1}/{n_rungs}")
+                           progress=progress, desc=f"rung {rung + 1}/{n_rungs}",
+                           known_capacities=_known(store, scenes))
             finish(indices, scenes, br)
             for i, res in zip(indices, br.results):
                 if res is not None:

@@ -83,9 +83,63 @@ def test_fresh_allocations_repeat_static_fields_so_programs_are_not_traced_again
     for s in states:
         jax.block_until_ready(fn(s).position)
     assert len(traces) == 1
-    for s in states:
-        assert s.nbrs.coarse.max_occupancy % 8 == 0 and s.nbrs.coarse.cell_list_capacity % 4 == 0
-        assert s.nbrs.i.shape[0] % 64 == 0
+    from granjax.neighbors import _ladder
+
+    for s in states:  # capacities on the ladder 8, 12, 16, 24, ... (times 8 and 64 for slots, pairs)
+        cap, slots = s.nbrs.coarse.cell_list_capacity, s.nbrs.coarse.max_occupancy
+        assert _ladder(cap) == cap and slots in (_ladder(slots, 8), 9 * cap)
+        assert s.nbrs.i.shape[0] == _ladder(s.nbrs.i.shape[0], 64)
+
+
+def test_ladder_rungs():
+    from granjax.neighbors import _ladder
+
+    assert [_ladder(v) for v in (1, 2, 3, 4, 5, 7, 9, 13, 17, 25, 33, 49)] == [1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64]
+    assert _ladder(90, 8) == 96 and _ladder(500, 64) == 512 and _ladder(513, 64) == 768
+    for v in range(1, 3000):  # never below the value, never more than 1.5 times it (past the first rungs)
+        assert v <= _ladder(v) <= max(1.5 * v, 4)
+
+
+def test_reusable_takes_a_known_capacity_at_most_one_rung_up():
+    from granjax.neighbors import Capacity, reusable
+
+    need = Capacity(12, 32, 512)
+    assert reusable(need, ()) == need
+    assert reusable(need, [Capacity(16, 48, 768), Capacity(24, 48, 512)]) == Capacity(16, 48, 768)
+    assert reusable(need, [Capacity(24, 48, 512)]) == need  # two rungs up in cells: compile instead
+    assert reusable(need, [Capacity(8, 48, 768)]) == need  # too small somewhere: never
+    assert reusable(need, [Capacity(12, 40, 512), Capacity(16, 40, 512)]) == Capacity(12, 40, 512)
+
+
+def test_a_reused_larger_capacity_gives_the_same_neighbours_and_steps():
+    """allocate_batch taking a known larger capacity (what a sweep does for short batches, so
+    that its points share one compiled chunk): that capacity, the same neighbours, the same
+    trajectory."""
+    import jax
+
+    from granjax import batch as gb
+    from granjax import neighbors as nb
+    from granjax.scene import paper_scene
+
+    scenes = [paper_scene(n_grains=100, seed=seed, frequency=40.0, velocity=300.0, dtype="float64") for seed in (0, 1)]
+    config = gb.batch_config(scenes)
+    plain = gb.init_batch(config, scenes)
+    need = nb.capacity_of(plain[1].nbrs)
+    bigger = need.next_rung()
+    roomy = gb.init_batch(config, scenes, [bigger])
+    assert nb.capacity_of(roomy[1].nbrs) == bigger != need
+    for b in range(2):
+        a, r = jax.tree_util.tree_map(lambda x: x[b], (plain[1].nbrs, roomy[1].nbrs))
+        pairs = lambda n: {(int(i), int(j)) for i, j in zip(n.i, n.j) if i < config.n_grains}
+        assert pairs(a) == pairs(r) and len(pairs(a)) > 0
+        rows = lambda n: [sorted(int(k) for k in row if k < config.n_grains) for row in np.asarray(n.coarse.idx)]
+        assert rows(a) == rows(r)
+    n = 300
+    end_plain = gb.batch_rollout(config, plain[0], plain[1], n)
+    end_roomy = gb.batch_rollout(config, roomy[0], roomy[1], n)
+    np.testing.assert_allclose(np.asarray(end_roomy.position), np.asarray(end_plain.position), rtol=0, atol=1e-9)
+    assert int(end_plain.nbrs.i.shape[-1]) == need.pairs  # rebuilds keep the capacity they were given
+    assert int(end_roomy.nbrs.i.shape[-1]) == bigger.pairs
 
 
 def test_running_count_equals_cumsum():

@@ -87,6 +87,33 @@ def test_slow_cooling_chains_continue_from_the_previous_point(tmp_path):
         assert x["damping"] == pytest.approx(y["damping"], rel=1e-4)
 
 
+def test_short_batches_of_a_sweep_reuse_the_capacities_it_has_compiled(tmp_path, monkeypatch):
+    """The store keeps the neighbour capacities its batches ended with; a short batch is offered
+    them (and takes one only when at most a rung above its need, test_neighbors), a long batch
+    is not; the store keeps them for a resumed sweep."""
+    from granjax import batch as gb
+
+    real, offered = gb.run_batch, []
+
+    def spy(scenes, **kw):
+        offered.append(kw.get("known_capacities"))
+        return real(scenes, **kw)
+
+    monkeypatch.setattr(gb, "run_batch", spy)
+    spec = sw.grid_spec([40.0], [600.0, 400.0, 250.0], protocol="slow", discard=1, average=1,
+                        n_grains=60, dtype="float64", field_cells=0)
+    path = tmp_path / "slow.h5"
+    store = sw.run_sweep(sw.SweepStore.open(path, spec, resume=False), batch_size=1, progress=False)
+    assert [r["status"] for r in store.records] == ["ok"] * 3
+    assert offered[0] == () and len(offered[1]) >= 1 and set(offered[1]) <= set(offered[2])
+    assert 1 <= len(store.capacities) <= 3
+    assert sw.read_store(path).capacities == store.capacities
+    monkeypatch.setattr(sw, "REUSE_STEPS", 10)  # every batch is now long: nothing offered
+    offered.clear()
+    sw.run_sweep(sw.SweepStore.open(tmp_path / "long.h5", spec, resume=False), batch_size=1, progress=False)
+    assert offered == [(), (), ()]
+
+
 @pytest.mark.parametrize("args, needle", [
     (["--frequencies", "20"], "--velocities"),
     (["--frequencies", "20,-5", "--velocities", "100"], "positive"),
