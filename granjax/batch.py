@@ -50,6 +50,7 @@ from .simulate import (
     initial_state,
     neighbor_positions,
     observe,
+    step,
     time_of,
 )
 
@@ -86,6 +87,8 @@ def batch_config(scenes: Sequence[Scene]) -> Config:
 
 def batch_step(config: Config, params_b, state_b, active_b):
     """One step of every active member (inactive members keep their state)."""
+    if state_b.step.shape[0] == 1:
+        return _one_member_step(config, params_b, state_b, active_b)
     ev = jax.vmap(evaluation_point, (None, 0, 0))(config, params_b, state_b)
     positions = jax.vmap(neighbor_positions, (None, 0, 0))(config, params_b, ev)
     nbrs = nb.update_batch(config, lax.stop_gradient(params_b), state_b.nbrs, positions, active_b)
@@ -97,6 +100,19 @@ def batch_step(config: Config, params_b, state_b, active_b):
 
     # the lists were rebuilt for all members together: keep them for all
     return jax.tree_util.tree_map(keep_inactive, new.replace(nbrs=state_b.nbrs), state_b).replace(nbrs=nbrs)
+
+
+def _one_member_step(config: Config, params_b, state_b, active_b):
+    """A batch of one (what each device runs in a CPU sweep): the single-scene step, no vmap.
+
+    The vmapped step of a lone member costs more than the single-scene step (measured
+    2026-12-16, float64, one core: 74 against 57 us at 20 Hz, 600 cm/s; 201 against 128 us in
+    the settled bed at the end of a 10 Hz slow chain): vmap turns the pair kernel's gathers and
+    scatters into batched ones that vectorise poorly here. Same phases, same rebuild rule.
+    """
+    params, state = member(params_b, 0), member(state_b, 0)
+    new = lax.cond(active_b[0], lambda s: step(config, params, s), lambda s: s, state)
+    return jax.tree_util.tree_map(lambda x: x[None], new)
 
 
 def batch_rollout(config: Config, params_b, state_b, n_steps: int, active_b=None):

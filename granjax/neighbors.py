@@ -255,9 +255,16 @@ def _ladder(value: int, multiple: int = 1) -> int:
     return _round_up(rung, multiple)
 
 
+# Spare room of the pair list over the pairs kept at allocation, before the ladder adds its
+# own (up to 1.5 times). Every pair slot is visited on every step: in the settled bed at the end
+# of a 10 Hz slow chain (1435 pairs) a step cost 135 us with 3072 slots (1.5 x spare room, then
+# the ladder), 116 with 2560 and 97 with 2048 (measured 2026-12-16, float64, one core).
+PAIR_ROOM = 1.25
+
+
 def _pair_capacity(config: Config, count: int) -> int:
     """Pair slots for ``count`` kept pairs: spare room, rounded up a ladder (see _normalized)."""
-    return _ladder(max(int(count * config.capacity_multiplier) + 32, config.n_grains), 64)
+    return _ladder(max(int(count * PAIR_ROOM) + 32, config.n_grains), 64)
 
 
 _STATIC_FNS: dict = {}

@@ -50,6 +50,27 @@ def test_members_equal_their_single_runs(batch_and_singles):
         assert pb["damping"] == pytest.approx(ps["damping"], rel=1e-6)
 
 
+def test_a_batch_of_one_runs_the_single_scene_step(batch_and_singles):
+    """A batch of one (each device's block in a CPU sweep) takes the single-scene step, not
+    the vmapped one: its run equals the single run up to round-off of the lists' allocation,
+    and the batch step of one member equals `step` (to round-off: XLA fuses the two programs
+    differently; measured a 1-ulp difference in one coordinate)."""
+    scenes, _, singles = batch_and_singles
+    one = gb.run_batch(scenes[1:2], cycles=1)
+    assert one.failures == [None]
+    np.testing.assert_allclose(np.asarray(one.results[0].state.position), np.asarray(singles[1].state.position),
+                               atol=1e-6)
+    config = gb.batch_config(scenes[1:2])
+    params_b, state_b = gb.init_batch(config, scenes[1:2])
+    p, s = gb.member(params_b, 0), gb.member(state_b, 0)
+    stepped = gb.batch_step(config, params_b, state_b, jnp.asarray([True]))
+    ref = gj.step(config, p, s)
+    np.testing.assert_allclose(np.asarray(stepped.position[0]), np.asarray(ref.position), rtol=1e-14, atol=1e-13)
+    np.testing.assert_allclose(np.asarray(stepped.velocity[0]), np.asarray(ref.velocity), rtol=1e-12, atol=1e-11)
+    frozen = gb.batch_step(config, params_b, state_b, jnp.asarray([False]))
+    np.testing.assert_array_equal(np.asarray(frozen.position), np.asarray(state_b.position))
+
+
 def test_list_batch_equals_all_pairs_batch(batch_and_singles):
     scenes, br, _ = batch_and_singles
     ref = gb.run_batch(_scenes("all_pairs"), cycles=1)
