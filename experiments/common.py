@@ -130,26 +130,16 @@ def resolve(args, *, quick, full):
     return args
 
 
-ACCELERATOR_BATCH = 16
-
-
 def default_batch_size(devices=None):
-    """One scene per device on a CPU, ``ACCELERATOR_BATCH`` on a GPU or TPU.
-
-    On a CPU a batch does not make a core faster: one device ran a batch of 16 at 0.37 times
-    the single scene's throughput and a batch of 4 in fast cooling at 0.68 times (every
-    member rebuilds when any member needs it, and the vmapped gathers vectorise poorly;
-    README "Batches"); the gain is the second core. So the CPU is split into one host device
-    per core (``--devices``; an ``XLA_FLAGS`` setting of the user's wins) and each batch holds
-    one scene per device. Must run before JAX starts its backend.
-    """
+    """One scene per host device on a CPU (one device per usable core, or ``devices``; an
+    ``XLA_FLAGS`` setting of the user's wins), 16 on an accelerator
+    (:func:`granjax.batch.default_batch_size`). Must run before JAX starts its backend."""
     from granjax.cli import _host_devices
 
     _host_devices(devices)
-    import jax
+    from granjax.batch import default_batch_size as per_device
 
-    local = jax.local_devices()
-    return len(local) if local[0].platform == "cpu" else ACCELERATOR_BATCH
+    return per_device()
 
 
 def usage_error(message):

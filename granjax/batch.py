@@ -168,6 +168,22 @@ def batch_rollout_fn(config: Config, n_steps: int, mesh=None):
     return jax.jit(fn)
 
 
+ACCELERATOR_BATCH = 16
+
+
+def default_batch_size() -> int:
+    """Scenes per batch by default: one per device on a CPU, ``ACCELERATOR_BATCH`` on a GPU/TPU.
+
+    On a CPU a batch does not make a core faster: one device ran a batch of 16 at 0.37 times
+    the single scene's throughput, and in fast cooling a batch of 4 cost 195 us per
+    member-step against 134 for batches of one (every member rebuilds when any member needs
+    it, and the vmapped gathers vectorise poorly; README "Sweeps on a CPU"). The gain is the
+    other cores: split the CPU into one host device per core first (``granjax sweep`` does).
+    """
+    local = jax.local_devices()
+    return len(local) if local[0].platform == "cpu" else ACCELERATOR_BATCH
+
+
 @dataclasses.dataclass
 class MemberFailure:
     """Why a batch member stopped: the step and time of the first fault, and the reason."""

@@ -196,7 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--dtype", choices=("float32", "float64"), default="float32")
     w.add_argument("--variant", choices=("literal", "shear_without_meff", "smooth_walls", "fill_20"),
                    default="literal", help="a reading of the paper where it is ambiguous (README, 'Variants')")
-    w.add_argument("--batch-size", type=_number("a batch size", integer=True, positive=True), default=16)
+    w.add_argument("--batch-size", type=_number("a batch size", integer=True, positive=True), default=None,
+                   help="points per batch (default: on a CPU one per host device, i.e. per core; 16 on an "
+                        "accelerator)")
     w.add_argument("--devices", type=_number("a number of devices", integer=True, positive=True), default=None,
                    help="on a CPU: host devices to shard each batch over (default: one per core)")
     w.add_argument("--out", type=_out_path, default="sweep.h5")
@@ -381,6 +383,10 @@ def _cmd_sweep(args):
     _host_devices(args.devices)
     from .sweep import run_sweep
 
+    if args.batch_size is None:
+        from .batch import default_batch_size
+
+        args.batch_size = default_batch_size()
     try:
         run_sweep(store, batch_size=args.batch_size, progress=not args.no_progress)
     except KeyboardInterrupt:

@@ -505,10 +505,12 @@ def allocate_batch(config: Config, params_b, positions_b, *, coarse_extra: int =
                    box_side=None, known=()) -> Neighbors:
     """Stacked neighbour structures, one per member, with shared capacities (host side).
 
-    ``params_b`` and ``positions_b`` carry a leading batch axis. One jax-md list
-    is allocated (member 0) as the template; each member's list is then built by
-    a forced update of the template, so all share its static capacities. The
-    template's room grows until no member overflows. ``box_side``: the largest
+    ``params_b`` and ``positions_b`` carry a leading batch axis. The first jax-md
+    list allocated for this configuration and box is the template (_template); the
+    capacities come from the members' fullest cell and most-neighboured grain, times
+    the spare room, up the ladder; each member's list is a forced update of the
+    template at those capacities, so all share them. The cell capacity grows until no
+    member overflows. ``box_side``: the largest
     container side of the batch (the cell list covers it). ``known``: capacities
     (:class:`Capacity`) the batch may take instead of its own, see :func:`reusable`.
     """

@@ -13,7 +13,9 @@ import pytest
 import granjax as gj
 from granjax import sweep as sw
 
-TINY = ["--frequencies", "40", "--velocities", "150,300,450,600", "--cycles", "1", "--grains", "30",
+# 20 + 20 cycles: a point takes about a second after the first compile, so the kill below
+# lands between points (with 1 + 1 cycles the last three points took under 0.2 s in all)
+TINY = ["--frequencies", "40", "--velocities", "150,300,450,600", "--cycles", "20", "--grains", "30",
         "--batch-size", "1", "--no-progress", "--devices", "1"]
 
 
@@ -40,7 +42,7 @@ def test_a_killed_sweep_resumes_to_the_uninterrupted_result(tmp_path):
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 600
     while _done(cut) < 1 and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.2)
+        time.sleep(0.05)
     assert proc.poll() is None, "the sweep ended before it could be killed; make it longer"
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
@@ -53,7 +55,9 @@ def test_a_killed_sweep_resumes_to_the_uninterrupted_result(tmp_path):
     assert [x["status"] for x in b.records] == ["ok"] * 4
     for x, y in zip(a.records, b.records):
         for k in ("damping", "wall_power", "dissipation_power", "max_collective_velocity", "steps"):
-            assert x[k] == y[k], k  # same batches, same programs: the same numbers
+            # same batches, same programs: the same numbers (V is NaN in both when no cell of
+            # the sparse 30-grain field holds half a grain on average)
+            assert x[k] == y[k] or (np.isnan(x[k]) and np.isnan(y[k])), k
 
 
 def test_a_store_of_another_sweep_is_refused(tmp_path):
