@@ -125,15 +125,17 @@ def resolve(args, *, quick, full):
     if problems:
         usage_error("; ".join(problems))
     args.mode = "quick" if args.quick else "full"
+    batch = default_batch_size(args.devices)
     if args.batch_size is None:
-        args.batch_size = default_batch_size(args.devices)
+        args.batch_size = batch
     return args
 
 
 def default_batch_size(devices=None):
-    """One scene per host device on a CPU (one device per usable core, or ``devices``; an
-    ``XLA_FLAGS`` setting of the user's wins), 16 on an accelerator
-    (:func:`granjax.batch.default_batch_size`). Must run before JAX starts its backend."""
+    """Split a CPU into host devices (one per usable core, or ``devices``; an ``XLA_FLAGS``
+    setting of the user's wins), as ``granjax sweep`` does, and return the default batch: one
+    scene per device on a CPU, 16 on an accelerator (:func:`granjax.batch.default_batch_size`).
+    Must run before JAX starts its backend."""
     from granjax.cli import _host_devices
 
     _host_devices(devices)

@@ -70,8 +70,9 @@ def main(argv=None):
     if (args.discard < 0 or args.average < 1 or args.grains < 1 or (args.batch_size or 1) < 1
             or (args.devices or 1) < 1):
         common.usage_error("need --discard >= 0, --average >= 1, --grains >= 1, --batch-size >= 1, --devices >= 1")
+    batch = common.default_batch_size(args.devices)  # host devices first, before JAX starts
     if args.batch_size is None:
-        args.batch_size = common.default_batch_size(args.devices)
+        args.batch_size = batch
 
     from granjax import SceneError, plot
     from granjax import sweep as sw
