@@ -67,8 +67,9 @@ def main(argv=None):
     for k, v in (QUICK if args.quick else FULL).items():
         if getattr(args, k) is None:
             setattr(args, k, v)
-    if (args.discard < 0 or args.average < 1 or args.grains < 1 or (args.batch_size or 1) < 1
-            or (args.devices or 1) < 1):
+    if (args.discard < 0 or args.average < 1 or args.grains < 1
+            or (args.batch_size is not None and args.batch_size < 1)
+            or (args.devices is not None and args.devices < 1)):
         common.usage_error("need --discard >= 0, --average >= 1, --grains >= 1, --batch-size >= 1, --devices >= 1")
     batch = common.default_batch_size(args.devices)  # host devices first, before JAX starts
     if args.batch_size is None:

@@ -443,3 +443,14 @@ def test_plots_draw_what_they_are_given(tmp_path):
     plot.collective_velocity(points, tmp_path / "V.png", critical=60.0)
     for name in ("b.png", "g.png", "V.png"):
         check_png(tmp_path / name)
+
+
+@pytest.mark.parametrize("script, args", [
+    ("fig3.py", ["--batch-size", "0"]), ("fig3.py", ["--devices", "0"]),
+    ("fig4.py", ["--batch-size", "0"]), ("fig4.py", ["--devices", "0"]),
+])
+def test_a_zero_batch_size_or_device_count_is_refused_before_compute(script, args, tmp_path):
+    out = subprocess.run([sys.executable, f"experiments/{script}", "--quick", *args, "--out-dir", str(tmp_path)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert ">= 1" in out.stderr and os.listdir(tmp_path) == []
