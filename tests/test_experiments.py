@@ -454,3 +454,52 @@ def test_a_zero_batch_size_or_device_count_is_refused_before_compute(script, arg
                          cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert out.returncode == 2 and "Traceback" not in out.stderr
     assert ">= 1" in out.stderr and os.listdir(tmp_path) == []
+
+
+def _row(protocol, frequency, velocity, damping, *, mismatch=0.01, status="ok"):
+    return dict(protocol=protocol, frequency=frequency, velocity=velocity, damping=damping,
+                gamma=velocity * 2 * math.pi * frequency / G, power_mismatch=mismatch, status=status,
+                max_overlap=0.1, steps=1000.0)
+
+
+def test_fig3_table_reads_slopes_and_counts_from_points_with_known_laws(tmp_path):
+    """Points on b = 0.3 A omega / L above sqrt(L g) and b = 0.2 g / A omega below: the table's
+    least-squares slopes are +1 and -1; unsteady points are left out of both, and counted."""
+    import fig3_table
+
+    grid = common.velocity_grid(2000.0, 1.0)
+    rows = []
+    for v in grid:
+        if v > 900:
+            rows.append(_row("slow", 20.0, v, math.nan, mismatch=math.nan, status="failed"))
+        elif v > SQRT_LG:
+            rows.append(_row("slow", 20.0, v, 0.3 * v / L))
+        else:
+            rows.append(_row("slow", 20.0, v, 0.2 * G / v))
+    rows.append(_row("slow", 20.0, 100.0, 50.0, mismatch=0.5))  # unsteady: off both lines
+    (s,) = fig3_table.summarize(rows)
+    assert s["gas_slope"] == pytest.approx(1.0, abs=1e-9)
+    assert s["liquid_slope"] == pytest.approx(-1.0, abs=1e-9)
+    assert s["gas_points"] == sum(SQRT_LG < v <= 900 for v in grid)
+    assert s["liquid_points"] == sum(30 < v <= 150 for v in grid)
+    assert s["stopped"] == sum(v > 900 for v in grid)
+    assert s["stopped_from"] == min(v for v in grid if v > 900)
+    assert s["ok"] == len(rows) - s["stopped"]
+    assert s["mismatch_max"] == 0.5
+    top_of_liquid = max(v for v in grid if v <= SQRT_LG)  # b = 0.73 there, 0.97 just above
+    assert (s["lowest_damping"], s["lowest_at"]) == pytest.approx((0.2 * G / top_of_liquid, top_of_liquid))
+    glass = [r for r in rows if r["status"] == "ok" and r["gamma"] < 1]
+    assert s["glass_points"] == len(glass) and s["glass_steady"] == len(glass)
+    # from the command line, and a file that is no fig3 CSV: one line, exit 2, no traceback
+    path = tmp_path / "fig3.csv"
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    out = subprocess.run([sys.executable, os.path.join(EXPERIMENTS, "fig3_table.py"), str(path), "--json"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)[0]["gas_slope"] == pytest.approx(1.0, abs=1e-9)
+    bad = subprocess.run([sys.executable, os.path.join(EXPERIMENTS, "fig3_table.py"), os.path.join(ROOT, "README.md")],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr and "not a fig3 CSV" in bad.stderr
