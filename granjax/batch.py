@@ -92,7 +92,10 @@ def batch_step(config: Config, params_b, state_b, active_b):
     ev = jax.vmap(evaluation_point, (None, 0, 0))(config, params_b, state_b)
     positions = jax.vmap(neighbor_positions, (None, 0, 0))(config, params_b, ev)
     nbrs = nb.update_batch(config, lax.stop_gradient(params_b), state_b.nbrs, positions, active_b)
-    new = jax.vmap(advance, (None, 0, 0, 0, 0))(config, params_b, state_b, ev, nbrs)
+    # one pair-list prefix for the whole batch (a per-member index would turn the kernel's
+    # lax.switch into a select that runs every prefix)
+    prefix = nb.prefix_index(config, nbrs.j)
+    new = jax.vmap(advance, (None, 0, 0, 0, 0, None))(config, params_b, state_b, ev, nbrs, prefix)
 
     def keep_inactive(n, o):
         mask = active_b.reshape(active_b.shape + (1,) * (n.ndim - 1))

@@ -267,6 +267,41 @@ def _pair_capacity(config: Config, count: int) -> int:
     return _ladder(max(int(count * PAIR_ROOM) + 32, config.n_grains), 64)
 
 
+# The force kernel visits only the front of the pair list, down to the shortest of these
+# prefixes that holds every filled slot (the build fills slots from the front). A list sized
+# for the peak of a cycle (a 2.5 Hz drive at 804 cm/s piles the bed against a wall: 2048 slots)
+# mostly holds far fewer pairs (357 on average there, at most 504 over 4000 steps), and every
+# slot visited costs: at that state a step cost 260-300 us with 768 slots and 360-400 with 2048
+# (measured 2026-12-17, float64, one core, the other busy).
+PREFIX_QUARTERS = (1, 2, 3, 4)
+PREFIX_MIN = 128
+
+
+def pair_prefixes(config: Config, capacity: int) -> tuple:
+    """The prefix lengths (ascending, the last the whole list) the force kernel may stop at.
+
+    Quarters of the capacity, rounded up to multiples of 64, none under PREFIX_MIN. The
+    ``all_pairs`` list is not compacted (every slot holds a pair): the whole list only.
+    """
+    if config.neighbors == "all_pairs":
+        return (capacity,)
+    sizes = {min(capacity, _round_up(-(-capacity * q // 4), 64)) for q in PREFIX_QUARTERS}
+    return tuple(sorted(size for size in sizes if size >= PREFIX_MIN or size == capacity))
+
+
+def prefix_index(config: Config, j):
+    """Index into :func:`pair_prefixes` of the shortest prefix holding every filled slot of
+    ``j`` (..., P): the number of shorter prefixes whose first slot beyond is filled. With
+    leading batch axes, the shortest that serves every member (one index for the batch)."""
+    sizes = pair_prefixes(config, j.shape[-1])
+    if len(sizes) == 1:
+        return jnp.zeros((), jnp.int32)
+    filled = j[..., np.asarray(sizes[:-1])] < config.n_total  # (..., k): slot `size` in use
+    if filled.ndim > 1:
+        filled = jnp.any(filled, axis=tuple(range(filled.ndim - 1)))
+    return jnp.sum(filled.astype(jnp.int32))
+
+
 _STATIC_FNS: dict = {}
 
 

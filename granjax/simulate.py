@@ -172,7 +172,7 @@ def _particle_table(config: Config, params: Params, position, velocity, spin, in
     return jnp.concatenate(rows, 0)
 
 
-def contact_forces(config: Config, params: Params, position, velocity, spin, t, nbrs):
+def contact_forces(config: Config, params: Params, position, velocity, spin, t, nbrs, prefix=None):
     """Accelerations of all grains and the energy-bookkeeping rates at one instant.
 
     ``nbrs`` is a :class:`granjax.neighbors.Neighbors` (only its pair list is
@@ -180,7 +180,10 @@ def contact_forces(config: Config, params: Params, position, velocity, spin, t, 
 
     Written for few, large operations (each small one costs ~0.3 us on a CPU): one
     table, two gathers, the pair kernel, one scatter of forces and torques, one sum
-    of every ledger rate.
+    of every ledger rate. The pair kernel runs over the shortest prefix of the pair list
+    that holds every pair (:func:`granjax.neighbors.pair_prefixes`, a ``lax.switch``);
+    ``prefix`` overrides that choice with an index into the prefixes (a batch passes the
+    one that serves all its members, so that the switch stays a switch under vmap).
     """
     n = config.n_grains
     f = position.dtype
@@ -188,41 +191,18 @@ def contact_forces(config: Config, params: Params, position, velocity, spin, t, 
     inv_mass = 1.0 / params.mass
 
     table = _particle_table(config, params, position, velocity, spin, inv_mass)
-    i, j = nbrs.i, nbrs.j
-    a, b = table[i], table[j]
-    valid = j < config.n_total
-    r_i, r_j = a[:, RADIUS], b[:, RADIUS]
-    c = disk_contact(
-        a[:, X] - b[:, X], a[:, Y] - b[:, Y], a[:, VX] - b[:, VX], a[:, VY] - b[:, VY], a[:, SPIN], b[:, SPIN],
-        r_i, r_j,
-        # m_eff enters only the shear force, eq. (2); without it gamma_S is in g/s
-        1.0 / (a[:, INV_MASS] + b[:, INV_MASS]) if config.shear_mass else jnp.ones_like(r_i), valid, mat,
-        friction=config.friction, attractive=config.attractive,
-    )
-    # Newton's third law: +F on i, -F on j; torques -R F_S on both. Wall disks
-    # and empty slots scatter out of range and are dropped.
-    j_grain = jnp.where(j < n, j, n + 1)
-    per_pair = jnp.concatenate([
-        jnp.stack([c.fx, c.fy, -r_i * c.shear_force], -1),
-        jnp.stack([-c.fx, -c.fy, -r_j * c.shear_force], -1),
-    ])
-    summed = jnp.zeros((n, 3), f).at[jnp.concatenate([i, j_grain])].add(per_pair, mode="drop")
+    sizes = nb.pair_prefixes(config, nbrs.i.shape[0])
+    if len(sizes) == 1:
+        summed, by_kind, overlap = _pair_sums(config, mat, table, nbrs.i, nbrs.j)
+    else:
+        index = nb.prefix_index(config, nbrs.j) if prefix is None else prefix
+        branches = [functools.partial(_pair_sums_prefix, config, mat, size) for size in sizes]
+        summed, by_kind, overlap = lax.switch(index, branches, table, nbrs.i, nbrs.j)
     force, torque = summed[:, :2], summed[:, 2]
-
-    # Ledger rates, summed at once as one product of (values x pairs) and (pairs x kind):
-    # the force of the walls on the grains (x, y), normal and tangential dissipation and
-    # elastic energy, each split into grain-wall and grain-grain pairs.
-    is_wall = (valid & (j >= n)).astype(f)
-    by_kind = jnp.stack([c.fx, c.fy, c.normal_dissipation, c.tangential_dissipation, c.elastic_energy]) @ \
-        jnp.stack([is_wall, 1.0 - is_wall], 1)  # (5, 2): [wall, grain] per value
     wall_force = by_kind[:2, 0]
     normal_gg, tangential_gg = by_kind[2, 1], by_kind[3, 1]
     normal_gw, tangential_gw = by_kind[2, 0], by_kind[3, 0]
     elastic = by_kind[4, 0] + by_kind[4, 1]
-    # Depth of the deepest contact as a fraction of its contact distance R_i + R_j:
-    # 0 = touching, 0.5 = the centre of one of two equal disks on the other's rim,
-    # 1 = coincident centres.
-    overlap = jnp.max(c.compression / (r_i + r_j), initial=0.0)
 
     if config.backstop:
         # flat walls: the stiff backstop behind the wall disks, or the smooth walls
@@ -263,6 +243,47 @@ def contact_forces(config: Config, params: Params, position, velocity, spin, t, 
         overlap=overlap,
     )
     return accel, spin_accel, aux
+
+
+def _pair_sums(config: Config, mat: Material, table, i, j):
+    """The pair kernel over the pairs (i, j): the forces and torques summed per grain (N, 3),
+    the ledger rates summed by kind (5, 2), and the deepest contact."""
+    n = config.n_grains
+    f = table.dtype
+    a, b = table[i], table[j]
+    valid = j < config.n_total
+    r_i, r_j = a[:, RADIUS], b[:, RADIUS]
+    c = disk_contact(
+        a[:, X] - b[:, X], a[:, Y] - b[:, Y], a[:, VX] - b[:, VX], a[:, VY] - b[:, VY], a[:, SPIN], b[:, SPIN],
+        r_i, r_j,
+        # m_eff enters only the shear force, eq. (2); without it gamma_S is in g/s
+        1.0 / (a[:, INV_MASS] + b[:, INV_MASS]) if config.shear_mass else jnp.ones_like(r_i), valid, mat,
+        friction=config.friction, attractive=config.attractive,
+    )
+    # Newton's third law: +F on i, -F on j; torques -R F_S on both. Wall disks
+    # and empty slots scatter out of range and are dropped.
+    j_grain = jnp.where(j < n, j, n + 1)
+    per_pair = jnp.concatenate([
+        jnp.stack([c.fx, c.fy, -r_i * c.shear_force], -1),
+        jnp.stack([-c.fx, -c.fy, -r_j * c.shear_force], -1),
+    ])
+    summed = jnp.zeros((n, 3), f).at[jnp.concatenate([i, j_grain])].add(per_pair, mode="drop")
+    # Ledger rates, summed at once as one product of (values x pairs) and (pairs x kind):
+    # the force of the walls on the grains (x, y), normal and tangential dissipation and
+    # elastic energy, each split into grain-wall and grain-grain pairs.
+    is_wall = (valid & (j >= n)).astype(f)
+    by_kind = jnp.stack([c.fx, c.fy, c.normal_dissipation, c.tangential_dissipation, c.elastic_energy]) @ \
+        jnp.stack([is_wall, 1.0 - is_wall], 1)  # (5, 2): [wall, grain] per value
+    # Depth of the deepest contact as a fraction of its contact distance R_i + R_j:
+    # 0 = touching, 0.5 = the centre of one of two equal disks on the other's rim,
+    # 1 = coincident centres.
+    overlap = jnp.max(c.compression / (r_i + r_j), initial=0.0)
+    return summed, by_kind, overlap
+
+
+def _pair_sums_prefix(config: Config, mat: Material, size: int, table, i, j):
+    """:func:`_pair_sums` over the first ``size`` slots (the rest are empty)."""
+    return _pair_sums(config, mat, table, i[:size], j[:size])
 
 
 def _row_sums(rows):
@@ -341,12 +362,13 @@ def neighbor_positions(config: Config, params: Params, ev: Evaluation):
     return lax.stop_gradient(_all_particles(config, params, ev.position))
 
 
-def advance(config: Config, params: Params, state: State, ev: Evaluation, nbrs) -> State:
+def advance(config: Config, params: Params, state: State, ev: Evaluation, nbrs, prefix=None) -> State:
     """Phase 3 of a step: forces at ``ev`` from the up-to-date list ``nbrs``; the
-    integrator's correction; the energy ledger (trapezoid rule) and the fault flags."""
+    integrator's correction; the energy ledger (trapezoid rule) and the fault flags.
+    ``prefix``: see :func:`contact_forces`."""
     scheme = SCHEMES[config.integrator]
     dt = params.dt
-    a1, alpha1, aux = contact_forces(config, params, ev.position, ev.velocity, ev.spin, ev.time, nbrs)
+    a1, alpha1, aux = contact_forces(config, params, ev.position, ev.velocity, ev.spin, ev.time, nbrs, prefix)
     x1, v1, w1, extra1 = scheme.correct(state.position, state.velocity, state.spin, state.accel,
                                         state.spin_accel, state.extra, ev.position, ev.velocity,
                                         ev.spin, a1, alpha1, dt)

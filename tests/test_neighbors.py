@@ -189,3 +189,40 @@ def test_pair_list_holds_every_grain_and_wall_pair_within_reach_once(box, wall_r
         assert nbrs.wall_window.shape[0] == cfg.n_wall
     else:
         assert nbrs.wall_window.shape[0] < cfg.n_wall // 2
+
+
+def test_the_force_kernel_stops_at_the_shortest_prefix_that_holds_every_pair():
+    """A pair list with far more slots than pairs: the kernel over the chosen prefix gives the
+    forces of the whole list (the slots it skips are empty), and the index is the shortest
+    prefix that holds every filled slot, for one scene and for a batch (the longest need)."""
+    scene = settled_pile(steps=0)
+    cfg, p = scene.config, scene.params
+    state = gj.run(scene, steps=500).state
+    positions = sim._all_particles(cfg, p, state.position)
+    need = nb.capacity_of(nb.allocate(cfg, p, positions)).pairs
+    roomy = nb.allocate(cfg, p, positions, pair_capacity=4 * need)
+    count = int(np.sum(np.asarray(roomy.j) < cfg.n_total))
+    sizes = nb.pair_prefixes(cfg, roomy.i.shape[0])
+    assert sizes[-1] == roomy.i.shape[0] and len(sizes) == 4 and list(sizes) == sorted(sizes)
+    index = int(nb.prefix_index(cfg, roomy.j))
+    assert sizes[index] >= count and (index == 0 or sizes[index - 1] < count)
+    assert index < len(sizes) - 1  # the test exercises a real prefix
+    t = sim.time_of(state, p)
+    args = (state.position, state.velocity, state.spin, t)
+    a_auto, w_auto, aux_auto = sim.contact_forces(cfg, p, *args, roomy)
+    a_full, w_full, aux_full = sim.contact_forces(cfg, p, *args, roomy, prefix=len(sizes) - 1)
+    np.testing.assert_array_equal(np.asarray(a_auto), np.asarray(a_full))
+    np.testing.assert_array_equal(np.asarray(w_auto), np.asarray(w_full))
+    for k in ("normal_gg", "tangential_gg", "normal_gw", "tangential_gw", "elastic", "overlap"):
+        assert float(aux_auto[k]) == pytest.approx(float(aux_full[k]), rel=1e-12, abs=1e-300)
+    # too short a prefix drops pairs: the choice matters
+    if index > 0:
+        a_short = sim.contact_forces(cfg, p, *args, roomy, prefix=index - 1)[0]
+        assert np.max(np.abs(np.asarray(a_short) - np.asarray(a_full))) > 0
+    # a batch takes the prefix its fullest member needs
+    slots = jnp.arange(roomy.j.shape[0])
+    fuller = jnp.where(slots <= sizes[-2], 0, cfg.n_total)  # a member filled past the last prefix
+    assert int(nb.prefix_index(cfg, jnp.stack([roomy.j, fuller]))) == len(sizes) - 1
+    assert int(nb.prefix_index(cfg, jnp.stack([roomy.j, roomy.j]))) == index
+    # the all-pairs list is not compacted: always whole
+    assert nb.pair_prefixes(dataclasses.replace(cfg, neighbors="all_pairs"), 4096) == (4096,)
