@@ -32,8 +32,11 @@ COLUMNS = (
     "damping", "damping_lab_frame", "wall_power", "dissipation_power", "power_mismatch",
     "mean_sum_mv2", "max_collective_velocity", "balance_error", "max_overlap", "wall_seconds",
     "chain_start", "status", "error", "error_step", "error_time", "variant",
+    "integrator", "steps_per_contact",
 )
-TEXT_COLUMNS = ("protocol", "dtype", "status", "error", "variant")
+TEXT_COLUMNS = ("protocol", "dtype", "status", "error", "variant", "integrator")
+# What a CSV written before a column existed stands for (the library's defaults then).
+COLUMN_DEFAULTS = {"integrator": "verlet", "steps_per_contact": 50.0}
 # Eq. (4) is a steady-state rate: a point counts as steady (for the fits and the onset of
 # convection) when its two dissipation estimates agree this well.
 STEADY_MISMATCH = 0.1
@@ -83,12 +86,18 @@ def parser(description, *, quick, full):
     p.add_argument("--variant", default="literal",
                    choices=("literal", "shear_without_meff", "smooth_walls", "fill_20"),
                    help="a reading of the paper where it is ambiguous (granjax.scene.VARIANTS; default literal)")
+    p.add_argument("--integrator", default="verlet", choices=("verlet", "gear", "euler"),
+                   help="time-stepping scheme (default verlet; README, 'Speed against accuracy': "
+                        "gear with --steps-per-contact 20 is the fast setting for b)")
+    p.add_argument("--steps-per-contact", type=float, default=50.0,
+                   help="dt = t_c / this (default 50, the library's)")
     p.add_argument("--resume", action="store_true",
                    help="continue the sweep stores of an interrupted run of the same script and options")
     p.add_argument("--reuse", metavar="CSV", action="append", default=[],
                    help="take points from an earlier run's CSV (fig2's or fig3's; repeatable) instead of "
                         "running them again: a frequency's chain of points is reused when the CSV holds every "
-                        "velocity of it with this run's protocol, grains, seed, dtype, cycles and variant")
+                        "velocity of it with this run's protocol, grains, seed, dtype, cycles, variant and time "
+                        "stepping")
     return p
 
 
@@ -119,6 +128,8 @@ def resolve(args, *, quick, full):
         problems.append(f"--batch-size must be >= 1, got {args.batch_size}")
     if args.devices is not None and args.devices < 1:
         problems.append(f"--devices must be >= 1, got {args.devices}")
+    if not (math.isfinite(args.steps_per_contact) and args.steps_per_contact > 0):
+        problems.append(f"--steps-per-contact must be a positive number, got {args.steps_per_contact:g}")
     for path in args.reuse:
         if not os.path.isfile(path):
             problems.append(f"--reuse {path}: no such file")
@@ -306,7 +317,7 @@ def reusable_rows(args, frequency, velocities, protocol, tables=None):
     ``tables``: {path: rows} already read (else each CSV is read here)."""
     wanted = dict(protocol=protocol, n_grains=args.grains, seed=args.seed, dtype=args.dtype,
                   discard_cycles=args.discard, average_cycles=args.average,
-                  variant=getattr(args, "variant", "literal"))
+                  variant=getattr(args, "variant", "literal"), **stepping(args))
     for path in args.reuse:
         table = tables[path] if tables is not None else read_csv(path)
         rows = [r for r in table if _same(r["frequency"], frequency)
@@ -368,7 +379,12 @@ def _run_sweep_points(name, args, frequencies, velocities, protocol, keep_field,
 
     spec = sw.grid_spec(frequencies, velocities, protocol=protocol, discard=int(args.discard),
                         average=int(args.average), seed=args.seed, n_grains=args.grains, dtype=args.dtype,
-                        field_cells=20, variant=getattr(args, "variant", "literal"))
+                        field_cells=20, variant=getattr(args, "variant", "literal"), **stepping(args))
+    try:  # options the scene rules refuse (a dt above the stability bound): before any compute
+        sw.check_spec(spec)
+        sw.check_scene(spec, frequencies[0], velocities[0])
+    except Exception as e:
+        usage_error(f"{e}")
     variant = getattr(args, "variant", "literal")
     tag = "" if variant == "literal" else f"-{variant}"
     path = os.path.join(args.out_dir, f"{name}{tag}-{protocol}-sweep.h5")
@@ -388,7 +404,7 @@ def _run_sweep_points(name, args, frequencies, velocities, protocol, keep_field,
                    discard_cycles=args.discard, average_cycles=args.average,
                    scaled_velocity=r["velocity"] / math.sqrt(L * g),
                    chain_start=bool(r.get("chain_start", 0)) if protocol == "slow" else False,
-                   status=r["status"], error=r.get("message", ""), variant=variant,
+                   status=r["status"], error=r.get("message", ""), variant=variant, **stepping(args),
                    error_step=int(r.get("error_step", -1)) if r["status"] == "failed" else -1,
                    error_time=float(r.get("error_time", math.nan)))
         if r["status"] != "ok":
@@ -415,8 +431,18 @@ def read_csv(path):
         rows = list(csv.DictReader(fh))
     out = []
     for r in rows:
-        out.append({k: (v if k in TEXT_COLUMNS else _to_float(v)) for k, v in r.items()})
+        row = {k: (v if k in TEXT_COLUMNS else _to_float(v)) for k, v in r.items()}
+        for k, v in COLUMN_DEFAULTS.items():
+            if k not in row or row[k] in ("", None) or (isinstance(row[k], float) and math.isnan(row[k])):
+                row[k] = v
+        out.append(row)
     return out
+
+
+def stepping(args) -> dict:
+    """The time-stepping options of a script's arguments (absent: the library's defaults)."""
+    return dict(integrator=getattr(args, "integrator", COLUMN_DEFAULTS["integrator"]),
+                steps_per_contact=float(getattr(args, "steps_per_contact", COLUMN_DEFAULTS["steps_per_contact"])))
 
 
 def _to_float(text):

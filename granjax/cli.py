@@ -196,6 +196,11 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--dtype", choices=("float32", "float64"), default="float32")
     w.add_argument("--variant", choices=("literal", "shear_without_meff", "smooth_walls", "fill_20"),
                    default="literal", help="a reading of the paper where it is ambiguous (README, 'Variants')")
+    w.add_argument("--integrator", choices=("verlet", "gear", "euler"), default="verlet",
+                   help="time-stepping scheme (default verlet; 'gear' with --steps-per-contact 20 is the "
+                        "fast setting for b, README 'Speed against accuracy')")
+    w.add_argument("--steps-per-contact", type=_number("a number of steps", positive=True), default=50.0,
+                   help="dt = t_c / this (default 50)")
     w.add_argument("--batch-size", type=_number("a batch size", integer=True, positive=True), default=None,
                    help="points per batch (default: on a CPU one per host device, i.e. per core; 16 on an "
                         "accelerator)")
@@ -356,7 +361,8 @@ def _sweep_spec(args):
     average = args.cycles if args.cycles is not None else 30
     discard = args.discard if args.discard is not None else average
     common = dict(protocol=args.protocol, discard=discard, average=average, seed=args.seed,
-                  n_grains=args.grains, dtype=args.dtype, variant=args.variant)
+                  n_grains=args.grains, dtype=args.dtype, variant=args.variant,
+                  integrator=args.integrator, steps_per_contact=float(args.steps_per_contact))
     if args.grid is not None:
         if args.frequencies or args.velocities:
             raise _UsageError("granjax sweep: give either --grid or --frequencies and --velocities")

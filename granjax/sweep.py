@@ -56,6 +56,15 @@ class SweepSpec:
     dtype: str = "float32"
     field_cells: int = 20
     variant: str = "literal"  # a reading of the paper, granjax.scene.VARIANTS
+    # the time stepping (granjax.scene.make_scene): the defaults are the library's; README,
+    # "Speed against accuracy", names gear at 20 steps a contact as the fast setting for b
+    integrator: str = "verlet"
+    steps_per_contact: float = 50.0
+
+    def __post_init__(self):
+        k = self.steps_per_contact
+        if isinstance(k, (int, np.integer)) and not isinstance(k, bool):  # 20 and 20.0: one spec
+            object.__setattr__(self, "steps_per_contact", float(k))
 
     def points(self):
         """(frequency, velocity, chain index, rung) per point, in store order."""
@@ -65,7 +74,22 @@ class SweepSpec:
         return [(f, v, c, k) for c, f in enumerate(self.frequencies) for k, v in enumerate(ladder)]
 
     def to_json(self) -> str:
-        return json.dumps(dataclasses.asdict(self), sort_keys=True)
+        d = dataclasses.asdict(self)
+        # the time-stepping fields are left out at their defaults: stores written before they
+        # existed (all at the defaults) then compare equal and can be resumed
+        for k in _STEPPING_DEFAULTS:
+            if d[k] == _STEPPING_DEFAULTS[k]:
+                del d[k]
+        return json.dumps(d, sort_keys=True)
+
+    def scene_options(self) -> dict:
+        """The keyword arguments of :func:`granjax.scene.paper_scene` this spec sets."""
+        kw = {} if self.variant == "literal" else {"variant": self.variant}
+        kw.update(integrator=self.integrator, steps_per_contact=float(self.steps_per_contact))
+        return kw
+
+
+_STEPPING_DEFAULTS = {"integrator": "verlet", "steps_per_contact": 50.0}
 
 
 def grid_spec(frequencies: Sequence[float], velocities: Sequence[float], **kw) -> SweepSpec:
@@ -117,6 +141,13 @@ def check_spec(spec: SweepSpec):
 
     if spec.variant not in VARIANTS:
         raise SceneError(f"variant must be one of {', '.join(VARIANTS)}, got {spec.variant!r}")
+    from .scene import INTEGRATORS
+
+    if spec.integrator not in INTEGRATORS:
+        raise SceneError(f"integrator must be one of {', '.join(INTEGRATORS)}, got {spec.integrator!r}")
+    k = spec.steps_per_contact
+    if not (isinstance(k, (int, float)) and math.isfinite(k) and k > 0):
+        raise SceneError(f"steps per contact must be a positive number, got {k!r}")
 
 
 class SweepStore:
@@ -254,9 +285,15 @@ def columns(store: SweepStore) -> dict:
 def _scene(spec: SweepSpec, frequency, velocity):
     from .scene import paper_scene
 
-    kw = {} if spec.variant == "literal" else {"variant": spec.variant}
     return paper_scene(frequency=frequency, velocity=velocity, seed=spec.seed, n_grains=spec.n_grains,
-                       dtype=spec.dtype, **kw)
+                       dtype=spec.dtype, **spec.scene_options())
+
+
+def check_scene(spec: SweepSpec, frequency, velocity):
+    """Build one point's scene, so that options its rules refuse (a dt above the integrator's
+    stability bound, float32 at a drive it cannot resolve) fail with their message before a
+    sweep starts. Raises :class:`granjax.SceneError`."""
+    _scene(spec, frequency, velocity)
 
 
 def _fill(record, summary, result, spec):
@@ -384,9 +421,8 @@ def _run_slow(store, batch_size, progress, devices, finish, on_batch):
                     st = store.chain_states[chain]
                     base = _scene(spec, rec["frequency"], prev["velocity"])
                     state = _HostState(st["position"], st["velocity"], st["spin"])
-                    variant = {} if spec.variant == "literal" else {"variant": spec.variant}
                     scene = continue_scene(base, state, rec["velocity"] / (2 * math.pi * rec["frequency"]),
-                                           **variant)
+                                           **spec.scene_options())
                 else:
                     # the first rung, or the previous point failed: the chain starts afresh
                     # from the standard fluidized start (chain_start marks it)

@@ -180,7 +180,8 @@ def test_reuse_takes_points_from_an_earlier_csv_and_only_matching_ones(runs, tmp
     args = argparse.Namespace(reuse=[csv_path], grains=60, seed=0, dtype="float64", discard=1.0, average=1.0,
                               variant="literal")
     assert common.reusable_rows(args, 40.0, [300.0, 30.0], "fast") is not None
-    for change in (dict(grains=61), dict(average=2.0), dict(dtype="float32"), dict(variant="fill_20")):
+    for change in (dict(grains=61), dict(average=2.0), dict(dtype="float32"), dict(variant="fill_20"),
+                   dict(integrator="gear"), dict(steps_per_contact=20.0)):
         assert common.reusable_rows(argparse.Namespace(**{**vars(args), **change}), 40.0, [300.0, 30.0],
                                     "fast") is None, change
     assert common.reusable_rows(args, 40.0, [300.0, 30.0], "slow") is None
@@ -454,6 +455,18 @@ def test_a_zero_batch_size_or_device_count_is_refused_before_compute(script, arg
                          cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert out.returncode == 2 and "Traceback" not in out.stderr
     assert ">= 1" in out.stderr and os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--steps-per-contact", "0"], "positive"),
+    (["--steps-per-contact", "1"], "stability bound"),  # dt = t_c: beyond what Verlet holds
+    (["--integrator", "gear", "--steps-per-contact", "4"], "stability bound"),
+])
+def test_a_time_step_the_scene_rules_refuse_stops_fig3_before_compute(args, needle, tmp_path):
+    out = subprocess.run([sys.executable, "experiments/fig3.py", "--quick", *args, "--out-dir", str(tmp_path)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    assert needle in out.stderr and not [p for p in os.listdir(tmp_path) if not p.startswith(".")]
 
 
 def _row(protocol, frequency, velocity, damping, *, mismatch=0.01, status="ok"):

@@ -213,3 +213,36 @@ def test_phase_diagram_draws_failed_and_unsteady_points(tmp_path):
     assert len(offsets[[lab for lab in labels if lab.startswith("not steady")][0]]) == 1
     squares = ax.collections[0]
     assert squares.get_cmap().name == "Greys_r" and len(squares.get_offsets()) == 2
+
+
+def test_the_time_stepping_of_a_sweep_reaches_every_point_and_is_part_of_its_spec(tmp_path):
+    """--integrator and --steps-per-contact reach each point's scene, slow chains' continued
+    scenes too; a store of another stepping is refused; a spec at the defaults reads as the
+    stores written before these fields existed, so those still resume."""
+    base = dict(discard=0, average=1, n_grains=20, dtype="float64", field_cells=0)
+    ref = sw.grid_spec([40.0], [200.0], **base)
+    assert "integrator" not in ref.to_json() and "steps_per_contact" not in ref.to_json()
+    fast = sw.grid_spec([40.0], [200.0], integrator="gear", steps_per_contact=20, **base)
+    assert fast.steps_per_contact == 20.0 and fast == sw.grid_spec([40.0], [200.0], integrator="gear",
+                                                                    steps_per_contact=20.0, **base)
+    a, b = sw._scene(ref, 40.0, 200.0), sw._scene(fast, 40.0, 200.0)
+    assert (a.config.integrator, b.config.integrator) == ("verlet", "gear")
+    # dt = t_c / k, then shortened to a whole number of steps a cycle (a multiple of 20)
+    assert float(b.params.dt) / float(a.params.dt) == pytest.approx(50 / 20, rel=0.02)
+    path = tmp_path / "s.h5"
+    sw.SweepStore.open(path, ref, resume=False).flush()
+    with pytest.raises(gj.SceneError, match="another configuration"):
+        sw.SweepStore.open(path, fast, resume=True)
+    assert sw.read_store(path).spec == ref
+
+    slow = sw.grid_spec([40.0], [300.0, 250.0], protocol="slow", integrator="gear", steps_per_contact=20, **base)
+    store = sw.run_sweep(sw.SweepStore.open(tmp_path / "slow.h5", slow, resume=False), batch_size=1,
+                         progress=False)
+    assert [r["status"] for r in store.records] == ["ok", "ok"]
+    for r in store.records:  # the second rung is a continued scene: the same rule gives its dt
+        assert r["dt"] == pytest.approx(float(sw._scene(slow, 40.0, r["velocity"]).params.dt), rel=1e-12)
+    assert sw.read_store(tmp_path / "slow.h5").spec == slow
+    with pytest.raises(gj.SceneError, match="integrator"):
+        sw.check_spec(sw.grid_spec([40.0], [200.0], integrator="rk4", **base))
+    with pytest.raises(gj.SceneError, match="stability bound"):
+        sw.check_scene(sw.grid_spec([40.0], [200.0], steps_per_contact=1.0, **base), 40.0, 200.0)
