@@ -13,8 +13,13 @@ For each frequency and protocol of the CSV (no simulation):
 
 "Steady" is the fit's rule: power mismatch <= 10 % (``common.STEADY_MISMATCH``).
 
+``--against REF.csv`` compares two runs of the figure point by point (another time stepping,
+another code version): per frequency and protocol, b / b_REF over the points steady in both
+(at Gamma >= 1, and apart below it), and the steps and wall seconds of each run.
+
     python experiments/fig3_table.py experiments/results/fig3.csv
     python experiments/fig3_table.py experiments/results/fig3.csv --json
+    python experiments/fig3_table.py RUN/fig3.csv --against experiments/results/fig3.csv
 """
 from __future__ import annotations
 
@@ -83,6 +88,64 @@ def summarize(rows, *, max_mismatch=common.STEADY_MISMATCH):
     return out
 
 
+def wall_seconds(rows):
+    """The wall time of ``rows``: each batch once (its members share its ``wall_seconds``)."""
+    return float(sum({r["wall_seconds"] for r in rows if math.isfinite(r.get("wall_seconds", math.nan))}))
+
+
+def _ratios(pairs):
+    x = np.asarray([a["damping"] / b["damping"] for a, b in pairs])
+    if not len(x):
+        return {"points": 0, "median": None, "low": None, "high": None}
+    return {"points": len(x), "median": float(np.median(x)), "low": float(x.min()), "high": float(x.max())}
+
+
+def compare(rows, reference, *, max_mismatch=common.STEADY_MISMATCH):
+    """One dict per (frequency, protocol) that both runs hold: b / b_reference over the points
+    (same velocity) ok and steady in both, at Gamma >= 1 (``fluid``) and below (``glass``);
+    the points that stopped in one run only; the steps and wall seconds of each run."""
+    out = []
+    for f in sorted({r["frequency"] for r in rows}):
+        for protocol in ("slow", "fast"):
+            mine = [r for r in rows if r["frequency"] == f and r["protocol"] == protocol]
+            ref = [r for r in reference if common._same(r["frequency"], f) and r["protocol"] == protocol]
+            if not mine or not ref:
+                continue
+            by_v = {round(r["velocity"], 6): r for r in ref}
+            pairs = [(a, by_v[round(a["velocity"], 6)]) for a in mine if round(a["velocity"], 6) in by_v]
+
+            def steady(r):
+                return r["status"] == "ok" and r["power_mismatch"] <= max_mismatch
+
+            both = [(a, b) for a, b in pairs if steady(a) and steady(b)]
+            out.append({
+                "frequency": f, "protocol": protocol, "matched": len(pairs),
+                "fluid": _ratios([(a, b) for a, b in both if b["gamma"] >= 1.0]),
+                "glass": _ratios([(a, b) for a, b in both if b["gamma"] < 1.0]),
+                "stopped_here_only": [a["velocity"] for a, b in pairs if a["status"] != "ok" and b["status"] == "ok"],
+                "stopped_there_only": [a["velocity"] for a, b in pairs if a["status"] == "ok" and b["status"] != "ok"],
+                "steps": float(np.nansum([r["steps"] for r in mine])),
+                "steps_reference": float(np.nansum([r["steps"] for r in ref])),
+                "wall_seconds": wall_seconds(mine), "wall_seconds_reference": wall_seconds(ref),
+            })
+    return out
+
+
+def compare_line(c) -> str:
+    def part(name):
+        r = c[name]
+        return (f"{name} b/b_ref median {_g(r['median'], 3)} ({_g(r['low'], 3)}-{_g(r['high'], 3)}) "
+                f"over {r['points']}")
+
+    def vs(xs):
+        return ",".join(f"{v:.0f}" for v in xs) or "none"
+
+    return (f"{c['frequency']:g} Hz {c['protocol']}: {c['matched']} points matched; {part('fluid')}; {part('glass')}"
+            f"; stopped here only: {vs(c['stopped_here_only'])}, there only: {vs(c['stopped_there_only'])}"
+            f"; steps {c['steps']:.3g} against {c['steps_reference']:.3g}"
+            f"; wall {c['wall_seconds']:.0f} s against {c['wall_seconds_reference']:.0f} s")
+
+
 def _g(x, digits=3):
     return "-" if x is None else f"{x:.{digits}g}"
 
@@ -107,17 +170,20 @@ def main(argv=None):
     p.add_argument("--json", action="store_true", help="print a JSON list instead of lines")
     p.add_argument("--max-mismatch", type=float, default=common.STEADY_MISMATCH,
                    help="steady points: power mismatch at most this (default 0.1)")
+    p.add_argument("--against", metavar="REF.csv", help="compare with another run's fig3 CSV, point by point")
     args = p.parse_args(argv)
-    if not os.path.isfile(args.csv):
-        common.usage_error(f"no such file: {args.csv}")
-    try:
-        rows = common.read_csv(args.csv)
-    except (TypeError, ValueError, UnicodeDecodeError, csv.Error) as e:
-        common.usage_error(f"{args.csv} is not a fig3 CSV ({e})")
-    missing = {"frequency", "protocol", "velocity", "damping", "status", "power_mismatch", "gamma"} - set(
-        rows[0] if rows else ())
-    if missing:
-        common.usage_error(f"{args.csv} is not a fig3 CSV (missing columns: {', '.join(sorted(missing))})")
+    rows = _read(args.csv)
+    if args.against:
+        ref = _read(args.against)
+        table = compare(rows, ref, max_mismatch=args.max_mismatch)
+        if args.json:
+            print(json.dumps(table, indent=1))
+        else:
+            for c in table:
+                print(compare_line(c))
+            if not table:
+                print(f"{args.csv} and {args.against} share no frequency and protocol")
+        return 0
     table = summarize(rows, max_mismatch=args.max_mismatch)
     if args.json:
         print(json.dumps(table, indent=1))
@@ -125,6 +191,20 @@ def main(argv=None):
         for s in table:
             print(line(s))
     return 0
+
+
+def _read(path):
+    if not os.path.isfile(path):
+        common.usage_error(f"no such file: {path}")
+    try:
+        rows = common.read_csv(path)
+    except (TypeError, ValueError, UnicodeDecodeError, csv.Error) as e:
+        common.usage_error(f"{path} is not a fig3 CSV ({e})")
+    missing = {"frequency", "protocol", "velocity", "damping", "status", "power_mismatch", "gamma"} - set(
+        rows[0] if rows else ())
+    if missing:
+        common.usage_error(f"{path} is not a fig3 CSV (missing columns: {', '.join(sorted(missing))})")
+    return rows
 
 
 if __name__ == "__main__":

@@ -516,3 +516,27 @@ def test_fig3_table_reads_slopes_and_counts_from_points_with_known_laws(tmp_path
     bad = subprocess.run([sys.executable, os.path.join(EXPERIMENTS, "fig3_table.py"), os.path.join(ROOT, "README.md")],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and "not a fig3 CSV" in bad.stderr
+
+
+def test_fig3_table_compares_two_runs_point_by_point(tmp_path):
+    """--against: b / b_ref over the points steady in both, fluid and glass apart; the points
+    that stopped in one run only; each run's steps and wall time (a batch counted once)."""
+    import fig3_table
+
+    grid = common.velocity_grid(2000.0, 1.0)
+    ref = [dict(_row("fast", 20.0, v, 0.2 * G / v), wall_seconds=10.0 + k) for k, v in enumerate(grid)]
+    mine = []
+    for k, r in enumerate(ref):
+        scale = 1.1 if r["gamma"] >= 1 else 0.5
+        mine.append(dict(r, damping=r["damping"] * scale, wall_seconds=float(k // 2), steps=400.0))
+    mine[0] = dict(mine[0], status="failed", damping=math.nan, power_mismatch=math.nan)  # stopped here only
+    mine[1] = dict(mine[1], power_mismatch=0.5)  # unsteady here: left out of the ratios
+    (c,) = fig3_table.compare(mine, ref)
+    n_fluid = sum(r["gamma"] >= 1 for r in ref)
+    assert c["matched"] == len(grid) and c["stopped_here_only"] == [grid[0]] and c["stopped_there_only"] == []
+    assert c["fluid"]["points"] == n_fluid - 2 and c["fluid"]["median"] == pytest.approx(1.1)
+    assert c["glass"]["points"] == len(grid) - n_fluid and c["glass"]["high"] == pytest.approx(0.5)
+    assert c["steps"] == 400.0 * len(grid) and c["steps_reference"] == 1000.0 * len(grid)
+    assert c["wall_seconds"] == sum(range((len(grid) + 1) // 2))  # two points a batch, each batch once
+    assert c["wall_seconds_reference"] == sum(10.0 + k for k in range(len(grid)))
+    assert fig3_table.compare(mine, [dict(r, frequency=40.0) for r in ref]) == []
