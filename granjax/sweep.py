@@ -366,6 +366,9 @@ def run_sweep(store: SweepStore, *, batch_size: int = 16, progress: bool = True,
             rec = store.records[i]
             if fail is not None:
                 _failed(rec, fail)
+                # what the point cost, as for the ok ones: the batch's wall time, and the
+                # steps it ran before it stopped
+                rec["wall_seconds"], rec["steps"] = float(br.wall_seconds), float(fail.step)
             else:
                 summary = point_summary(res, discard=spec.discard, average=spec.average,
                                         field_cells=spec.field_cells)
