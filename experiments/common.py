@@ -375,6 +375,7 @@ def run_points(recorder, args, frequencies, velocities, protocol, *, keep_field=
 
 
 def _run_sweep_points(name, args, frequencies, velocities, protocol, keep_field, progress):
+    from granjax import SceneError
     from granjax import sweep as sw
 
     spec = sw.grid_spec(frequencies, velocities, protocol=protocol, discard=int(args.discard),
@@ -383,7 +384,7 @@ def _run_sweep_points(name, args, frequencies, velocities, protocol, keep_field,
     try:  # options the scene rules refuse (a dt above the stability bound): before any compute
         sw.check_spec(spec)
         sw.check_scene(spec, frequencies[0], velocities[0])
-    except Exception as e:
+    except SceneError as e:
         usage_error(f"{e}")
     variant = getattr(args, "variant", "literal")
     tag = "" if variant == "literal" else f"-{variant}"
