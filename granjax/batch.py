@@ -295,7 +295,7 @@ def run_batch(scenes: Sequence[Scene], *, cycles: int, snapshot_every_chunk: boo
     if snapshot_every_chunk:
         snapshot(state_b)
     failures: list = [None] * padded
-    reallocations = 0
+    reallocations, retries = 0, 0
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -308,12 +308,15 @@ def run_batch(scenes: Sequence[Scene], *, cycles: int, snapshot_every_chunk: boo
             new_state, rec = fn(params_b, state_b, jnp.asarray(every), jnp.asarray(active))
             over = nb.overflowed_members(config, new_state.nbrs) & active
             if over.any():
+                # more room, growing with the retries of this chunk (see granjax.simulate.run)
                 reallocations += 1
+                retries += 1
                 state_b = state_b.replace(nbrs=_grown_batch(config, params_b, state_b, new_state.nbrs,
-                                                             reallocations, known_capacities))
+                                                             retries, known_capacities))
                 if sharding is not None:
                     state_b = jax.device_put(state_b, sharding)
                 continue
+            retries = 0
             codes = np.asarray(new_state.fault_code)
             bad = active & (codes != 0)
             if bad.any():

@@ -602,7 +602,7 @@ def run(
 
     if snapshot_every_chunk:
         snapshot(state)
-    done, reallocations = 0, 0
+    done, reallocations, retries = 0, 0, 0
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -618,11 +618,16 @@ def run(
             fn = _chunk_fn(config, n_rec)
             new_state, rec = fn(params, state, jnp.int32(every))
             if nb.overflowed(config, new_state.nbrs):
-                # Never drop a contact: grow the list and redo this chunk.
+                # Never drop a contact: grow the list and redo this chunk. The spare room grows
+                # with the retries of this chunk only (not with every overflow of the run: a
+                # 60-cycle strong drive overflows in many chunks, and room that grew with the
+                # run's count reached cells of 256 and 256 slots, steps 2-3 times dearer)
                 reallocations += 1
+                retries += 1
                 pos_all = _all_particles(config, params, state.position)
-                state = state.replace(nbrs=nb.grown(config, params, new_state.nbrs, pos_all, reallocations))
+                state = state.replace(nbrs=nb.grown(config, params, new_state.nbrs, pos_all, retries))
                 continue
+            retries = 0
             code = int(new_state.fault_code)
             if code:
                 _raise_fault(config, params, state, new_state)

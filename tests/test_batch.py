@@ -168,3 +168,24 @@ def test_batch_refuses_scenes_that_cannot_share_a_step():
     b = gj.paper_scene(frequency=40.0, velocity=150.0, friction=False, **SMALL)
     with pytest.raises(gj.SceneError, match="friction"):
         gb.batch_config([a, b])
+
+
+def test_a_batch_grows_its_spare_room_with_the_retries_of_one_chunk_only(monkeypatch):
+    """As run(): overflows in chunks 2, 4 and twice in chunk 6 grow with attempts 1, 1, 1, 2."""
+    scenes = _scenes()
+    calls, attempts = {"n": 0}, []
+    real_over, real_grown = nb.overflowed_members, gb._grown_batch
+
+    def over(config, nbrs):
+        calls["n"] += 1
+        return real_over(config, nbrs) | (calls["n"] in (2, 5, 8, 9))
+
+    def grown(config, params_b, state_b, over_nbrs, attempt, known=()):
+        attempts.append(attempt)
+        return real_grown(config, params_b, state_b, over_nbrs, attempt, known)
+
+    monkeypatch.setattr(nb, "overflowed_members", over)
+    monkeypatch.setattr(gb, "_grown_batch", grown)
+    br = gb.run_batch(scenes, cycles=7)
+    assert attempts == [1, 1, 1, 2] and br.reallocations == 4
+    assert all(f is None for f in br.failures)

@@ -226,3 +226,29 @@ def test_the_force_kernel_stops_at_the_shortest_prefix_that_holds_every_pair():
     assert int(nb.prefix_index(cfg, jnp.stack([roomy.j, roomy.j]))) == index
     # the all-pairs list is not compacted: always whole
     assert nb.pair_prefixes(dataclasses.replace(cfg, neighbors="all_pairs"), 4096) == (4096,)
+
+
+def test_the_spare_room_after_an_overflow_grows_with_the_retries_of_that_chunk_only(monkeypatch):
+    """Overflows in chunks 2, 4 and twice in a row in chunk 6: run() grows with attempts 1, 1,
+    1, 2 (not 1, 2, 3, 4: room that grew with every overflow of a run reached cells of 256 and
+    256 slots over a 60-cycle strong drive); the trajectory equals the run without them."""
+    from granjax import neighbors as nbm
+
+    scene = settled_pile()
+    calls, attempts = {"n": 0}, []
+    real_over, real_grown = nbm.overflowed, nbm.grown
+
+    def over(config, nbrs):  # chunks 2, 4 and the first two tries of chunk 6
+        calls["n"] += 1
+        return real_over(config, nbrs) or calls["n"] in (2, 5, 8, 9)
+
+    def grown(config, params, nbrs, positions_all, attempt):
+        attempts.append(attempt)
+        return real_grown(config, params, nbrs, positions_all, attempt)
+
+    ref = gj.run(scene, steps=800, record_every=100)
+    monkeypatch.setattr(nbm, "overflowed", over)
+    monkeypatch.setattr(nbm, "grown", grown)
+    r = gj.run(scene, steps=800, record_every=100, chunk_steps=100)
+    assert attempts == [1, 1, 1, 2] and r.reallocations == 4
+    np.testing.assert_allclose(np.asarray(r.state.position), np.asarray(ref.state.position), atol=1e-9)
