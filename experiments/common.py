@@ -35,7 +35,8 @@ COLUMNS = (
     "integrator", "steps_per_contact",
 )
 TEXT_COLUMNS = ("protocol", "dtype", "status", "error", "variant", "integrator")
-# What a CSV written before a column existed stands for (the library's defaults then).
+# What a CSV written before a column existed stands for (the library's defaults then, and the
+# scripts' defaults now: granjax.sweep.SweepSpec's; not imported here, JAX must not start yet).
 COLUMN_DEFAULTS = {"integrator": "verlet", "steps_per_contact": 50.0}
 # Eq. (4) is a steady-state rate: a point counts as steady (for the fits and the onset of
 # convection) when its two dissipation estimates agree this well.
@@ -86,10 +87,10 @@ def parser(description, *, quick, full):
     p.add_argument("--variant", default="literal",
                    choices=("literal", "shear_without_meff", "smooth_walls", "fill_20"),
                    help="a reading of the paper where it is ambiguous (granjax.scene.VARIANTS; default literal)")
-    p.add_argument("--integrator", default="verlet", choices=("verlet", "gear", "euler"),
+    p.add_argument("--integrator", default=COLUMN_DEFAULTS["integrator"], choices=("verlet", "gear", "euler"),
                    help="time-stepping scheme (default verlet; README, 'Speed against accuracy': "
                         "gear with --steps-per-contact 20 is the fast setting for b)")
-    p.add_argument("--steps-per-contact", type=float, default=50.0,
+    p.add_argument("--steps-per-contact", type=float, default=COLUMN_DEFAULTS["steps_per_contact"],
                    help="dt = t_c / this (default 50, the library's)")
     p.add_argument("--resume", action="store_true",
                    help="continue the sweep stores of an interrupted run of the same script and options")

@@ -89,7 +89,8 @@ class SweepSpec:
         return kw
 
 
-_STEPPING_DEFAULTS = {"integrator": "verlet", "steps_per_contact": 50.0}
+_STEPPING_DEFAULTS = {f.name: f.default for f in dataclasses.fields(SweepSpec)
+                      if f.name in ("integrator", "steps_per_contact")}
 
 
 def grid_spec(frequencies: Sequence[float], velocities: Sequence[float], **kw) -> SweepSpec:
