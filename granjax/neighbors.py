@@ -195,37 +195,59 @@ def _kept_candidates(config: Config, j, positions_all, radii_all):
 def build_pairs(config: Config, coarse, positions_all, radii_all, capacity: int, box_side, window):
     """Compact the pair list from the jax-md list and the wall windows; returns (i, j, overflow).
 
-    Slot s holds the (s+1)-th kept candidate in row-major order, found by a
-    binary search in the running count (gathers only: scatters are slow on CPUs).
+    Slot s holds the (s+1)-th kept candidate in row-major order (:func:`_compact`).
     """
     grains = positions_all[: config.n_grains]
     j, keep = _kept_candidates(config, _candidates(config, coarse.idx, grains, box_side, window),
                                positions_all, radii_all)
-    k = j.shape[1]
-    if k == 0:  # jax-md allocated no slots (nothing near anything): an empty pair list
+    if j.shape[1] == 0:  # jax-md allocated no slots (nothing near anything): an empty pair list
         return (jnp.full((capacity,), config.n_grains, jnp.int32),
                 jnp.full((capacity,), config.n_total, jnp.int32), jnp.zeros((), bool))
-    running = _row_major_running_count(keep)
-    wanted = jnp.arange(1, capacity + 1, dtype=jnp.int32)
-    slot = jnp.minimum(jnp.searchsorted(running, wanted, method="scan"), running.shape[0] - 1)
-    filled = wanted <= running[-1]
-    pi = jnp.where(filled, slot // k, config.n_grains).astype(jnp.int32)
-    pj = jnp.where(filled, j.ravel()[slot], config.n_total).astype(jnp.int32)
-    return pi, pj, running[-1] > capacity
+    row, col, filled, total = _compact(keep, capacity)
+    pi = jnp.where(filled, row, config.n_grains).astype(jnp.int32)
+    pj = jnp.where(filled, j[row, col], config.n_total).astype(jnp.int32)
+    return pi, pj, total > capacity
 
 
-def _row_major_running_count(keep):
-    """``jnp.cumsum(keep.ravel())`` for an (N, K) mask, as K column adds and an N-long cumsum.
+def _compact(keep, capacity: int):
+    """Row and column of the first ``capacity`` True entries of the (N, C) mask ``keep`` in
+    row-major order, which of the slots are filled, and the count of True entries.
 
-    XLA on a CPU lowers a cumsum to a reduce-window whose cost grows with its length: over the
-    N * K = 500 * 27 flat mask of the paper scene it is most of the pair build.
+    Every row is packed into 32-bit words; a slot finds its row by a binary search in the
+    running count of the rows (N long), its word by the words' counts, and its bit by a binary
+    search with popcounts. Gathers only (scatters are slow on CPUs), and no running count over
+    the N * C flat mask: XLA on a CPU lowers a cumsum to a reduce-window whose cost grows with
+    its length. Measured (probe in a loop of 200, one core, 2026-12-17): 49 us against 116 for
+    the running count of the flat mask over the 500 x 58 candidates of a strong 2.5 Hz drive,
+    97 against 380 at 500 x 101.
     """
-    within = [keep[:, 0].astype(jnp.int32)]
-    for col in range(1, keep.shape[1]):
-        within.append(within[-1] + keep[:, col])
-    within = jnp.stack(within, 1)
-    counts = within[:, -1]
-    return ((jnp.cumsum(counts) - counts)[:, None] + within).ravel()
+    n, c = keep.shape
+    words_per_row = -(-c // 32)
+    bits = jnp.pad(keep, ((0, 0), (0, 32 * words_per_row - c))).reshape(n, words_per_row, 32)
+    words = jnp.sum(bits.astype(jnp.uint32) << jnp.arange(32, dtype=jnp.uint32), axis=-1, dtype=jnp.uint32)
+    word_counts = lax.population_count(words).astype(jnp.int32)  # (N, W)
+    row_counts = jnp.sum(word_counts, axis=1)
+    ends = jnp.cumsum(row_counts)  # entries up to and including each row
+    wanted = jnp.arange(1, capacity + 1, dtype=jnp.int32)
+    row = jnp.minimum(jnp.searchsorted(ends, wanted, method="scan"), n - 1).astype(jnp.int32)
+    rank = wanted - (ends[row] - row_counts[row])  # of the slot's entry within its row, from 1
+    counts = word_counts[row]  # (P, W)
+    word = jnp.zeros_like(rank)
+    before = jnp.zeros_like(rank)  # entries of the row in the words before the slot's word
+    running = jnp.zeros_like(rank)
+    for w in range(words_per_row - 1):
+        running = running + counts[:, w]
+        past = running < rank
+        word = word + past
+        before = jnp.where(past, running, before)
+    rank = rank - before
+    bits_of_word = words[row, word]
+    low = jnp.zeros_like(rank)  # the largest b with fewer than `rank` entries in bits 0..b-1
+    for step in (16, 8, 4, 2, 1):
+        probe = low + step
+        below = bits_of_word & ((jnp.uint32(1) << probe.astype(jnp.uint32)) - jnp.uint32(1))
+        low = jnp.where(lax.population_count(below).astype(jnp.int32) < rank, probe, low)
+    return row, 32 * word + low, wanted <= ends[-1], ends[-1]
 
 
 def _all_pairs(config: Config):

@@ -142,15 +142,26 @@ def test_a_reused_larger_capacity_gives_the_same_neighbours_and_steps():
     assert int(end_roomy.nbrs.i.shape[-1]) == bigger.pairs
 
 
-def test_running_count_equals_cumsum():
+@pytest.mark.parametrize("shape, p, capacity", [
+    ((500, 58), 0.05, 1024),  # the strong 2.5 Hz drive's candidates, room to spare
+    ((500, 58), 0.05, 1000),  # fewer slots than entries: the first ones, and the count says so
+    ((500, 101), 0.3, 4096),  # four words a row
+    ((50, 64), 1.0, 50 * 64 + 3),  # every bit of every word set
+    ((7, 1), 0.5, 8), ((3, 40), 0.9, 64), ((1, 5), 0.0, 4)])
+def test_compaction_finds_the_true_entries_in_row_major_order(shape, p, capacity):
+    """The pair build's compaction against numpy's nonzero."""
     import jax
 
-    from granjax.neighbors import _row_major_running_count
+    from granjax.neighbors import _compact
 
-    for shape, p in (((500, 27), 0.05), ((7, 1), 0.5), ((3, 40), 0.9), ((1, 5), 0.0)):
-        keep = np.asarray(jax.random.uniform(jax.random.PRNGKey(shape[1]), shape) < p)
-        np.testing.assert_array_equal(np.asarray(_row_major_running_count(jnp.asarray(keep))),
-                                      np.cumsum(keep.ravel()))
+    keep = np.random.default_rng(shape[1]).random(shape) < p
+    rows, cols = np.nonzero(keep)
+    row, col, filled, total = (np.asarray(x) for x in jax.jit(_compact, static_argnums=1)(jnp.asarray(keep), capacity))
+    m = min(capacity, len(rows))
+    assert int(total) == len(rows)
+    np.testing.assert_array_equal(filled, np.arange(capacity) < m)
+    np.testing.assert_array_equal(row[:m], rows[:m])
+    np.testing.assert_array_equal(col[:m], cols[:m])
 
 
 @pytest.mark.parametrize("box, wall_radius, wall_gap", [(30.0, 1.0, 0.0), (23.0, 0.7, 1.3), (4.0, 1.0, 0.0)])
