@@ -364,10 +364,8 @@ def run_batch(scenes: Sequence[Scene], *, cycles: int, snapshot_every_chunk: boo
 
 def _grown_batch(config, params_b, state_b, over_nbrs, attempt, known=()):
     """Reallocate every member's lists with more room in the level that overflowed."""
-    coarse_extra = 0
-    if config.neighbors != "all_pairs" and bool(jnp.any(over_nbrs.coarse.did_buffer_overflow)):
-        coarse_extra = max(4, over_nbrs.coarse.idx.shape[-1] // 2) * attempt
+    cell_extra, slot_extra = (0, 0) if config.neighbors == "all_pairs" else nb.coarse_extras(over_nbrs, attempt)
     capacity = over_nbrs.i.shape[-1] * (2 if bool(jnp.any(over_nbrs.overflow)) else 1)
     positions = jax.vmap(lambda p, x: _all_particles(config, p, x))(params_b, state_b.position)
-    return nb.allocate_batch(config, params_b, positions, coarse_extra=coarse_extra, pair_capacity=capacity,
-                             known=known)
+    return nb.allocate_batch(config, params_b, positions, cell_extra=cell_extra, slot_extra=slot_extra,
+                             at_least=nb.capacity_of(over_nbrs), pair_capacity=capacity, known=known)

@@ -7,6 +7,8 @@ slots it visits and jax-md's rebuild costs about 1 ms for the paper scene:
    with cutoff ``max(R_i + R_j) + skin`` and its own extra skin
    ``coarse_skin - skin``; rebuilt when a grain has moved more than
    ``(coarse_skin - skin) / 2`` since its last build (checked when pairs are built).
+   jax-md allocates it; the rebuilds inside a run (:func:`_rebuilt`) take jax-md's cell
+   list and compact each grain's row themselves, 4 times cheaper than jax-md's update.
 2. ``i, j``: each pair once (i a grain; j a grain with j > i, or a wall disk),
    kept when |r_i - r_j| < R_i + R_j + skin. It is rebuilt (a cheap compaction)
    when a grain has moved more than ``skin / 2`` since the last pair build, from
@@ -221,33 +223,49 @@ def _compact(keep, capacity: int):
     the running count of the flat mask over the 500 x 58 candidates of a strong 2.5 Hz drive,
     97 against 380 at 500 x 101.
     """
-    n, c = keep.shape
-    words_per_row = -(-c // 32)
-    bits = jnp.pad(keep, ((0, 0), (0, 32 * words_per_row - c))).reshape(n, words_per_row, 32)
-    words = jnp.sum(bits.astype(jnp.uint32) << jnp.arange(32, dtype=jnp.uint32), axis=-1, dtype=jnp.uint32)
-    word_counts = lax.population_count(words).astype(jnp.int32)  # (N, W)
+    n = keep.shape[0]
+    words, word_counts = _packed(keep)  # (N, W)
     row_counts = jnp.sum(word_counts, axis=1)
     ends = jnp.cumsum(row_counts)  # entries up to and including each row
     wanted = jnp.arange(1, capacity + 1, dtype=jnp.int32)
     row = jnp.minimum(jnp.searchsorted(ends, wanted, method="scan"), n - 1).astype(jnp.int32)
     rank = wanted - (ends[row] - row_counts[row])  # of the slot's entry within its row, from 1
-    counts = word_counts[row]  # (P, W)
-    word = jnp.zeros_like(rank)
-    before = jnp.zeros_like(rank)  # entries of the row in the words before the slot's word
-    running = jnp.zeros_like(rank)
-    for w in range(words_per_row - 1):
-        running = running + counts[:, w]
+    return row, _nth_set_bit(words[row], word_counts[row], rank), wanted <= ends[-1], ends[-1]
+
+
+def _packed(mask):
+    """(..., C) bool -> (..., W) uint32 words (bit b of word w: column 32 w + b) and their popcounts."""
+    c = mask.shape[-1]
+    n_words = -(-c // 32)
+    pad = [(0, 0)] * (mask.ndim - 1) + [(0, 32 * n_words - c)]
+    bits = jnp.pad(mask, pad).reshape(mask.shape[:-1] + (n_words, 32)).astype(jnp.uint32)
+    words = jnp.sum(bits << jnp.arange(32, dtype=jnp.uint32), axis=-1, dtype=jnp.uint32)
+    return words, lax.population_count(words).astype(jnp.int32)
+
+
+def _nth_set_bit(words, word_counts, rank):
+    """Column (32 w + b) of the ``rank``-th set bit (from 1) of each row of packed ``words``
+    (..., W) with popcounts ``word_counts``; ``rank`` broadcasts against the leading axes.
+    The word by the words' running counts, the bit by a binary search with popcounts. A rank
+    past the row's count gives some column of its last word (the caller masks it)."""
+    word = jnp.zeros(rank.shape, jnp.int32)
+    before = jnp.zeros(rank.shape, jnp.int32)  # set bits in the words before the rank's word
+    running = jnp.zeros(rank.shape, jnp.int32)
+    for w in range(words.shape[-1] - 1):
+        running = running + word_counts[..., w]
         past = running < rank
         word = word + past
         before = jnp.where(past, running, before)
     rank = rank - before
-    bits_of_word = words[row, word]
-    low = jnp.zeros_like(rank)  # the largest b with fewer than `rank` entries in bits 0..b-1
+    bits = jnp.zeros(rank.shape, jnp.uint32)
+    for w in range(words.shape[-1]):
+        bits = jnp.where(word == w, words[..., w], bits)
+    low = jnp.zeros(rank.shape, jnp.int32)  # the largest b with fewer than `rank` set bits in 0..b-1
     for step in (16, 8, 4, 2, 1):
         probe = low + step
-        below = bits_of_word & ((jnp.uint32(1) << probe.astype(jnp.uint32)) - jnp.uint32(1))
+        below = bits & ((jnp.uint32(1) << probe.astype(jnp.uint32)) - jnp.uint32(1))
         low = jnp.where(lax.population_count(below).astype(jnp.int32) < rank, probe, low)
-    return row, 32 * word + low, wanted <= ends[-1], ends[-1]
+    return 32 * word + low
 
 
 def _all_pairs(config: Config):
@@ -403,15 +421,34 @@ def _shift(config, positions_all):
     return positions_all + list_margin(config)
 
 
-def allocate(config: Config, params, positions_all, *, coarse_extra: int = 0, pair_capacity=None) -> Neighbors:
-    """A fresh neighbour structure for these positions (host side, not jittable)."""
+def allocate(config: Config, params, positions_all, *, cell_extra: int = 0, slot_extra: int = 0,
+             at_least=None, pair_capacity=None) -> Neighbors:
+    """A fresh neighbour structure for these positions (host side, not jittable).
+
+    ``cell_extra``, ``slot_extra``: room over jax-md's own in the cell list and in the
+    neighbour slots; ``at_least``: a :class:`Capacity` whose cells and slots the new list
+    keeps at the least (after an overflow, see :func:`grown`)."""
     grains = positions_all[: config.n_grains]
     if config.neighbors == "all_pairs":
         i, j = _all_pairs(config)
         return Neighbors(None, i, j, grains, jnp.zeros((), bool), jnp.zeros((0,), jnp.int32))
     box_side = float(params.box_side)
     fns = neighbor_fns(config, box_side)
-    coarse = _normalized(config, box_side, fns.allocate(_shift(config, grains), extra_capacity=coarse_extra))
+    floor = at_least or Capacity(0, 0, 0)
+    shifted = _shift(config, grains)
+    coarse = fns.allocate(shifted, extra_capacity=int(cell_extra))
+    cap = coarse.cell_list_capacity
+    if cap is not None and cap < floor.cell:  # jax-md's cell capacity is its fill times a factor plus the extra
+        coarse = fns.allocate(shifted, extra_capacity=int(cell_extra) + floor.cell - cap)
+    if cell_extra or slot_extra or floor.slots:  # jax-md adds its extra to both levels: slots from the occupancy
+        occupancy = int(_occupancy(coarse.idx))
+        width = 9 * coarse.cell_list_capacity if coarse.cell_list_capacity is not None else coarse.idx.shape[0]
+        wanted = max(int(occupancy * config.capacity_multiplier) + int(slot_extra), floor.slots)
+        slots = max(min(wanted, width), occupancy)
+        n_total = coarse.idx.shape[0]
+        idx = jnp.pad(coarse.idx, ((0, 0), (0, max(slots - coarse.idx.shape[1], 0))), constant_values=n_total)
+        coarse = coarse.set(idx=idx[:, :slots], max_occupancy=slots)
+    coarse = _normalized(config, box_side, coarse)
     window = wall_window(config, box_side)
     radii = _radii_all(config, params.radius, params.wall_radius)
     if pair_capacity is None:
@@ -441,7 +478,7 @@ def update(config: Config, params, nbrs: Neighbors, positions_all) -> Neighbors:
         shifted = _shift(config, grains)
         coarse = lax.cond(
             _max_move(config, shifted, nbrs.coarse.reference_position) > _coarse_limit(config),
-            lambda c: _forced(c).update(shifted),  # the check is done: skip jax-md's own
+            lambda c: _rebuilt(config, c, shifted),  # the check is done: skip jax-md's own
             lambda c: c,
             nbrs.coarse,
         )
@@ -473,11 +510,27 @@ def overflowed(config: Config, nbrs: Neighbors) -> bool:
 
 def grown(config: Config, params, nbrs: Neighbors, positions_all, attempt: int) -> Neighbors:
     """Reallocate after an overflow with more room in whichever level overflowed."""
-    coarse_extra = 0
-    if bool(nbrs.coarse.did_buffer_overflow):
-        coarse_extra = max(4, nbrs.coarse.idx.shape[1] // 2) * attempt
+    cell_extra, slot_extra = coarse_extras(nbrs, attempt)
     capacity = nbrs.i.shape[0] * (2 if bool(nbrs.overflow) else 1)
-    return allocate(config, params, positions_all, coarse_extra=coarse_extra, pair_capacity=capacity)
+    return allocate(config, params, positions_all, cell_extra=cell_extra, slot_extra=slot_extra,
+                    at_least=capacity_of(nbrs), pair_capacity=capacity)
+
+
+def coarse_extras(nbrs: Neighbors, attempt: int):
+    """(cell_extra, slot_extra): room to add to the jax-md list's cells and to its neighbour
+    slots after an overflow (single or stacked lists): half the current size times ``attempt``
+    in the level that overflowed, none in the other (which keeps its size: ``at_least``). Why apart: every cell of room adds 9
+    candidates a grain to each rebuild, and room added to both levels on an overflow of the
+    slots alone took a strong 2.5 Hz drive (465 cm/s, fast setting, 8 cycles) to cells of 64 and
+    96 slots where (32, 96) serve; one jax-md rebuild there cost 13.5 ms with cells of 64 and
+    8.4 with 32 (measured 2026-12-17, float64, one core, the other busy)."""
+    partition, _ = jax_md_modules()
+    code = np.bitwise_or.reduce(np.asarray(nbrs.coarse.error.code).ravel())
+    cells = bool(code & partition.PartitionErrorCode.CELL_LIST_OVERFLOW)
+    slots = bool(code & partition.PartitionErrorCode.NEIGHBOR_LIST_OVERFLOW)
+    cell = int(nbrs.coarse.cell_list_capacity or 0)
+    return (max(2, cell // 2) * attempt if cells else 0,
+            max(4, nbrs.coarse.idx.shape[-1] // 2) * attempt if slots else 0)
 
 
 # --- batches ---------------------------------------------------------------------
@@ -490,6 +543,43 @@ def grown(config: Config, params, nbrs: Neighbors, positions_all, attempt: int) 
 # was still valid is harmless, and resetting all references together means the
 # batch rebuilds at the rate of its fastest member, not at the sum of the
 # members' rates (which unsynchronised per-member rebuilds would cost).
+
+
+def _rebuilt(config: Config, coarse, shifted):
+    """The jax-md list rebuilt for grain positions ``shifted`` (jax-md's box): jax-md's cell
+    list, then the neighbours within ``cutoff + coarse_skin`` among the 3 x 3 cells around each
+    grain, each row compacted into the list's slots by :func:`_nth_set_bit`; the same list as
+    ``_forced(coarse).update(shifted)`` (each grain's neighbours in the same slots, the
+    overflow bits raised alike; tests/test_neighbors.py), at a fraction of its cost: jax-md
+    compacts with a cumsum and a scatter over every candidate, both slow on a CPU. Measured
+    (2026-12-17, float64, one core, the other busy; strong 2.5 Hz drive at 465 cm/s, fast
+    setting, cells of 32, 96 slots): a rebuild 1.2 ms against 5.3 for jax-md's update, a whole
+    step 244 us against 444 (same state, same process). jax-md still allocates every list."""
+    partition, _ = jax_md_modules()
+    n, slots = shifted.shape[0], coarse.idx.shape[-1]
+    cl = coarse.cell_list_fn.update(shifted, coarse.cell_list_capacity)
+    ids = cl.id_buffer[..., 0]  # (cells y, cells x, capacity); empty slots hold n
+    per_side = ids.shape[0]
+    cx, cy = cl.particle_cell_id[:, 0], cl.particle_cell_id[:, 1]
+    cells = [(jnp.mod(cy + dy, per_side), jnp.mod(cx + dx, per_side)) for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+    candidates = jnp.concatenate([ids[y, x] for y, x in cells], axis=1)  # (N, 9 capacity)
+    # the candidates' positions from the cell list's own buffer: a gather of whole cells,
+    # several times cheaper on a CPU than one of every candidate's row
+    other = jnp.concatenate([cl.position_buffer[y, x] for y, x in cells], axis=1)  # (N, 9 capacity, 2)
+    dx, dy = shifted[:, None, 0] - other[..., 0], shifted[:, None, 1] - other[..., 1]
+    d2 = dx * dx + dy * dy  # (not a sum over the last axis: XLA then materializes `other`, 10 times dearer)
+    reach = config.cutoff + config.coarse_skin
+    rows = jnp.arange(n, dtype=candidates.dtype)[:, None]
+    near = (candidates < n) & (candidates != rows) & (d2 < reach * reach)
+    words, word_counts = _packed(near)
+    occupancy = jnp.sum(word_counts, axis=-1)
+    rank = jnp.arange(1, slots + 1, dtype=jnp.int32)[None, :]
+    column = _nth_set_bit(words[:, None, :], word_counts[:, None, :], rank)
+    column = jnp.minimum(column, candidates.shape[1] - 1)  # ranks past the count: masked below
+    idx = jnp.where(rank <= occupancy[:, None], jnp.take_along_axis(candidates, column, axis=1), n)
+    error = coarse.error.update(partition.PartitionErrorCode.CELL_LIST_OVERFLOW, cl.did_buffer_overflow)
+    error = error.update(partition.PartitionErrorCode.NEIGHBOR_LIST_OVERFLOW, jnp.max(occupancy) > slots)
+    return coarse.set(idx=idx.astype(coarse.idx.dtype), reference_position=shifted, error=error)
 
 
 def _forced(coarse):
@@ -558,7 +648,8 @@ def _max_move(config: Config, a, b):
     return jnp.max(dx * dx + dy * dy)
 
 
-def allocate_batch(config: Config, params_b, positions_b, *, coarse_extra: int = 0, pair_capacity=None,
+def allocate_batch(config: Config, params_b, positions_b, *, cell_extra: int = 0, slot_extra: int = 0,
+                   at_least=None, pair_capacity=None,
                    box_side=None, known=()) -> Neighbors:
     """Stacked neighbour structures, one per member, with shared capacities (host side).
 
@@ -580,13 +671,13 @@ def allocate_batch(config: Config, params_b, positions_b, *, coarse_extra: int =
     grains_b = positions_b[:, : config.n_grains]
     shifted = _shift(config, grains_b)
     window = wall_window(config, float(np.min(np.asarray(params_b.box_side))))
-    extra = int(coarse_extra)
     base = _template(config, box_side, shifted[0])
     mult = config.capacity_multiplier
     # every piece below is compiled once per capacity rung (and reused by every later
     # allocation on that rung): only the capacities, never the raw estimates, shape a program
     fill = int(jnp.max(_cell_fill(config, box_side, base.cell_size, shifted)))
-    cell = _ladder(max(int(fill * mult) + extra, 1))
+    floor = at_least or Capacity(0, 0, 0)
+    cell = max(_ladder(max(int(fill * mult) + int(cell_extra), 1)), floor.cell)
     for _ in range(8):
         full = _forced_update_all(_sized(base, cell, 9 * cell), shifted)
         if not bool(jnp.any(full.did_buffer_overflow)):
@@ -595,7 +686,8 @@ def allocate_batch(config: Config, params_b, positions_b, *, coarse_extra: int =
     else:
         raise RuntimeError("could not allocate a neighbour list for every member of the batch")
     occupancy = int(_occupancy(full.idx))
-    slots = max(min(_ladder(max(int(occupancy * mult) + extra, 1), 8), 9 * cell), occupancy)
+    slots = max(min(max(_ladder(max(int(occupancy * mult) + int(slot_extra), 1), 8), floor.slots), 9 * cell),
+                occupancy)
     coarse = full.set(idx=full.idx[..., :slots], max_occupancy=slots)
     radii = jax.vmap(lambda p: _radii_all(config, p.radius, p.wall_radius))(params_b)
     if pair_capacity is None:
@@ -628,7 +720,7 @@ def update_batch(config: Config, params_b, nbrs_b: Neighbors, positions_b, activ
         coarse_moved = jax.vmap(lambda a, b: _max_move(config, a, b))(shifted, nbrs_b.coarse.reference_position)
         coarse = lax.cond(
             jnp.any(active_b & (coarse_moved > _coarse_limit(config))),
-            lambda c: jax.vmap(lambda ci, p: _forced(ci).update(p))(c, shifted),
+            lambda c: jax.vmap(lambda ci, p: _rebuilt(config, ci, p))(c, shifted),
             lambda c: c,
             nbrs_b.coarse,
         )

@@ -164,6 +164,57 @@ def test_compaction_finds_the_true_entries_in_row_major_order(shape, p, capacity
     np.testing.assert_array_equal(col[:m], cols[:m])
 
 
+def test_the_coarse_rebuild_gives_jax_md_lists_neighbours_and_overflow_bits():
+    """granjax's rebuild of the jax-md list (_rebuilt) against jax-md's own update: each grain's
+    neighbour set, the reference positions and the error code, on moved grains, with too few
+    slots (neighbour-list overflow) and with the pile squeezed into a few cells (cell overflow)."""
+    scene = settled_pile()
+    cfg, p = scene.config, scene.params
+    allp = sim._all_particles(cfg, p, scene.position)
+    nbrs = nb.allocate(cfg, p, allp)
+    shifted = nb._shift(cfg, allp[: cfg.n_grains])
+    ours = jax.jit(lambda c, x: nb._rebuilt(cfg, c, x))
+    theirs = jax.jit(lambda c, x: nb._forced(c).update(x))
+    moved = shifted + jnp.asarray(np.random.default_rng(1).normal(0, 1.0, shifted.shape))
+    few_slots = nbrs.coarse.set(idx=nbrs.coarse.idx[:, :4], max_occupancy=4)
+    squeezed = 0.3 * shifted + 10.0
+    n = cfg.n_grains
+    for coarse, x, code in ((nbrs.coarse, moved, 0), (few_slots, moved, 1), (nbrs.coarse, squeezed, 3)):
+        a, b = ours(coarse, x), theirs(coarse, x)
+        assert int(a.error.code) == int(b.error.code) == code
+        np.testing.assert_array_equal(np.asarray(a.reference_position), np.asarray(b.reference_position))
+        if code == 0:
+            rows_a = [set(r[r < n].tolist()) for r in np.asarray(a.idx)]
+            rows_b = [set(r[r < n].tolist()) for r in np.asarray(b.idx)]
+            assert rows_a == rows_b and sum(map(len, rows_a)) > 4 * n
+
+
+def test_an_overflow_grows_only_the_level_that_overflowed_and_the_other_keeps_its_size():
+    """Room after an overflow: slots for a neighbour-list overflow, cells for a cell-list one;
+    the reallocated list keeps at least the old cells and slots (``at_least``), in one list and
+    in a batch."""
+    from jax_md.partition import PartitionError
+
+    scene = settled_pile()
+    cfg, p = scene.config, scene.params
+    allp = sim._all_particles(cfg, p, scene.position)
+    nbrs = nb.allocate(cfg, p, allp)
+    cell, slots = nbrs.coarse.cell_list_capacity, nbrs.coarse.idx.shape[1]
+
+    def with_code(code):
+        return nbrs.replace(coarse=nbrs.coarse.set(error=PartitionError(jnp.asarray(code, jnp.uint8))))
+
+    assert nb.coarse_extras(with_code(1), 1) == (0, max(4, slots // 2))
+    assert nb.coarse_extras(with_code(2), 2) == (2 * max(2, cell // 2), 0)
+    assert nb.coarse_extras(with_code(3), 1) == (max(2, cell // 2), max(4, slots // 2))
+    floor = nb.Capacity(2 * cell, 2 * slots, 0)
+    one = nb.capacity_of(nb.allocate(cfg, p, allp, at_least=floor))
+    batch = nb.capacity_of(nb.allocate_batch(cfg, jax.tree_util.tree_map(lambda x: x[None], p), allp[None],
+                                             at_least=floor))
+    for got in (one, batch):
+        assert got.cell >= 2 * cell and got.slots >= 2 * slots
+
+
 @pytest.mark.parametrize("box, wall_radius, wall_gap", [(30.0, 1.0, 0.0), (23.0, 0.7, 1.3), (4.0, 1.0, 0.0)])
 def test_pair_list_holds_every_grain_and_wall_pair_within_reach_once(box, wall_radius, wall_gap):
     """Grains along every side and in every corner (where the wall windows of two sides meet):
