@@ -549,19 +549,21 @@ def _rebuilt(config: Config, coarse, shifted):
     """The jax-md list rebuilt for grain positions ``shifted`` (jax-md's box): jax-md's cell
     list, then the neighbours within ``cutoff + coarse_skin`` among the 3 x 3 cells around each
     grain, each row compacted into the list's slots by :func:`_nth_set_bit`; the same list as
-    ``_forced(coarse).update(shifted)`` (each grain's neighbours in the same slots, the
-    overflow bits raised alike; tests/test_neighbors.py), at a fraction of its cost: jax-md
+    ``_forced(coarse).update(shifted)`` (each grain's neighbours, perhaps in another order of
+    its slots, and the overflow bits raised alike; tests/test_neighbors.py), at a fraction of its cost: jax-md
     compacts with a cumsum and a scatter over every candidate, both slow on a CPU. Measured
     (2026-12-17, float64, one core, the other busy; strong 2.5 Hz drive at 465 cm/s, fast
     setting, cells of 32, 96 slots): a rebuild 1.2 ms against 5.3 for jax-md's update, a whole
-    step 244 us against 444 (same state, same process). jax-md still allocates every list."""
+    step 244 us against 444 (same state, same process). jax-md still allocates every list.
+    In a box of fewer than 3 cells a side jax-md keeps no cell list: its own update then."""
+    if coarse.cell_list_fn is None:
+        return _forced(coarse).update(shifted)
     partition, _ = jax_md_modules()
     n, slots = shifted.shape[0], coarse.idx.shape[-1]
     cl = coarse.cell_list_fn.update(shifted, coarse.cell_list_capacity)
     ids = cl.id_buffer[..., 0]  # (cells y, cells x, capacity); empty slots hold n
-    per_side = ids.shape[0]
-    cx, cy = cl.particle_cell_id[:, 0], cl.particle_cell_id[:, 1]
-    cells = [(jnp.mod(cy + dy, per_side), jnp.mod(cx + dx, per_side)) for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+    cx, cy = cl.particle_cell_id[:, 0], cl.particle_cell_id[:, 1]  # at least 3 cells a side: 9 distinct
+    cells = [(jnp.mod(cy + dy, ids.shape[0]), jnp.mod(cx + dx, ids.shape[1])) for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
     candidates = jnp.concatenate([ids[y, x] for y, x in cells], axis=1)  # (N, 9 capacity)
     # the candidates' positions from the cell list's own buffer: a gather of whole cells,
     # several times cheaper on a CPU than one of every candidate's row

@@ -58,6 +58,24 @@ def test_overflow_is_detected_and_run_matches_all_pairs():
     np.testing.assert_allclose(r1.records["total_lab"], r2.records["total_lab"], rtol=1e-9)
 
 
+def test_a_box_too_small_for_a_cell_list_runs_as_all_pairs():
+    """jax-md keeps no cell list in a box of fewer than 3 cells a side; the list's rebuilds then
+    fall back on jax-md's own update, and a run equals all pairs."""
+    pos, rad = random_disks(5, (0.5, 0.7), 6.0, 1.05, 3)
+    vel = np.random.default_rng(4).normal(0, 100.0, (5, 2))
+    runs = [gj.run(gj.make_scene(pos, rad, vel, box_side=6.0, dtype="float64", neighbors=kind,
+                                 frequency=20.0, amplitude=1.0), steps=1500) for kind in ("list", "all_pairs")]
+    coarse = runs[0].state.nbrs.coarse
+    assert coarse.cell_list_fn is None
+    cfg = runs[0].scene.config
+    moved = nb._shift(cfg, jnp.asarray(pos) + jnp.asarray(np.random.default_rng(5).normal(0, 1.5, pos.shape)))
+    a = jax.jit(lambda c, x: nb._rebuilt(cfg, c, x))(coarse, moved)
+    b = jax.jit(lambda c, x: nb._forced(c).update(x))(coarse, moved)
+    np.testing.assert_array_equal(np.asarray(a.idx), np.asarray(b.idx))
+    np.testing.assert_array_equal(np.asarray(a.reference_position), np.asarray(moved))
+    np.testing.assert_allclose(np.asarray(runs[0].state.position), np.asarray(runs[1].state.position), atol=1e-8)
+
+
 def test_fresh_allocations_repeat_static_fields_so_programs_are_not_traced_again():
     """Scenes of one configuration, allocated apart: the same pytree structure and shapes, so
     a jitted program that carries their states is traced once (jax-md's own allocations differ
