@@ -441,10 +441,8 @@ def allocate(config: Config, params, positions_all, *, cell_extra: int = 0, slot
     if cap is not None and cap < floor.cell:  # jax-md's cell capacity is its fill times a factor plus the extra
         coarse = fns.allocate(shifted, extra_capacity=int(cell_extra) + floor.cell - cap)
     if cell_extra or slot_extra or floor.slots:  # jax-md adds its extra to both levels: slots from the occupancy
-        occupancy = int(_occupancy(coarse.idx))
         width = 9 * coarse.cell_list_capacity if coarse.cell_list_capacity is not None else coarse.idx.shape[0]
-        wanted = max(int(occupancy * config.capacity_multiplier) + int(slot_extra), floor.slots)
-        slots = max(min(wanted, width), occupancy)
+        slots = _slot_count(config, int(_occupancy(coarse.idx)), slot_extra, floor.slots, width)
         n_total = coarse.idx.shape[0]
         idx = jnp.pad(coarse.idx, ((0, 0), (0, max(slots - coarse.idx.shape[1], 0))), constant_values=n_total)
         coarse = coarse.set(idx=idx[:, :slots], max_occupancy=slots)
@@ -514,6 +512,14 @@ def grown(config: Config, params, nbrs: Neighbors, positions_all, attempt: int) 
     capacity = nbrs.i.shape[0] * (2 if bool(nbrs.overflow) else 1)
     return allocate(config, params, positions_all, cell_extra=cell_extra, slot_extra=slot_extra,
                     at_least=capacity_of(nbrs), pair_capacity=capacity)
+
+
+def _slot_count(config: Config, occupancy: int, slot_extra, floor_slots: int, width: int) -> int:
+    """jax-md neighbour slots for a list whose fullest row holds ``occupancy``: spare room, the
+    extra, up the ladder, at least ``floor_slots``, at most ``width`` candidates, never fewer
+    than the occupancy."""
+    wanted = _ladder(max(int(occupancy * config.capacity_multiplier) + int(slot_extra), 1), 8)
+    return max(min(max(wanted, floor_slots), width), occupancy)
 
 
 def coarse_extras(nbrs: Neighbors, attempt: int):
@@ -687,9 +693,7 @@ def allocate_batch(config: Config, params_b, positions_b, *, cell_extra: int = 0
         cell = _ladder(cell + 1)
     else:
         raise RuntimeError("could not allocate a neighbour list for every member of the batch")
-    occupancy = int(_occupancy(full.idx))
-    slots = max(min(max(_ladder(max(int(occupancy * mult) + int(slot_extra), 1), 8), floor.slots), 9 * cell),
-                occupancy)
+    slots = _slot_count(config, int(_occupancy(full.idx)), slot_extra, floor.slots, 9 * cell)
     coarse = full.set(idx=full.idx[..., :slots], max_occupancy=slots)
     radii = jax.vmap(lambda p: _radii_all(config, p.radius, p.wall_radius))(params_b)
     if pair_capacity is None:
