@@ -112,29 +112,27 @@ def measure_costs(variants, *, n, box, steps, rounds, section, log):
     import jax
 
     import granjax as gj
-    from granjax.neighbors import grown, overflowed
-    from granjax.simulate import _all_particles, init_state, rollout
+    from granjax.batch import member
+    from granjax.engine import Driver
 
-    fn = jax.jit(rollout, static_argnums=(0, 3))
-
-    def chunk(scene, state):
-        cfg, p = scene.config, scene.params
+    def chunk(run):
+        """One clean timed chunk of ``steps`` steps (a call that regrew a list compiles again
+        and is redone, untimed): its seconds, or None when the scene faulted."""
         while True:
-            t0 = time.perf_counter()
-            new = fn(cfg, p, state, steps)
-            jax.block_until_ready(new.position)
-            seconds = time.perf_counter() - t0
-            if not overflowed(cfg, new.nbrs):
-                return new, seconds
-            state = state.replace(nbrs=grown(cfg, p, new.nbrs, _all_particles(cfg, p, state.position), 1))
-            jax.block_until_ready(fn(cfg, p, state, steps).position)  # compile the grown list, untimed
+            seconds, clean = run["driver"].rollout(steps)
+            if not run["driver"].active.any():
+                return None
+            if clean:
+                return seconds
 
     runs = {}
     for name, kw in variants.items():
         kw = dict(kw)
         scene = gj.paper_scene(20.0, 600.0, n_grains=n, box_side=box, **kw)
-        warm, _ = chunk(scene, init_state(scene))  # compiles
-        runs[name] = dict(scene=scene, state=warm, restart=warm, faults=0)
+        driver = Driver([scene], devices=jax.local_devices()[:1])
+        runs[name] = dict(scene=scene, driver=driver, faults=0)
+        chunk(runs[name])  # compiles and warms up
+        runs[name]["restart"] = driver.state
     names = list(variants)
     rows = []
     for k in range(rounds):
@@ -143,12 +141,13 @@ def measure_costs(variants, *, n, box, steps, rounds, section, log):
         for name in order:
             run = runs[name]
             for _ in range(3):
-                new, sec = chunk(run["scene"], run["state"])
-                if not int(new.fault_code):
-                    run["state"], seconds[name] = new, sec
+                sec = chunk(run)
+                if sec is not None:
+                    seconds[name] = sec
                     break
                 run["faults"] += 1
-                run["state"] = run["restart"]
+                run["driver"] = Driver([run["scene"]], states=[member(run["restart"], 0)],
+                                       devices=jax.local_devices()[:1])
             else:
                 seconds[name] = math.nan
         for name in names:

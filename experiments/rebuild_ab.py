@@ -26,7 +26,8 @@ def main(argv=None):
 
     from granjax import neighbors as nbm
     from granjax.scene import paper_scene
-    from granjax.simulate import run, step
+    from granjax import run
+    from granjax.simulate import step
 
     scene = paper_scene(dtype="float64", frequency=args.frequency, velocity=args.velocity, seed=0,
                         integrator="gear", steps_per_contact=20)

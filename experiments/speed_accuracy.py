@@ -32,7 +32,7 @@ cost  wall seconds per simulated second of the paper scene (500 grains, f = 20 H
       seed average of the paired differences b(k) - b_ref over the mean b_ref, the error bar
       their standard error (the dynamics are chaotic: averages are compared, not trajectories).
 
-Runs of the paper scene go through granjax.batch.run_batch, the seeds of one integrator x dtype
+Runs of the paper scene go through granjax.run_scenes, the seeds of one integrator x dtype
 x k in one batch (members of one batch run in lockstep: batching different k would make the
 short-step members pay for the long ones). Every run from a fresh neighbour allocation retraces
 the step and keeps a new executable (jax-md stores a new cell-list function in the list's
@@ -262,7 +262,6 @@ def paper_runs(cfg, scene_kw, parts, runs, save):
     import jax
 
     import granjax as gj
-    from granjax.batch import run_batch
     from granjax.observables import balance_error
     from granjax.protocols import point_summary
 
@@ -274,7 +273,7 @@ def paper_runs(cfg, scene_kw, parts, runs, save):
         if key in runs:
             return
         t0 = time.perf_counter()
-        br = run_batch(scenes, cycles=cycles)
+        br = gj.run_scenes(scenes, cycles=cycles)
         wall = time.perf_counter() - t0
         rec = dict(seeds=[s.seed for s in scenes], cycles=cycles, wall_seconds=wall, loop_seconds=br.wall_seconds,
                    steps_per_cycle=[s.steps_per_cycle for s in scenes], dt=[float(s.params.dt) for s in scenes],
@@ -347,8 +346,8 @@ def release(jax):
     jax.clear_caches()
     from granjax import batch as _batch
 
-    _batch._batch_chunk_fn.cache_clear()
-    _batch.batch_rollout_fn.cache_clear()
+    _batch.chunk_fn.cache_clear()
+    _batch.rollout_fn.cache_clear()
     gc.collect()
 
 

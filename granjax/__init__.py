@@ -11,27 +11,17 @@ _jax.config.update("jax_enable_x64", True)
 __version__ = "0.1.0"
 
 from .scene import Config, Params, Scene, SceneError, make_scene, paper_scene, time_step_rule  # noqa: E402
-from .simulate import (  # noqa: E402
-    Ledger,
-    RunResult,
-    SimulationError,
-    State,
-    energies,
-    init_state,
-    observe,
-    rollout,
-    run,
-    step,
-)
+from .simulate import Ledger, SimulationError, State, energies, init_state, observe, rollout, step  # noqa: E402
+from .engine import BatchResult, MemberFailure, RunResult, run, run_scenes  # noqa: E402
 
 from .collide import collide  # noqa: E402
-from .observables import damping, gamma, scaled_units, velocity_field  # noqa: E402
+from .observables import damping, gamma, run_summary, scaled_units, velocity_field  # noqa: E402
 from .protocols import fast_cooling, slow_cooling, slow_cooling_amplitudes  # noqa: E402
 
 __all__ = [
     "Config", "Params", "Scene", "SceneError", "make_scene", "paper_scene", "time_step_rule",
     "Ledger", "RunResult", "SimulationError", "State", "energies", "init_state", "observe",
-    "rollout", "run", "step", "__version__",
-    "collide", "damping", "gamma", "scaled_units", "velocity_field",
+    "rollout", "run", "step", "__version__", "BatchResult", "MemberFailure", "run_scenes",
+    "collide", "damping", "gamma", "run_summary", "scaled_units", "velocity_field",
     "fast_cooling", "slow_cooling", "slow_cooling_amplitudes",
 ]

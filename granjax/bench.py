@@ -14,44 +14,38 @@ import time
 import jax
 import numpy as np
 
+from .engine import Driver
 from .scene import paper_scene
-from .neighbors import grown, overflowed
-from .simulate import _all_particles, init_state, rollout
+
+
+def _timed(driver: Driver, steps: int, repeats: int):
+    """(first call's seconds, the median of ``repeats`` clean timed calls): a call in which a
+    list was regrown (and so compiled again) is redone, not counted."""
+    t0 = time.perf_counter()
+    driver.rollout(steps)
+    first = time.perf_counter() - t0
+    times = []
+    while len(times) < repeats:
+        seconds, clean = driver.rollout(steps)
+        if driver.failures[0] is not None or not driver.active.any():
+            raise RuntimeError("a benchmark scene went unstable: " + driver.failures[0].message)
+        if clean:
+            times.append(seconds)
+    return first, float(np.median(times)), len(times)
 
 
 def benchmark(dtype: str = "float32", *, steps: int = 2000, repeats: int = 3, n_grains: int = 500,
               seed: int = 0, **scene_kwargs) -> dict:
     scene = paper_scene(dtype=dtype, n_grains=n_grains, seed=seed, **scene_kwargs)
-    cfg, params = scene.config, scene.params
-    fn = jax.jit(rollout, static_argnums=(0, 3))
-    state = init_state(scene)
-    t0 = time.perf_counter()
-    state = fn(cfg, params, state, steps)
-    jax.block_until_ready(state.position)
-    compile_and_first = time.perf_counter() - t0
-    times = []
-    while len(times) < repeats:
-        t0 = time.perf_counter()
-        new = fn(cfg, params, state, steps)
-        jax.block_until_ready(new.position)
-        elapsed = time.perf_counter() - t0
-        if overflowed(cfg, new.nbrs):  # grow the list and time this repeat again
-            state = state.replace(nbrs=grown(
-                cfg, params, new.nbrs, _all_particles(cfg, params, state.position), 1))
-            jax.block_until_ready(fn(cfg, params, state, steps).position)  # compile, untimed
-            continue
-        if int(new.fault_code):
-            raise RuntimeError(f"benchmark scene went unstable (fault code {int(new.fault_code)})")
-        times.append(elapsed)
-        state = new
-    med = float(np.median(times))
+    driver = Driver([scene], devices=jax.local_devices()[:1])
+    first, med, n = _timed(driver, steps, repeats)
     return {
         "dtype": dtype,
         "particle_steps_per_second": n_grains * steps / med,
         "seconds_per_step": med / steps,
         "steps": steps,
-        "repeats": len(times),
-        "first_call_seconds": compile_and_first,
+        "repeats": n,
+        "first_call_seconds": first,
         "n_grains": n_grains,
     }
 
@@ -66,49 +60,17 @@ def benchmark_batch(sizes=(1, 4, 16, 64, 256), dtype: str = "float32", *, steps:
     the command line makes one host device per core). The single-scene figure of
     :func:`benchmark` is measured in the same call, for the ratio.
     """
-    import jax.numpy as jnp
-
-    from .batch import _grown_batch, _mesh, batch_config, batch_rollout_fn, init_batch
-    from .neighbors import overflowed_members
-
     single = benchmark(dtype, steps=steps, repeats=repeats, n_grains=n_grains)
     rows = []
     for size in sizes:
         vel = [600.0] if velocities is None else list(velocities)
         scenes = [paper_scene(frequency=20.0, velocity=vel[b % len(vel)], dtype=dtype, n_grains=n_grains, seed=b)
                   for b in range(size)]
-        padded, mesh, sharding = _mesh(size, devices)
-        scenes = scenes + [scenes[0]] * (padded - size)
-        config = batch_config(scenes)
-        params_b, state_b = init_batch(config, scenes)
-        active = jnp.arange(padded) < size
-        if sharding is not None:
-            params_b, state_b = jax.device_put((params_b, state_b), sharding)
-        fn = batch_rollout_fn(config, steps, mesh)
-        t0 = time.perf_counter()
-        state_b = fn(params_b, state_b, active)
-        jax.block_until_ready(state_b.position)
-        first = time.perf_counter() - t0
-        times = []
-        while len(times) < repeats:
-            t0 = time.perf_counter()
-            new = fn(params_b, state_b, active)
-            jax.block_until_ready(new.position)
-            elapsed = time.perf_counter() - t0
-            if overflowed_members(config, new.nbrs).any():
-                state_b = state_b.replace(nbrs=_grown_batch(config, params_b, state_b, new.nbrs, 1))
-                if sharding is not None:
-                    state_b = jax.device_put(state_b, sharding)
-                jax.block_until_ready(fn(params_b, state_b, active).position)  # compile, untimed
-                continue
-            if np.any(np.asarray(new.fault_code)[:size]):
-                raise RuntimeError("a benchmark member went unstable")
-            times.append(elapsed)
-            state_b = new
-        med = float(np.median(times))
+        driver = Driver(scenes, devices=devices)
+        first, med, _ = _timed(driver, steps, repeats)
         rows.append({"batch": size, "particle_steps_per_second": size * n_grains * steps / med,
                      "seconds_per_batch_step": med / steps, "first_call_seconds": first,
-                     "devices": 1 if mesh is None else len(mesh.devices.ravel())})
+                     "devices": 1 if driver.mesh is None else len(driver.mesh.devices.ravel())})
         if progress is not None:
             progress(rows[-1])
     return {"dtype": dtype, "single": single["particle_steps_per_second"], "batches": rows,

@@ -224,7 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _cmd_run(args):
     if args.protocol:
         return _cmd_protocol(args)
-    from . import SimulationError, paper_scene, run
+    from . import SimulationError, paper_scene, run, run_summary
     from .io import write_run
 
     velocity = args.velocity if args.velocity is not None else (None if args.amplitude is not None else 600.0)
@@ -242,7 +242,7 @@ def _cmd_run(args):
         print(f"granjax run: {e}", file=sys.stderr)
         return EXIT_UNSTABLE
     write_run(args.out, result)
-    s = result.summary()
+    s = run_summary(result)
     s["out"] = args.out
     if args.json:
         print(json.dumps(s))

@@ -62,7 +62,9 @@ def scene_attrs(scene) -> dict:
 def write_run(path, result, *, extra_attrs=None) -> None:
     """Write a :class:`granjax.simulate.RunResult` to ``path``."""
     scene, state = result.scene, result.state
-    summary = result.summary()
+    from .observables import run_summary
+
+    summary = run_summary(result)
 
     def write(f):
         for k, v in scene_attrs(scene).items():

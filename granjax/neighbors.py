@@ -421,7 +421,7 @@ def _shift(config, positions_all):
     return positions_all + list_margin(config)
 
 
-def allocate(config: Config, params, positions_all, *, cell_extra: int = 0, slot_extra: int = 0,
+def _allocate_one(config: Config, params, positions_all, *, cell_extra: int = 0, slot_extra: int = 0,
              at_least=None, pair_capacity=None) -> Neighbors:
     """A fresh neighbour structure for these positions (host side, not jittable).
 
@@ -458,7 +458,7 @@ def allocate(config: Config, params, positions_all, *, cell_extra: int = 0, slot
     return Neighbors(coarse, pi, pj, grains, overflow, window)
 
 
-def update(config: Config, params, nbrs: Neighbors, positions_all) -> Neighbors:
+def update_one(config: Config, params, nbrs: Neighbors, positions_all) -> Neighbors:
     """Keep both levels valid for these positions (jittable, ``lax.cond`` rebuilds).
 
     Only the pair list is checked every step. The jax-md list is read only when
@@ -500,17 +500,17 @@ def _coarse_limit(config: Config):
     return (0.5 * (config.coarse_skin - config.skin)) ** 2
 
 
-def overflowed(config: Config, nbrs: Neighbors) -> bool:
+def _overflowed_one(config: Config, nbrs: Neighbors) -> bool:
     if config.neighbors == "all_pairs":
         return False
     return bool(nbrs.coarse.did_buffer_overflow) or bool(nbrs.overflow)
 
 
-def grown(config: Config, params, nbrs: Neighbors, positions_all, attempt: int) -> Neighbors:
+def _grown_one(config: Config, params, nbrs: Neighbors, positions_all, attempt: int) -> Neighbors:
     """Reallocate after an overflow with more room in whichever level overflowed."""
     cell_extra, slot_extra = coarse_extras(nbrs, attempt)
     capacity = nbrs.i.shape[0] * (2 if bool(nbrs.overflow) else 1)
-    return allocate(config, params, positions_all, cell_extra=cell_extra, slot_extra=slot_extra,
+    return _allocate_one(config, params, positions_all, cell_extra=cell_extra, slot_extra=slot_extra,
                     at_least=capacity_of(nbrs), pair_capacity=capacity)
 
 
@@ -671,7 +671,7 @@ def allocate_batch(config: Config, params_b, positions_b, *, cell_extra: int = 0
     (:class:`Capacity`) the batch may take instead of its own, see :func:`reusable`.
     """
     if config.neighbors == "all_pairs":
-        single = allocate(config, jax.tree_util.tree_map(lambda x: x[0], params_b), positions_b[0])
+        single = _allocate_one(config, jax.tree_util.tree_map(lambda x: x[0], params_b), positions_b[0])
         b = positions_b.shape[0]
         return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (b,) + jnp.shape(x)), single)
     if box_side is None:
@@ -750,3 +750,18 @@ def overflowed_members(config: Config, nbrs_b: Neighbors) -> np.ndarray:
     if config.neighbors == "all_pairs":
         return np.zeros(nbrs_b.i.shape[0], bool)
     return np.asarray(nbrs_b.coarse.did_buffer_overflow).astype(bool) | np.asarray(nbrs_b.overflow)
+
+
+# --- transitional: the batch-axis API ---------------------------------------------------
+
+allocate = allocate_batch
+update = update_batch
+overflowed = overflowed_members
+
+
+def grown(config: Config, params_b, positions_b, over_nbrs, attempt, known=()):
+    """Reallocate every member's lists with more room in the level that overflowed."""
+    cell_extra, slot_extra = (0, 0) if config.neighbors == "all_pairs" else coarse_extras(over_nbrs, attempt)
+    capacity = over_nbrs.i.shape[-1] * (2 if bool(jnp.any(over_nbrs.overflow)) else 1)
+    return allocate_batch(config, params_b, positions_b, cell_extra=cell_extra, slot_extra=slot_extra,
+                          at_least=capacity_of(over_nbrs), pair_capacity=capacity, known=known)

@@ -7,18 +7,23 @@ over the next ``average`` (the paper: 30 and 30).
 Slow cooling: one start per frequency; the end state of one amplitude starts the
 next, the amplitude divided by 1.2 each time. At the switch (a cycle boundary,
 where x = 0 and the container moves at +A omega) the grains keep their positions
-and their *lab-frame* velocities: only the container's motion changes.
+and their *lab-frame* velocities: only the container's motion changes. One
+implementation, :func:`run_chains`, advances any number of such chains rung by
+rung, in batches; :func:`slow_cooling` is one chain, and the sweep's slow protocol
+(:mod:`granjax.sweep`) runs all its frequencies' chains through it.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
-from typing import Iterable, Optional
+from typing import Callable, Iterable, Optional, Sequence
 
 import numpy as np
 
 from .observables import damping, gamma, scaled_units, velocity_field
 from .scene import Scene, SceneError, paper_scene
-from .simulate import run
+from .engine import run, run_scenes
+from .observables import run_summary
 
 DEFAULT_FIELD_CELLS = 20  # velocity-field grid: 5 cm cells in the paper's box (0: no field)
 
@@ -47,7 +52,7 @@ def point_summary(result, *, discard: float, average: float, field_cells: int) -
     if field_cells:
         field = velocity_field(result, discard_cycles=discard, cycles=average, cells=field_cells)
         out["max_collective_velocity"] = field["max_collective_velocity"]
-    s = result.summary()
+    s = run_summary(result)
     out["balance_error"] = s["balance_error"]
     out["max_overlap"] = s["max_overlap"]
     out["wall_seconds"] = result.wall_seconds
@@ -98,29 +103,105 @@ def slow_cooling_amplitudes(start_velocity: float, stop_velocity: float, frequen
     return out
 
 
+@dataclasses.dataclass
+class Chain:
+    """One slow-cooling chain: its frequency, the velocity amplitudes A omega of its rungs
+    (largest first), the next rung to run, and the end state of the rung before it
+    (positions, velocities, spins as host arrays; None: the next rung starts afresh)."""
+
+    frequency: float
+    velocities: Sequence[float]
+    rung: int = 0
+    state: Optional[object] = None
+
+
+@dataclasses.dataclass
+class HostState:
+    """A chain's end state on the host (container frame, float64)."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    spin: np.ndarray
+
+    @staticmethod
+    def of(state):
+        return HostState(*(np.asarray(x, np.float64) for x in (state.position, state.velocity, state.spin)))
+
+
+def chain_scene(chain: Chain, make_scene: Callable, **scene_kwargs):
+    """The scene of a chain's next rung and whether it starts afresh: from the previous rung's
+    end state, or (the first rung, or the previous rung failed) the standard fluidized start."""
+    velocity = chain.velocities[chain.rung]
+    if chain.rung == 0 or chain.state is None:
+        return make_scene(chain.frequency, velocity), True
+    base = make_scene(chain.frequency, chain.velocities[chain.rung - 1])
+    return continue_scene(base, chain.state, velocity / (2 * math.pi * chain.frequency), **scene_kwargs), False
+
+
+def run_chains(chains: Sequence[Chain], make_scene: Callable, *, cycles: int, batch_size: int = 1,
+               on_batch: Optional[Callable] = None, known=lambda scenes: (), scene_kwargs=None, **run_kw):
+    """Advance every chain to its last rung, rung by rung, ``batch_size`` chains a batch.
+
+    ``make_scene(frequency, velocity)`` builds a fresh point; ``on_batch(items, batch_result)``
+    is called after every batch with one ``(chain index, rung, scene, RunResult or None,
+    MemberFailure or None, started afresh)`` per member; ``known(scenes)``: neighbour
+    capacities the batch may reuse. Chains of near frequencies share a batch (members run
+    in lockstep by cycles). The batches depend only on which rungs are left, so a resumed
+    run forms the ones an uninterrupted run would have. A failed rung leaves the chain to
+    start afresh at its next rung.
+    """
+    top = max((len(c.velocities) for c in chains), default=0)
+    for rung in range(top):
+        todo = sorted((k for k, c in enumerate(chains) if c.rung == rung and rung < len(c.velocities)),
+                      key=lambda k: (chains[k].frequency, k))
+        for start in range(0, len(todo), batch_size):
+            ks = todo[start:start + batch_size]
+            built = [chain_scene(chains[k], make_scene, **(scene_kwargs or {})) for k in ks]
+            scenes = [b[0] for b in built]
+            br = run_scenes(scenes, cycles=cycles, snapshot_every_chunk=True, known_capacities=known(scenes),
+                            desc=f"rung {rung + 1}/{top}", **run_kw)
+            items = []
+            for k, (scene, fresh), res, fail in zip(ks, built, br.results, br.failures):
+                chains[k].state = None if res is None else HostState.of(res.state)
+                chains[k].rung = rung + 1
+                items.append((k, rung, scene, res, fail, fresh))
+            if on_batch is not None:
+                on_batch(items, br)
+
+
 def slow_cooling(frequency: float, amplitudes: Iterable[float], *, discard: float = 30, average: float = 30,
                  seed: int = 0, field_cells: int = DEFAULT_FIELD_CELLS, progress: bool = False,
                  on_point=None, **scene_kwargs) -> list:
     """Run the amplitudes in order (largest first), each from the end of the last.
 
-    Returns the list of point summaries; ``on_point(summary, result)`` is called
-    after each point (for storing as the sweep goes).
+    Returns the list of point summaries (a failed rung: ``{"status": "failed", ...}`` with
+    the step, time and reason; the next rung then starts afresh); ``on_point(summary,
+    result)`` is called after each point that ran to its end (for storing as it goes).
     """
     amplitudes = list(amplitudes)
     if not amplitudes:
         raise SceneError("slow cooling needs at least one amplitude")
+    if not (discard >= 0 and average > 0) or (discard + average) != int(discard + average):
+        raise SceneError(f"need discard >= 0 and average > 0 cycles, a whole number together, got {discard}, {average}")
+    omega = 2 * math.pi * frequency
     points = []
-    scene = paper_scene(frequency=frequency, amplitude=amplitudes[0], seed=seed, **scene_kwargs)
-    state = None
-    for k, amplitude in enumerate(amplitudes):
-        if k:
-            scene = continue_scene(scene, state, amplitude, **scene_kwargs)
-        result = run(scene, cycles=discard + average, snapshot_every_chunk=bool(field_cells),
-                     progress=progress)
-        summary = point_summary(result, discard=discard, average=average, field_cells=field_cells)
-        summary["protocol"] = "slow"
-        points.append(summary)
-        if on_point is not None:
-            on_point(summary, result)
-        state = result.state
+
+    def make(f, velocity):
+        return paper_scene(frequency=f, amplitude=velocity / omega, seed=seed, **scene_kwargs)
+
+    def collect(items, br):
+        for _, _, scene, res, fail, _ in items:
+            if res is None:
+                points.append({"status": "failed", "protocol": "slow", "frequency": frequency,
+                               "amplitude": scene.amplitude, "velocity": scene.amplitude * omega,
+                               "error_step": fail.step, "error_time": fail.time, "message": fail.message})
+                continue
+            summary = point_summary(res, discard=discard, average=average, field_cells=field_cells)
+            summary["protocol"], summary["status"] = "slow", "ok"
+            points.append(summary)
+            if on_point is not None:
+                on_point(summary, res)
+
+    run_chains([Chain(frequency, [a * omega for a in amplitudes])], make, cycles=int(discard + average),
+               on_batch=collect, scene_kwargs=scene_kwargs, progress=progress)
     return points

@@ -179,6 +179,7 @@ class Scene:
     seed: Optional[int] = None
     frequency: float = 0.0  # f in Hz, as asked (params.omega holds 2 pi f in the run's dtype)
     amplitude: float = 0.0  # A in cm, as asked
+    records_per_cycle: int = 20  # rows of the time series per drive cycle (granjax.engine)
 
     @property
     def n_grains(self) -> int:
@@ -562,6 +563,7 @@ def make_scene(
         seed=seed,
         frequency=frequency,
         amplitude=amplitude,
+        records_per_cycle=int(records_per_cycle),
     )
 
 

@@ -1,4 +1,4 @@
-"""The step, the chunked rollout, energy accounting and blow-up checks.
+"""The pure step, its state, energy accounting and blow-up checks.
 
 The step is a pure function ``step(config, params, state) -> state`` and reads as
 the paper's model: contact forces (eqs. 1-3) between grains and with the wall
@@ -12,17 +12,13 @@ contacts (estimate (ii)), split into normal damping and tangential friction,
 grain-grain and grain-wall. Rates are integrated with the trapezoidal rule.
 The balance  E_lab(t) - E_lab(0) = W_walls - D  holds to O(dt^2).
 
-Long runs go through :func:`run`: jitted chunks of ``lax.scan`` with host-side
-checks in between (neighbour-list overflow -> reallocate and redo the chunk;
-NaN, a disk centre inside another disk, or a disk outside the container ->
-:class:`SimulationError` naming the step and time, with the last good state).
+Faults (NaN, a disk centre nearly inside another disk, a disk outside the
+container) are bits in the state; the host driver (:mod:`granjax.engine`) reads
+them between jitted chunks and turns them into :class:`SimulationError`.
 """
 from __future__ import annotations
 
-import dataclasses
 import functools
-import math
-import time as _time
 from typing import Any, Optional
 
 import jax
@@ -52,6 +48,11 @@ _FAULT_TEXT = {
     "Config.fault_overlap of their contact distance)",
     FAULT_OUTSIDE: "a disk centre left the container",
 }
+
+
+def fault_message(code: int) -> str:
+    """The reasons behind a fault bit mask, in words."""
+    return "; ".join(text for bit, text in _FAULT_TEXT.items() if code & bit)
 
 
 class SimulationError(RuntimeError):
@@ -139,7 +140,7 @@ def time_of(state: State, params: Params):
     return state.step.astype(params.dt.dtype) * params.dt
 
 
-def _all_particles(config: Config, params: Params, position):
+def all_particles(config: Config, params: Params, position):
     """Grain and wall-disk centres stacked, as the neighbour list sees them."""
     if not config.walls:
         return position
@@ -359,7 +360,7 @@ def evaluation_point(config: Config, params: Params, state: State) -> Evaluation
 
 def neighbor_positions(config: Config, params: Params, ev: Evaluation):
     """What the neighbour list must be valid for (no gradient flows through the bookkeeping)."""
-    return lax.stop_gradient(_all_particles(config, params, ev.position))
+    return lax.stop_gradient(all_particles(config, params, ev.position))
 
 
 def advance(config: Config, params: Params, state: State, ev: Evaluation, nbrs, prefix=None) -> State:
@@ -406,7 +407,7 @@ def step(config: Config, params: Params, state: State) -> State:
     one rebuild decision for the whole batch in the middle.
     """
     ev = evaluation_point(config, params, state)
-    nbrs = nb.update(config, lax.stop_gradient(params), state.nbrs, neighbor_positions(config, params, ev))
+    nbrs = nb.update_one(config, lax.stop_gradient(params), state.nbrs, neighbor_positions(config, params, ev))
     return advance(config, params, state, ev, nbrs)
 
 
@@ -439,7 +440,9 @@ def init_state(scene: Scene, *, pair_capacity: Optional[int] = None) -> State:
     position = jnp.asarray(scene.position, f)
     velocity = jnp.asarray(scene.velocity, f)
     spin = jnp.asarray(scene.spin, f)
-    nbrs = nb.allocate(config, params, _all_particles(config, params, position), pair_capacity=pair_capacity)
+    one = jax.tree_util.tree_map(lambda x: x[None], params)
+    nbrs = nb.allocate(config, one, all_particles(config, params, position)[None], pair_capacity=pair_capacity)
+    nbrs = jax.tree_util.tree_map(lambda x: x[0], nbrs)
     return initial_state(config, params, position, velocity, spin, nbrs)
 
 
@@ -489,186 +492,3 @@ def rollout(config: Config, params: Params, state: State, n_steps: int) -> State
         return step(config, params, s), None
 
     return lax.scan(body, state, None, length=n_steps)[0]
-
-
-@functools.lru_cache(maxsize=128)
-def _chunk_fn(config: Config, n_records: int):
-    """A jitted chunk: ``n_records`` rows, each after ``record_every`` steps.
-
-    ``record_every`` is a traced argument (a while loop inside), so scenes that
-    differ only in physical parameters and step counts (a sweep over amplitudes,
-    whose automatic dt and steps per cycle differ) share one compilation.
-    """
-
-    def chunk(params, state, record_every):
-        def record(s, _):
-            s = lax.fori_loop(0, record_every, lambda i, s: step(config, params, s), s)
-            return s, observe(config, params, s)
-
-        return lax.scan(record, state, None, length=n_records)
-
-    return jax.jit(chunk)
-
-
-@dataclasses.dataclass
-class RunResult:
-    """What :func:`run` returns: the final state and the time series."""
-
-    scene: Scene
-    state: State
-    initial: dict  # observe() at the start
-    records: dict  # name -> (n_records,) float64 array
-    snapshots: dict  # "time", "position", "velocity", "spin": arrays per snapshot
-    steps: int
-    wall_seconds: float
-    reallocations: int
-    record_every: int = 1
-
-    @property
-    def time(self):
-        return self.records["time"]
-
-    def summary(self) -> dict:
-        """Run averages: powers over the whole run and the energy balance residual."""
-        from .observables import run_summary
-
-        return run_summary(self)
-
-
-def _host_observe(config, params, state):
-    return {k: float(v) for k, v in jax.device_get(observe(config, params, state)).items()}
-
-
-def _fault_message(code: int) -> str:
-    return "; ".join(text for bit, text in _FAULT_TEXT.items() if code & bit)
-
-
-def run(
-    scene: Scene,
-    *,
-    steps: Optional[int] = None,
-    cycles: Optional[float] = None,
-    state: Optional[State] = None,
-    record_every: Optional[int] = None,
-    chunk_steps: Optional[int] = None,
-    snapshot_every_chunk: bool = False,
-    progress: bool = False,
-) -> RunResult:
-    """Run a scene for ``steps`` steps or ``cycles`` drive cycles, in jitted chunks.
-
-    Records a row of :func:`observe` every ``record_every`` steps (default: 20
-    per drive cycle, else every 50 steps). Chunks default to one drive cycle.
-    Between chunks the host checks the neighbour list (overflow: reallocate
-    with more room and redo the chunk) and the fault flags (raise
-    :class:`SimulationError` with the last good state). With
-    ``snapshot_every_chunk`` the positions, velocities and spins are kept at the
-    start and after every chunk (every drive cycle by default): the cycle-averaged
-    velocity fields are computed from them.
-    """
-    from .scene import SceneError
-
-    config, params = scene.config, scene.params
-    if (steps is None) == (cycles is None):
-        raise SceneError("give exactly one of steps or cycles")
-    if cycles is not None:
-        if not scene.steps_per_cycle:
-            raise SceneError("cycles needs a driven scene with dt=None (a whole number of steps per cycle)")
-        if not (cycles > 0 and math.isfinite(cycles)):
-            raise SceneError(f"cycles must be positive, got {cycles}")
-        steps = int(round(cycles * scene.steps_per_cycle))
-    steps = int(steps)
-    if steps < 1:
-        raise SceneError(f"steps must be at least 1, got {steps}")
-    spc = scene.steps_per_cycle
-    if record_every is None:
-        record_every = spc // 20 if spc and spc % 20 == 0 else 50
-    record_every = max(1, min(int(record_every), steps))
-    if chunk_steps is None:
-        chunk_steps = spc if spc else 50 * record_every
-    records_per_chunk = max(1, int(chunk_steps) // record_every)
-    chunk_steps = records_per_chunk * record_every
-
-    if state is None:
-        state = init_state(scene)
-    initial = _host_observe(config, params, state)
-    rows, snaps = [], {"step": [], "time": [], "position": [], "velocity": [], "spin": []}
-
-    def snapshot(s):
-        snaps["step"].append(int(s.step))
-        snaps["time"].append(float(time_of(s, params)))
-        snaps["position"].append(np.asarray(s.position))
-        snaps["velocity"].append(np.asarray(s.velocity))
-        snaps["spin"].append(np.asarray(s.spin))
-
-    if snapshot_every_chunk:
-        snapshot(state)
-    done, reallocations, retries = 0, 0, 0
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=steps, unit="step", unit_scale=True, desc="granjax", leave=True)
-    t_start = _time.perf_counter()
-    try:
-        while done < steps:
-            n_rec = min(records_per_chunk, (steps - done) // record_every)
-            every = record_every
-            if n_rec == 0:  # a tail shorter than one record interval
-                n_rec, every = 1, steps - done
-            fn = _chunk_fn(config, n_rec)
-            new_state, rec = fn(params, state, jnp.int32(every))
-            if nb.overflowed(config, new_state.nbrs):
-                # Never drop a contact: grow the list and redo this chunk. The spare room grows
-                # with the retries of this chunk only (not with every overflow of the run: a
-                # 60-cycle strong drive overflows in many chunks, and room that grew with the
-                # run's count reached cells of 256 and 256 slots, steps 2-3 times dearer)
-                reallocations += 1
-                retries += 1
-                pos_all = _all_particles(config, params, state.position)
-                state = state.replace(nbrs=nb.grown(config, params, new_state.nbrs, pos_all, retries))
-                continue
-            retries = 0
-            code = int(new_state.fault_code)
-            if code:
-                _raise_fault(config, params, state, new_state)
-            state = new_state
-            rows.append(jax.device_get(rec))
-            done += n_rec * every
-            if snapshot_every_chunk:
-                snapshot(state)
-            if bar is not None:
-                bar.update(n_rec * every)
-                bar.set_postfix_str(f"t={float(time_of(state, params)):.4g} s")
-    finally:
-        if bar is not None:
-            bar.close()
-    wall = _time.perf_counter() - t_start
-    records = {k: np.concatenate([np.atleast_1d(r[k]) for r in rows]) for k in rows[0]}
-    snapshots = {k: np.asarray(v) for k, v in snaps.items()} if snapshot_every_chunk else {}
-    return RunResult(scene, state, initial, records, snapshots, done, wall, reallocations,
-                     record_every=record_every)
-
-
-def _raise_fault(config, params, good: State, bad: State):
-    """Re-run from the chunk start to the step before the fault; raise with that state."""
-    first = int(bad.fault_step)
-    code = int(bad.fault_code)
-    n_good = first - 1 - int(good.step)
-    last_good = good
-    if n_good > 0:
-        last_good = jax.jit(rollout, static_argnums=(0, 3))(config, params, good, n_good)
-    t = first * float(params.dt)
-    if code & (FAULT_NONFINITE | FAULT_OUTSIDE):
-        advice = "a smaller dt (or the automatic rule) usually cures this"
-    else:
-        advice = ("at strong drives this soft material crushes grains nearly through each other "
-                  "whatever the dt (README: 'deep overlaps are physics'); make_scene(fault_overlap=...) "
-                  "relaxes the limit")
-    raise SimulationError(
-        f"simulation unstable at step {first} (t = {t:.6g} s): {_fault_message(code)}. "
-        f"The last good state (step {first - 1}) is attached as .state; {advice}.",
-        step=first,
-        time=t,
-        state=last_good,
-        fault_code=code,
-    )

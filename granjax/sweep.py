@@ -32,7 +32,9 @@ from typing import Optional, Sequence
 import h5py
 import numpy as np
 
+from .engine import run_scenes
 from .io import _atomic_h5
+from .protocols import Chain, HostState, point_summary, run_chains
 from .scene import GRAVITY, PAPER_BOX, SceneError
 
 SCHEMA = "granjax.sweep/1"
@@ -348,9 +350,6 @@ def _known(store: SweepStore, scenes):
 def run_sweep(store: SweepStore, *, batch_size: int = 16, progress: bool = True, devices=None,
               on_batch=None) -> SweepStore:
     """Run every pending point of ``store``, flushing it after each batch."""
-    from .batch import run_batch
-    from .protocols import point_summary
-
     spec = store.spec
     cycles = spec.discard + spec.average
     bar = None
@@ -360,100 +359,89 @@ def run_sweep(store: SweepStore, *, batch_size: int = 16, progress: bool = True,
         bar = tqdm(total=len(store.records), initial=len(store.records) - len(store.pending()),
                    unit="point", desc="sweep")
 
-    def finish(indices, scenes, br):
-        if br.capacity is not None and br.capacity not in store.capacities:
-            store.capacities.append(br.capacity)
-        for i, res, fail in zip(indices, br.results, br.failures):
-            rec = store.records[i]
-            if fail is not None:
-                _failed(rec, fail)
-                # what the point cost, as for the ok ones: the batch's wall time, and the
-                # steps it ran before it stopped
-                rec["wall_seconds"], rec["steps"] = float(br.wall_seconds), float(fail.step)
-            else:
-                summary = point_summary(res, discard=spec.discard, average=spec.average,
-                                        field_cells=spec.field_cells)
-                _fill(rec, summary, res, spec)
-        if bar is not None:
-            bar.update(len(indices))
-            sim = sum(float(r.time[-1]) for r in br.results if r is not None)
-            bar.set_postfix_str(f"{store.counts()['failed']} failed, last batch {sim:.3g} s simulated "
-                                f"in {br.wall_seconds:.0f} s")
+    def finish(indices, br):
+        _finish(store, indices, br, bar)
+        store.flush()
+        if on_batch is not None:
+            on_batch(store)
 
     try:
         if spec.protocol == "fast":
             for indices, scenes in batches_fast(store, batch_size):
-                br = run_batch(scenes, cycles=cycles, snapshot_every_chunk=True, devices=devices,
-                               progress=progress, desc=f"batch of {len(indices)}",
-                               known_capacities=_known(store, scenes))
-                finish(indices, scenes, br)
-                store.flush()
-                if on_batch is not None:
-                    on_batch(store)
+                br = run_scenes(scenes, cycles=cycles, snapshot_every_chunk=True, devices=devices,
+                                progress=progress, desc=f"batch of {len(indices)}",
+                                known_capacities=_known(store, scenes))
+                finish(indices, br)
         else:
-            _run_slow(store, batch_size, progress, devices, finish, on_batch)
+            _run_slow(store, batch_size, progress, devices, finish)
     finally:
         if bar is not None:
             bar.close()
     return store
 
 
-def _run_slow(store, batch_size, progress, devices, finish, on_batch):
-    from .batch import run_batch
-    from .protocols import continue_scene
-
+def _finish(store: SweepStore, indices, br, bar):
+    """Fill the records of one finished batch."""
     spec = store.spec
-    cycles = spec.discard + spec.average
-    n_rungs = len(spec.velocities)
+    if br.capacity is not None and br.capacity not in store.capacities:
+        store.capacities.append(br.capacity)
+    for i, res, fail in zip(indices, br.results, br.failures):
+        rec = store.records[i]
+        if fail is not None:
+            _failed(rec, fail)
+            # what the point cost, as for the ok ones: the batch's wall time, and the
+            # steps it ran before it stopped
+            rec["wall_seconds"], rec["steps"] = float(br.wall_seconds), float(fail.step)
+        else:
+            summary = point_summary(res, discard=spec.discard, average=spec.average, field_cells=spec.field_cells)
+            _fill(rec, summary, res, spec)
+    if bar is not None:
+        bar.update(len(indices))
+        sim = sum(float(r.time[-1]) for r in br.results if r is not None)
+        bar.set_postfix_str(f"{store.counts()['failed']} failed, last batch {sim:.3g} s simulated "
+                            f"in {br.wall_seconds:.0f} s")
+
+
+def _run_slow(store, batch_size, progress, devices, finish):
+    """The slow protocol's chains (one per frequency) through :func:`granjax.protocols.run_chains`,
+    each resumed at its first pending rung from the stored end state of the rung before."""
+    spec = store.spec
     # every scene of the ladder is built (and so checked) before any compute: a point the
     # scene rules refuse (e.g. float32 at a slow drive) stops the sweep here, not midway
     for i in store.pending():
         _scene(spec, store.records[i]["frequency"], store.records[i]["velocity"])
-    for rung in range(n_rungs):
-        todo = [i for i, r in enumerate(store.records) if r["rung"] == rung and r["status"] == "pending"]
-        # members run in lockstep by cycles: chains of near frequencies share a batch
-        todo.sort(key=lambda i: (store.records[i]["frequency"], i))
-        for start in range(0, len(todo), batch_size):
-            indices, scenes = [], []
-            for i in todo[start:start + batch_size]:
-                rec = store.records[i]
-                chain = rec["chain"]
-                prev = None
-                if rung > 0:
-                    prev = next(r for r in store.records if r["chain"] == chain and r["rung"] == rung - 1)
-                if prev is not None and prev["status"] == "ok":
-                    st = store.chain_states[chain]
-                    base = _scene(spec, rec["frequency"], prev["velocity"])
-                    state = _HostState(st["position"], st["velocity"], st["spin"])
-                    scene = continue_scene(base, state, rec["velocity"] / (2 * math.pi * rec["frequency"]),
-                                           **spec.scene_options())
-                else:
-                    # the first rung, or the previous point failed: the chain starts afresh
-                    # from the standard fluidized start (chain_start marks it)
-                    scene = _scene(spec, rec["frequency"], rec["velocity"])
-                    rec["chain_start"] = 1
-                indices.append(i)
-                scenes.append(scene)
-            if not indices:
-                store.flush()
-                continue
-            br = run_batch(scenes, cycles=cycles, snapshot_every_chunk=True, devices=devices,
-                           progress=progress, desc=f"rung {rung + 1}/{n_rungs}",
-                           known_capacities=_known(store, scenes))
-            finish(indices, scenes, br)
-            for i, res in zip(indices, br.results):
-                if res is not None:
-                    store.chain_states[store.records[i]["chain"]] = dict(
-                        position=np.asarray(res.state.position, np.float64),
-                        velocity=np.asarray(res.state.velocity, np.float64),
-                        spin=np.asarray(res.state.spin, np.float64), rung=rung)
-            store.flush()
-            if on_batch is not None:
-                on_batch(store)
+    by_chain = {}
+    for i, rec in enumerate(store.records):
+        by_chain.setdefault(rec["chain"], []).append(i)
+    names, chains = [], []
+    for name, idx in by_chain.items():
+        idx.sort(key=lambda i: store.records[i]["rung"])
+        pending = [store.records[i]["rung"] for i in idx if store.records[i]["status"] == "pending"]
+        if not pending:
+            continue
+        rung = min(pending)
+        state = None
+        if rung > 0 and store.records[idx[rung - 1]]["status"] == "ok" and name in store.chain_states:
+            st = store.chain_states[name]
+            state = HostState(st["position"], st["velocity"], st["spin"])
+        names.append(name)
+        chains.append(Chain(store.records[idx[0]]["frequency"], [store.records[i]["velocity"] for i in idx],
+                            rung=rung, state=state))
+        by_chain[name] = idx
 
+    def on_batch(items, br):
+        indices = []
+        for k, rung, _, res, _, fresh in items:
+            i = by_chain[names[k]][rung]
+            if fresh:
+                store.records[i]["chain_start"] = 1
+            if res is not None:
+                st = HostState.of(res.state)
+                store.chain_states[names[k]] = dict(position=st.position, velocity=st.velocity, spin=st.spin,
+                                                    rung=rung)
+            indices.append(i)
+        finish(indices, br)
 
-@dataclasses.dataclass
-class _HostState:
-    position: np.ndarray
-    velocity: np.ndarray
-    spin: np.ndarray
+    run_chains(chains, lambda f, v: _scene(spec, f, v), cycles=spec.discard + spec.average, batch_size=batch_size,
+               on_batch=on_batch, known=lambda scenes: _known(store, scenes), scene_kwargs=spec.scene_options(),
+               progress=progress, devices=devices)

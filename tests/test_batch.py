@@ -31,7 +31,7 @@ def _scenes(neighbors="list"):
 @pytest.fixture(scope="module")
 def batch_and_singles():
     scenes = _scenes()
-    br = gb.run_batch(scenes, cycles=1, snapshot_every_chunk=True)
+    br = gj.run_scenes(scenes, cycles=1, snapshot_every_chunk=True)
     singles = [gj.run(s, cycles=1, snapshot_every_chunk=True) for s in scenes]
     return scenes, br, singles
 
@@ -56,7 +56,7 @@ def test_a_batch_of_one_runs_the_single_scene_step(batch_and_singles):
     and the batch step of one member equals `step` (to round-off: XLA fuses the two programs
     differently; measured a 1-ulp difference in one coordinate)."""
     scenes, _, singles = batch_and_singles
-    one = gb.run_batch(scenes[1:2], cycles=1)
+    one = gj.run_scenes(scenes[1:2], cycles=1)
     assert one.failures == [None]
     np.testing.assert_allclose(np.asarray(one.results[0].state.position), np.asarray(singles[1].state.position),
                                atol=1e-6)
@@ -73,7 +73,7 @@ def test_a_batch_of_one_runs_the_single_scene_step(batch_and_singles):
 
 def test_list_batch_equals_all_pairs_batch(batch_and_singles):
     scenes, br, _ = batch_and_singles
-    ref = gb.run_batch(_scenes("all_pairs"), cycles=1)
+    ref = gj.run_scenes(_scenes("all_pairs"), cycles=1)
     for rb, ra in zip(br.results, ref.results):
         np.testing.assert_allclose(np.asarray(rb.state.position), np.asarray(ra.state.position), atol=1e-6)
         np.testing.assert_allclose(rb.records["normal_gg"], ra.records["normal_gg"], rtol=1e-6,
@@ -82,7 +82,7 @@ def test_list_batch_equals_all_pairs_batch(batch_and_singles):
 
 def test_overflow_grows_the_lists_and_redoes_the_chunk(monkeypatch, batch_and_singles):
     scenes, br, _ = batch_and_singles
-    real = nb.allocate_batch
+    real = nb.allocate
     calls = []
 
     def tiny_first(config, params_b, positions_b, **kw):
@@ -91,8 +91,8 @@ def test_overflow_grows_the_lists_and_redoes_the_chunk(monkeypatch, batch_and_si
             kw["pair_capacity"] = 8  # far too small: the first chunk must overflow
         return real(config, params_b, positions_b, **kw)
 
-    monkeypatch.setattr(nb, "allocate_batch", tiny_first)
-    grown = gb.run_batch(scenes, cycles=1)
+    monkeypatch.setattr(nb, "allocate", tiny_first)
+    grown = gj.run_scenes(scenes, cycles=1)
     assert grown.reallocations >= 1
     for rg, rb in zip(grown.results, br.results):
         np.testing.assert_allclose(np.asarray(rg.state.position), np.asarray(rb.state.position), atol=1e-6)
@@ -105,7 +105,7 @@ def test_a_failing_member_is_reported_and_the_others_finish(batch_and_singles):
     bad = gj.paper_scene(frequency=40.0, velocity=400.0, seed=1, dt=period / 40, allow_unstable_dt=True,
                          init_speed=1000.0, **SMALL)
     assert bad.steps_per_cycle == 40
-    mixed = gb.run_batch([scenes[0], bad, scenes[2]], cycles=1)
+    mixed = gj.run_scenes([scenes[0], bad, scenes[2]], cycles=1)
     assert mixed.results[1] is None and mixed.failures[1] is not None
     assert mixed.failures[1].message and 0 < mixed.failures[1].step <= 40
     for k in (0, 2):
@@ -148,8 +148,8 @@ def test_sharded_batch_equals_one_device(tmp_path):
         kw = dict(n_grains=30, box_side=20.0, dtype="float64")
         scenes = [gj.paper_scene(frequency=40.0, velocity=v, seed=k, **kw) for k, v in enumerate((150., 300., 450.))]
         assert len(jax.local_devices()) == 4
-        many = gb.run_batch(scenes, cycles=1)
-        one = gb.run_batch(scenes, cycles=1, devices=jax.local_devices()[:1])
+        many = gj.run_scenes(scenes, cycles=1)
+        one = gj.run_scenes(scenes, cycles=1, devices=jax.local_devices()[:1])
         out = [float(np.max(np.abs(np.asarray(a.state.position) - np.asarray(b.state.position))))
                for a, b in zip(many.results, one.results)]
         work = [abs(a.records["wall_work"][-1] / b.records["wall_work"][-1] - 1) for a, b in zip(many.results, one.results)]
@@ -174,18 +174,18 @@ def test_a_batch_grows_its_spare_room_with_the_retries_of_one_chunk_only(monkeyp
     """As run(): overflows in chunks 2, 4 and twice in chunk 6 grow with attempts 1, 1, 1, 2."""
     scenes = _scenes()[:2]
     calls, attempts = {"n": 0}, []
-    real_over, real_grown = nb.overflowed_members, gb._grown_batch
+    real_over, real_grown = nb.overflowed, nb.grown
 
     def over(config, nbrs):
         calls["n"] += 1
         return real_over(config, nbrs) | (calls["n"] in (2, 5, 8, 9))
 
-    def grown(config, params_b, state_b, over_nbrs, attempt, known=()):
+    def grown(config, params_b, positions_b, over_nbrs, attempt, known=()):
         attempts.append(attempt)
-        return real_grown(config, params_b, state_b, over_nbrs, attempt, known)
+        return real_grown(config, params_b, positions_b, over_nbrs, attempt, known=known)
 
-    monkeypatch.setattr(nb, "overflowed_members", over)
-    monkeypatch.setattr(gb, "_grown_batch", grown)
-    br = gb.run_batch(scenes, cycles=7)
+    monkeypatch.setattr(nb, "overflowed", over)
+    monkeypatch.setattr(nb, "grown", grown)
+    br = gj.run_scenes(scenes, cycles=7)
     assert attempts == [1, 1, 1, 2] and br.reallocations == 4
     assert all(f is None for f in br.failures)

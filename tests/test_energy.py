@@ -34,7 +34,7 @@ def test_energy_balance_in_shaken_paper_box(dtype):
     """E_lab(t) - E_lab(0) = W_walls - D within 1e-3 of the energy that flowed, over several cycles."""
     scene = gj.paper_scene(frequency=20.0, velocity=600.0, dtype=dtype)
     result = gj.run(scene, cycles=3)
-    s = result.summary()
+    s = gj.run_summary(result)
     assert s["balance_error"] < TOL[dtype]["balance"], s["balance_error"]
     # both sides are substantial: the walls did work and contacts dissipated it
     assert s["wall_power"] > 0 and s["dissipation_power"] > 0

@@ -364,7 +364,7 @@ def test_energy_drift_and_ledger(name):
     assert np.max(result.records["elastic"]) > 0  # it collided
     assert result.records["normal_gg"][-1] == 0
     assert drift < DRIFT[name], drift
-    driven = gj.run(box_scene(name, conservative=False), steps=N_BOX_STEPS, record_every=100,
-                    chunk_steps=N_BOX_STEPS).summary()
+    driven = gj.run_summary(gj.run(box_scene(name, conservative=False), steps=N_BOX_STEPS, record_every=100,
+                                   chunk_steps=N_BOX_STEPS))
     assert driven["dissipation_power"] > 0 and driven["wall_power"] != 0
     assert driven["balance_error"] < BALANCE[name], driven["balance_error"]

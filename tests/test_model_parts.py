@@ -191,7 +191,7 @@ def smooth_run():
 
 
 def test_energy_balance_in_shaken_smooth_box(smooth_run):
-    s = smooth_run.summary()
+    s = gj.run_summary(smooth_run)
     assert s["balance_error"] < TOL["float64"]["balance"], s["balance_error"]
     assert s["wall_power"] > 0
     parts = s["dissipation_parts"]

@@ -95,15 +95,15 @@ def test_short_batches_of_a_sweep_reuse_the_capacities_it_has_compiled(tmp_path,
     """The store keeps the neighbour capacities its batches ended with; a short batch is offered
     them (and takes one only when at most a rung above its need, test_neighbors), a long batch
     is not; the store keeps them for a resumed sweep."""
-    from granjax import batch as gb
+    from granjax import protocols
 
-    real, offered = gb.run_batch, []
+    real, offered = protocols.run_scenes, []
 
     def spy(scenes, **kw):
         offered.append(kw.get("known_capacities"))
         return real(scenes, **kw)
 
-    monkeypatch.setattr(gb, "run_batch", spy)
+    monkeypatch.setattr(protocols, "run_scenes", spy)
     spec = sw.grid_spec([40.0], [600.0, 400.0, 250.0], protocol="slow", discard=1, average=1,
                         n_grains=60, dtype="float64", field_cells=0)
     path = tmp_path / "slow.h5"
@@ -148,19 +148,19 @@ def test_plot_commands_draw_from_a_store(tmp_path):
 def test_a_slow_chain_restarts_afresh_after_a_failed_point(tmp_path, monkeypatch):
     """Chain 400 -> 333 -> 278 cm/s with the 333 point failing: 400 ok, 333 failed, 278 run
     from the fluidized start (chain_start), equal to a fresh fast-cooling point there."""
-    from granjax import batch as gb
+    from granjax import protocols
 
-    real = gb.run_batch
+    real = protocols.run_scenes
 
     def failing_333(scenes, **kw):
         br = real(scenes, **kw)
         for k, s in enumerate(scenes):
             if round(s.amplitude * 2 * np.pi * s.frequency) == 333:
                 br.results[k] = None
-                br.failures[k] = gb.MemberFailure(7, 7e-5, 2, "injected failure")
+                br.failures[k] = gj.MemberFailure(7, 7e-5, 2, "injected failure")
         return br
 
-    monkeypatch.setattr(gb, "run_batch", failing_333)
+    monkeypatch.setattr(protocols, "run_scenes", failing_333)
     spec = sw.grid_spec([40.0], [400.0, 400.0 / 1.2, 400.0 / 1.44], protocol="slow", discard=0, average=1,
                         n_grains=20, dtype="float64", field_cells=0)
     store = sw.run_sweep(sw.SweepStore.open(tmp_path / "s.h5", spec, resume=False), progress=False)

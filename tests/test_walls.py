@@ -57,4 +57,4 @@ def test_no_escape_at_the_strongest_drive():
     r = gj.run(scene, cycles=5)
     pos = np.asarray(r.state.position)
     assert np.all((pos > 0) & (pos < 100.0))
-    assert r.summary()["balance_error"] < 3e-3
+    assert gj.run_summary(r)["balance_error"] < 3e-3

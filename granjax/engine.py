@@ -1,0 +1,373 @@
+"""The host driver: B >= 1 scenes advanced in jitted chunks, one way for every caller.
+
+A single run is a batch of one (:func:`run`), a sweep batch is a batch of many
+(:func:`run_scenes`), the benchmark times plain chunks (:meth:`Driver.rollout`): all go
+through :class:`Driver`, which between jitted chunks
+
+- reads the neighbour lists' overflow flags: a member whose list overflowed has every
+  member's lists regrown (:func:`granjax.neighbors.grown`, more room in the level that
+  overflowed, growing with the retries of this chunk only) and the chunk redone, so no
+  contact is ever dropped;
+- reads the fault flags (NaN, a compression past ``Config.fault_overlap``, a disk outside
+  the container): a member that faulted is recorded (:class:`MemberFailure`: the step,
+  time and reason, and its state at the start of the chunk), frozen, and the chunk redone
+  for the others; a single run turns that into a :class:`granjax.SimulationError` with
+  the last good state.
+
+Records: ``records_per_cycle`` rows of :func:`granjax.simulate.observe` per drive cycle
+(the scene's, 20 by default) when run by cycles; every ``record_every`` steps when run by
+steps. Snapshots (positions, velocities, spins) at the start and after every chunk.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import operator
+import time as _time
+from typing import Any, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import neighbors as nb
+from .batch import (
+    batch_config,
+    batch_positions,
+    chunk_fn,
+    device_mesh,
+    init_batch,
+    member,
+    rollout_fn,
+)
+from .scene import Scene, SceneError
+from .simulate import FAULT_NONFINITE, FAULT_OUTSIDE, SimulationError, State, fault_message, observe, rollout
+
+SNAPSHOT_FIELDS = ("step", "time", "position", "velocity", "spin")
+
+
+@dataclasses.dataclass
+class MemberFailure:
+    """Why a member stopped: the step and time of its first fault, the reason, and its state
+    at the start of the chunk it faulted in (``start``, for re-running to the last good step)."""
+
+    step: int
+    time: float
+    fault_code: int
+    message: str
+    start: Any = None
+
+
+@dataclasses.dataclass
+class RunResult:
+    """One member's run: its final state and time series."""
+
+    scene: Scene
+    state: State
+    initial: dict  # observe() at the start
+    records: dict  # name -> (n_records,) float64 array
+    snapshots: dict  # "step", "time", "position", "velocity", "spin": arrays per snapshot
+    steps: int
+    wall_seconds: float
+    reallocations: int
+    record_every: int = 1
+
+    @property
+    def time(self):
+        return self.records["time"]
+
+
+@dataclasses.dataclass
+class BatchResult:
+    """What :func:`run_scenes` returns: one RunResult per member (None where it failed)."""
+
+    results: list  # RunResult or None
+    failures: list  # MemberFailure or None
+    wall_seconds: float
+    reallocations: int
+    steps: int  # batch steps taken (the largest member's step count)
+    capacity: Optional[nb.Capacity] = None  # the neighbour capacities the batch ended with
+
+    @property
+    def ok(self):
+        return [f is None for f in self.failures]
+
+
+class Driver:
+    """B >= 1 scenes on the host: stacked parameters and states, the device mesh, which
+    members are still running, and the chunk loop with regrowth and faults."""
+
+    def __init__(self, scenes: Sequence[Scene], *, states=None, devices=None, known_capacities=()):
+        self.scenes = list(scenes)
+        self.n = len(self.scenes)
+        self.config = batch_config(self.scenes)
+        padded, self.mesh, self.sharding = device_mesh(self.n, devices)
+        pad = padded - self.n
+        members = self.scenes + [self.scenes[0]] * pad
+        if states is not None:
+            states = list(states) + [states[0]] * pad
+        self.known = tuple(known_capacities)
+        self.params, self.state = init_batch(self.config, members, self.known, states)
+        self.active = np.arange(padded) < self.n
+        self.failures: list = [None] * padded
+        self.reallocations = 0
+        self._put()
+
+    def _put(self):
+        if self.sharding is not None:
+            self.params, self.state = jax.device_put((self.params, self.state), self.sharding)
+
+    @property
+    def capacity(self) -> nb.Capacity:
+        return nb.capacity_of(self.state.nbrs)
+
+    def observe(self) -> list:
+        """:func:`granjax.simulate.observe` of every member, as host floats."""
+        obs = jax.device_get(jax.vmap(observe, (None, 0, 0))(self.config, self.params, self.state))
+        return [{k: float(v[b]) for k, v in obs.items()} for b in range(self.n)]
+
+    def snapshot(self) -> dict:
+        """(B, ...) host copies of every member's step, time, positions, velocities, spins."""
+        step, x, v, w = jax.device_get((self.state.step, self.state.position, self.state.velocity,
+                                        self.state.spin))
+        t = np.asarray(step) * np.asarray(self.params.dt, np.float64)
+        return dict(zip(SNAPSHOT_FIELDS, (np.asarray(step), t, np.asarray(x), np.asarray(v), np.asarray(w))))
+
+    def chunk(self, n_records: int, every) -> Optional[dict]:
+        """Advance ``n_records`` record intervals (member b: ``every[b]`` steps each); return the
+        rows (name -> (n_records, B) host arrays), or None when no member is left running."""
+        fn = chunk_fn(self.config, int(n_records), self.mesh)
+        every = np.asarray(every, np.int32).reshape(-1)
+        every = jnp.asarray(np.concatenate([every, np.full(self.active.size - every.size, every[0], np.int32)]))
+        return self._until_clean(lambda: fn(self.params, self.state, every, jnp.asarray(self.active)))
+
+    def rollout(self, n_steps: int) -> tuple:
+        """Advance ``n_steps`` steps without records (the benchmark's chunk). Returns (seconds of
+        the last call, whether that call was the first: a regrown list compiles again)."""
+        fn = rollout_fn(self.config, int(n_steps), self.mesh)
+        timing = {}
+
+        def call():
+            t0 = _time.perf_counter()
+            new = fn(self.params, self.state, jnp.asarray(self.active))
+            jax.block_until_ready(new.position)
+            timing["retries"] = timing.get("retries", -1) + 1
+            timing["seconds"] = _time.perf_counter() - t0
+            return new, None
+
+        self._until_clean(call)
+        return timing["seconds"], timing["retries"] == 0
+
+    def _until_clean(self, call):
+        retries = 0
+        while self.active.any():
+            new, rows = call()
+            over = nb.overflowed(self.config, new.nbrs) & self.active
+            if over.any():
+                retries += 1
+                self._regrow(new, retries)
+                continue
+            codes = np.asarray(new.fault_code)
+            bad = self.active & (codes != 0)
+            if bad.any():
+                self._fail(new, bad, codes)
+                continue
+            self.state = new
+            return None if rows is None else jax.device_get(rows)
+        return None
+
+    def _regrow(self, over_state, attempt: int):
+        """Every member's lists again with more room (growing with this chunk's retries: room
+        that grew with every overflow of a long strong drive made each step dearer)."""
+        self.reallocations += 1
+        positions = batch_positions(self.config, self.params, self.state.position)
+        nbrs = nb.grown(self.config, self.params, positions, over_state.nbrs, attempt, known=self.known)
+        self.state = self.state.replace(nbrs=nbrs)
+        self._put()
+
+    def _fail(self, new, bad, codes):
+        """Freeze the members that faulted at the chunk start (finite) and record why: a failed
+        member must not steer the others' rebuilds or fill the lists."""
+        steps = np.asarray(new.fault_step)
+        dts = np.asarray(self.params.dt, np.float64)
+        for b in np.flatnonzero(bad):
+            code = int(codes[b])
+            self.failures[b] = MemberFailure(int(steps[b]), float(steps[b] * dts[b]), code, fault_message(code),
+                                             start=member(self.state, b))
+        self.active = self.active & ~bad
+
+    def result(self, b: int, initial: dict, rows: list, snapshots: list, wall: float, record_every) -> Optional[RunResult]:
+        """Member ``b``'s :class:`RunResult` (None if it failed or ran nothing)."""
+        if self.failures[b] is not None or not rows:
+            return None
+        records = {k: np.concatenate([np.asarray(r[k])[:, b] for r in rows]) for k in rows[0]}
+        snaps = {k: np.stack([s[k][b] for s in snapshots]) for k in SNAPSHOT_FIELDS} if snapshots else {}
+        state = member(self.state, b)
+        return RunResult(self.scenes[b], state, initial, records, snaps, int(np.asarray(self.state.step)[b]),
+                         wall, self.reallocations, record_every=int(record_every[b]))
+
+
+def _whole(name: str, value, minimum: int = 1) -> int:
+    """``value`` as an int >= ``minimum``, refusing fractions, bools and non-numbers."""
+    try:
+        number = operator.index(value)
+    except TypeError:
+        if isinstance(value, float) and value.is_integer():
+            number = int(value)
+        else:
+            raise SceneError(f"{name} must be a whole number, got {value!r}") from None
+    if isinstance(value, bool) or number < minimum:
+        raise SceneError(f"{name} must be a whole number >= {minimum}, got {value!r}")
+    return number
+
+
+def plan_by_cycles(scenes: Sequence[Scene], cycles, snapshots_per_cycle: int = 1) -> tuple:
+    """(chunks, record_every): ``snapshots_per_cycle`` chunks a drive cycle of every member
+    (a snapshot can follow each), ``records_per_cycle`` rows a cycle; chunks is a list of
+    (n_records, every (B,))."""
+    cycles = _whole("cycles", cycles)
+    per = _whole("snapshots_per_cycle", snapshots_per_cycle)
+    rpc = {s.records_per_cycle for s in scenes}
+    if len(rpc) != 1:
+        raise SceneError("the scenes of a batch must record the same number of rows per cycle")
+    rpc = rpc.pop()
+    for k, s in enumerate(scenes):
+        if not s.steps_per_cycle or s.steps_per_cycle % rpc:
+            raise SceneError(f"scene {k}: running by drive cycles needs a driven scene with the automatic dt "
+                             f"(a whole number of steps per cycle, a multiple of records_per_cycle = {rpc})")
+    if rpc % per:
+        raise SceneError(f"snapshots_per_cycle ({per}) must divide the scene's records_per_cycle ({rpc}): "
+                         f"a snapshot is taken at a record")
+    every = np.array([s.steps_per_cycle // rpc for s in scenes], np.int32)
+    return [(rpc // per, every)] * (cycles * per), every
+
+
+def plan_by_steps(scenes: Sequence[Scene], steps, record_every=None, chunk_steps=None) -> tuple:
+    """(chunks, record_every): ``steps`` steps of every member, a row every ``record_every``
+    (default: ``records_per_cycle`` rows a drive cycle where a cycle is whole, else every 50
+    steps), chunks of ``chunk_steps`` (default: one drive cycle, else 50 records)."""
+    steps = _whole("steps", steps)
+    spc = scenes[0].steps_per_cycle if all(s.steps_per_cycle == scenes[0].steps_per_cycle for s in scenes) else 0
+    rpc = scenes[0].records_per_cycle
+    if record_every is None:
+        record_every = spc // rpc if spc and spc % rpc == 0 else 50
+    every = min(_whole("record_every", record_every), steps)
+    if chunk_steps is None:
+        chunk_steps = spc if spc else 50 * every
+    per_chunk = max(1, _whole("chunk_steps", chunk_steps) // every)
+    chunks, done = [], 0
+    while done < steps:
+        n_rec = min(per_chunk, (steps - done) // every)
+        step_every = every
+        if n_rec == 0:  # a tail shorter than one record interval
+            n_rec, step_every = 1, steps - done
+        chunks.append((n_rec, np.full(len(scenes), step_every, np.int32)))
+        done += n_rec * step_every
+    return chunks, np.full(len(scenes), every, np.int32)
+
+
+def run_scenes(scenes: Sequence[Scene], *, cycles=None, steps=None, states=None, record_every=None,
+               chunk_steps=None, snapshot_every_chunk: bool = False, snapshots_per_cycle: int = 1,
+               progress: bool = False, desc: str = "granjax", devices=None, known_capacities=()) -> BatchResult:
+    """Run every scene for ``cycles`` whole drive cycles or ``steps`` steps, together.
+
+    Returns per-member :class:`RunResult` objects, which the observables
+    (:func:`granjax.damping`, :func:`granjax.velocity_field`) read as they read a single run.
+    ``states``: a state per scene to start from. By cycles, a chunk is
+    1 / ``snapshots_per_cycle`` of a drive cycle (which must divide the scenes'
+    ``records_per_cycle``), and ``snapshot_every_chunk`` keeps a snapshot after each. ``devices``: the devices to shard the batch
+    over (default: all local ones). ``known_capacities``: neighbour capacities
+    (:class:`granjax.neighbors.Capacity`) already compiled, which the batch takes where one is
+    at most a rung above what it needs (:func:`granjax.neighbors.reusable`).
+    """
+    scenes = list(scenes)
+    if (steps is None) == (cycles is None):
+        raise SceneError("give exactly one of steps or cycles")
+    if cycles is not None:
+        chunks, record_every = plan_by_cycles(scenes, cycles, snapshots_per_cycle)
+    else:
+        chunks, record_every = plan_by_steps(scenes, steps, record_every, chunk_steps)
+    driver = Driver(scenes, states=states, devices=devices, known_capacities=known_capacities)
+    initial = driver.observe()
+    rows, snapshots = [], []
+    if snapshot_every_chunk:
+        snapshots.append(driver.snapshot())
+    by_cycles = cycles is not None
+    bar = _bar(progress, desc, int(cycles) if by_cycles else sum(n * int(e[0]) for n, e in chunks),
+               "cycle" if by_cycles else "step")
+    t_start = _time.perf_counter()
+    try:
+        for n_rec, every in chunks:
+            rec = driver.chunk(n_rec, every)
+            if rec is None:
+                break
+            rows.append(rec)
+            if snapshot_every_chunk:
+                snapshots.append(driver.snapshot())
+            if bar is not None:
+                bar.update(1 / snapshots_per_cycle if by_cycles else n_rec * int(every[0]))
+                t_max = float(np.max(np.asarray(driver.state.step) * np.asarray(driver.params.dt, np.float64)))
+                bar.set_postfix_str(f"t={t_max:.4g} s" + (f", {int(driver.active[:driver.n].sum())}/{driver.n} "
+                                                          f"running" if driver.n > 1 else ""))
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = _time.perf_counter() - t_start
+    results = [driver.result(b, initial[b], rows, snapshots, wall, record_every) for b in range(driver.n)]
+    return BatchResult(results, driver.failures[:driver.n], wall, driver.reallocations,
+                       int(np.max(np.asarray(driver.state.step))), driver.capacity)
+
+
+def _bar(progress: bool, desc: str, total: int, unit: str):
+    if not progress:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, unit=unit, unit_scale=unit == "step", desc=desc, leave=True)
+
+
+def run(scene: Scene, *, steps=None, cycles=None, state: Optional[State] = None, record_every=None,
+        chunk_steps=None, snapshot_every_chunk: bool = False, snapshots_per_cycle: int = 1,
+        progress: bool = False) -> RunResult:
+    """Run one scene for ``steps`` steps or ``cycles`` drive cycles (a batch of one).
+
+    Records a row of :func:`granjax.simulate.observe` every ``record_every`` steps (default:
+    the scene's ``records_per_cycle`` rows a drive cycle, else every 50 steps); chunks default
+    to one drive cycle. ``cycles`` may be fractional here (rounded to whole steps). With
+    ``snapshot_every_chunk`` the positions, velocities and spins are kept at the start and
+    after every chunk: the cycle-averaged velocity fields are computed from them. A run that
+    goes unstable raises :class:`granjax.SimulationError` with the last good state.
+    ``snapshots_per_cycle`` > 1 (whole ``cycles`` only) keeps that many snapshots a cycle.
+    """
+    if cycles is not None and steps is None and snapshots_per_cycle == 1:
+        if not scene.steps_per_cycle:
+            raise SceneError("cycles needs a driven scene with dt=None (a whole number of steps per cycle)")
+        if isinstance(cycles, bool) or not (isinstance(cycles, (int, float)) and cycles > 0 and math.isfinite(cycles)):
+            raise SceneError(f"cycles must be a positive number, got {cycles!r}")
+        steps, cycles = max(1, int(round(cycles * scene.steps_per_cycle))), None
+    br = run_scenes([scene], steps=steps, cycles=cycles, states=None if state is None else [state],
+                    record_every=record_every, chunk_steps=chunk_steps, snapshot_every_chunk=snapshot_every_chunk,
+                    snapshots_per_cycle=snapshots_per_cycle, progress=progress, devices=jax.local_devices()[:1])
+    if br.failures[0] is not None:
+        raise_failure(scene, br.failures[0])
+    return br.results[0]
+
+
+def raise_failure(scene: Scene, failure: MemberFailure):
+    """Re-run from the failed chunk's start to the step before the fault; raise
+    :class:`granjax.SimulationError` with that state."""
+    config, params = scene.config, scene.params
+    good = failure.start
+    n_good = failure.step - 1 - int(good.step)
+    if n_good > 0:
+        good = jax.jit(rollout, static_argnums=(0, 3))(config, params, good, n_good)
+    if failure.fault_code & (FAULT_NONFINITE | FAULT_OUTSIDE):
+        advice = "a smaller dt (or the automatic rule) usually cures this"
+    else:
+        advice = ("at strong drives this soft material crushes grains nearly through each other "
+                  "whatever the dt (docs/numerics.md, 'deep overlaps are physics'); a larger fault_overlap "
+                  "relaxes the limit")
+    raise SimulationError(
+        f"simulation unstable at step {failure.step} (t = {failure.time:.6g} s): {failure.message}. "
+        f"The last good state (step {failure.step - 1}) is attached as .state; {advice}.",
+        step=failure.step, time=failure.time, state=good, fault_code=failure.fault_code)
