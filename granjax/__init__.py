@@ -2,12 +2,11 @@
 
 Units are CGS (cm, g, s) throughout. The model is eqs. (1)-(3) of C. Saluena,
 T. Poeschel and S. E. Esipov, Phys. Rev. E 59, 4422 (1999).
+
+Importing granjax changes no JAX setting. float64 scenes (and float64 accumulators for
+float32 scenes) need JAX's 64-bit types: ``jax.config.update("jax_enable_x64", True)``
+before making arrays. The ``granjax`` command and the experiment scripts switch them on.
 """
-import jax as _jax
-
-# float64 scenes need x64; float32 scenes cast every array explicitly.
-_jax.config.update("jax_enable_x64", True)
-
 __version__ = "0.1.0"
 
 from .scene import Config, Params, Scene, SceneError, make_scene, paper_scene, time_step_rule  # noqa: E402

@@ -21,6 +21,7 @@ import dataclasses
 import math
 from typing import Optional
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -53,6 +54,26 @@ WALL_KINDS = ("rough", "smooth", "none")  # make_scene(walls=...): True = "rough
 
 # Hertz: t_c = 3.218065 (m^2 / (k^2 v))^(1/5), k = (2/3) Y* sqrt(R_eff).
 _HERTZ_TC = 3.218065
+
+
+def wide_dtype():
+    """The dtype of granjax's accumulators (the energy ledger, the time series, the drive):
+    float64 when JAX's 64-bit types are on, else float32.
+
+    granjax does not switch them on for the process (that would change the dtype of every
+    array a user makes): its command line and experiment scripts do, as their first step;
+    a library user who wants float64 scenes or float64 accumulators calls
+    ``jax.config.update("jax_enable_x64", True)`` before making arrays. float32 scenes run
+    with it off, their ledger then accumulating in float32.
+    """
+    return jnp.float64 if jax.config.read("jax_enable_x64") else jnp.float32
+
+
+def require_x64(what: str):
+    """Raise a SceneError naming ``what`` unless JAX's 64-bit types are on."""
+    if not jax.config.read("jax_enable_x64"):
+        raise SceneError(f"{what} needs JAX's 64-bit types: call jax.config.update('jax_enable_x64', True) "
+                         f"before making any array (or set JAX_ENABLE_X64=1)")
 
 
 class SceneError(ValueError):
@@ -151,8 +172,8 @@ class Params:
     gamma_s: jnp.ndarray  # 1/s
     mu: jnp.ndarray  # Coulomb coefficient
     gravity: jnp.ndarray  # g, cm/s^2 (used when Config.gravity)
-    amplitude: jnp.ndarray  # A, cm
-    omega: jnp.ndarray  # 2 pi f, rad/s
+    amplitude: jnp.ndarray  # A, cm; float64 (as asked): the step casts it to the run's dtype
+    frequency: jnp.ndarray  # f, Hz; float64 like A: the drive is x(t) = A sin(2 pi f t)
     box_side: jnp.ndarray  # L, cm
     wall_radius: jnp.ndarray  # cm
     dt: jnp.ndarray  # time step, s
@@ -162,8 +183,9 @@ class Params:
         return 0.5 * self.mass * self.radius**2
 
     @property
-    def frequency(self):
-        return self.omega / (2 * math.pi)
+    def omega(self):
+        """2 pi f, rad/s (float64, as ``frequency``)."""
+        return (2.0 * math.pi) * self.frequency
 
 
 @dataclasses.dataclass(frozen=True)
@@ -177,9 +199,17 @@ class Scene:
     spin: np.ndarray  # (N,) angular velocity, rad/s
     steps_per_cycle: int = 0  # 0 when undriven; else a cycle is this many steps
     seed: Optional[int] = None
-    frequency: float = 0.0  # f in Hz, as asked (params.omega holds 2 pi f in the run's dtype)
-    amplitude: float = 0.0  # A in cm, as asked
     records_per_cycle: int = 20  # rows of the time series per drive cycle (granjax.engine)
+
+    # The drive is stored once, in ``params`` (float64 leaves, as asked): these read it, so
+    # they follow ``params.replace(amplitude=...)``.
+    @property
+    def frequency(self) -> float:
+        return float(self.params.frequency)
+
+    @property
+    def amplitude(self) -> float:
+        return float(self.params.amplitude)
 
     @property
     def n_grains(self) -> int:
@@ -423,6 +453,8 @@ def make_scene(
     """
     if dtype not in DTYPES:
         raise SceneError(f"dtype must be one of {DTYPES}, got {dtype!r}")
+    if dtype == "float64":
+        require_x64("a float64 scene")
     if integrator not in INTEGRATORS:
         raise SceneError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
     if neighbors not in NEIGHBOR_MODES:
@@ -547,8 +579,8 @@ def make_scene(
         gamma_s=arr(gamma_s),
         mu=arr(mu),
         gravity=arr(g),
-        amplitude=arr(amplitude),
-        omega=arr(omega),
+        amplitude=jnp.asarray(amplitude, wide_dtype()),
+        frequency=jnp.asarray(frequency, wide_dtype()),
         box_side=arr(box_side),
         wall_radius=arr(wall_radius),
         dt=arr(dt),
@@ -561,8 +593,6 @@ def make_scene(
         spin=spin,
         steps_per_cycle=steps_per_cycle,
         seed=seed,
-        frequency=frequency,
-        amplitude=amplitude,
         records_per_cycle=int(records_per_cycle),
     )
 

@@ -30,7 +30,7 @@ from . import neighbors as nb
 from ._pytree import pytree_dataclass
 from .contact import Material, disk_contact, plane_contact
 from .integrators import SCHEMES
-from .scene import Config, Params, Scene
+from .scene import Config, Params, Scene, wide_dtype
 from .walls import (
     backstop_compression,
     container_acceleration,
@@ -80,19 +80,20 @@ LEDGER_FIELDS = (
 
 @pytree_dataclass
 class Ledger:
-    """Cumulative works (erg), or their rates (erg/s). Always float64.
+    """Cumulative works (erg), or their rates (erg/s), in :func:`granjax.scene.wide_dtype`
+    (float64 when JAX's 64-bit types are on).
 
     Stored as one vector ``values`` (..., 8) in the order of :data:`LEDGER_FIELDS`, read by
     name (``ledger.wall_work``): the step updates all eight with one operation instead of
     eight (on a CPU each small operation of the step costs about as much as its arithmetic).
     """
 
-    values: Any  # (..., len(LEDGER_FIELDS)) float64
+    values: Any  # (..., len(LEDGER_FIELDS)) float64 (wide_dtype)
 
     @staticmethod
     def of(**fields):
         """A ledger from its fields by name (every field of LEDGER_FIELDS)."""
-        return Ledger(jnp.stack([jnp.asarray(fields[k], jnp.float64) for k in LEDGER_FIELDS], -1))
+        return Ledger(jnp.stack([jnp.asarray(fields[k], wide_dtype()) for k in LEDGER_FIELDS], -1))
 
     @property
     def dissipated(self):
@@ -100,7 +101,7 @@ class Ledger:
 
     @staticmethod
     def zeros():
-        return Ledger(jnp.zeros((len(LEDGER_FIELDS),), jnp.float64))
+        return Ledger(jnp.zeros((len(LEDGER_FIELDS),), wide_dtype()))
 
 
 def _ledger_field(index):
@@ -130,6 +131,11 @@ class State:
     max_overlap: Any  # largest xi / (R_i + R_j) seen so far
     fault_code: Any  # int32 bit mask of FAULT_* seen so far
     fault_step: Any  # int32, first step with a fault, -1 if none
+
+
+def drive(params: Params, dtype):
+    """(A, omega) of the container's motion in the run's dtype (stored as float64, as asked)."""
+    return params.amplitude.astype(dtype), params.omega.astype(dtype)
 
 
 def material(params: Params) -> Material:
@@ -228,7 +234,7 @@ def contact_forces(config: Config, params: Params, position, velocity, spin, t, 
         elastic = elastic + jnp.sum(back[6:])
 
     accel = force * inv_mass[:, None]
-    drive_accel = -container_acceleration(t, params.amplitude, params.omega)
+    drive_accel = -container_acceleration(t, *drive(params, f))
     accel = accel + jnp.stack([drive_accel, jnp.zeros_like(drive_accel)])
     if config.gravity:
         accel = accel + jnp.stack([jnp.zeros_like(params.gravity), -params.gravity])
@@ -311,8 +317,9 @@ def _rates(params: Params, t, sums, aux) -> Ledger:
     """Power of walls (lab frame) and inertial force (container frame); dissipation rates;
     sum m v^2 in both frames (its time integral is the denominator of eq. 4).
     ``sums``: :func:`_grain_sums` of the state."""
-    drive_accel = -container_acceleration(t, params.amplitude, params.omega)
-    u = container_velocity(t, params.amplitude, params.omega)
+    amplitude, omega = drive(params, t.dtype)
+    drive_accel = -container_acceleration(t, amplitude, omega)
+    u = container_velocity(t, amplitude, omega)
     momentum_x, mv2 = sums[0], sums[1]
     # lab frame: v + u e_x, so sum m |v_lab|^2 = sum m v^2 + 2 u P_x + M u^2
     mv2_lab = mv2 + 2.0 * u * momentum_x + jnp.sum(params.mass) * u * u
@@ -376,7 +383,7 @@ def advance(config: Config, params: Params, state: State, ev: Evaluation, nbrs, 
     t1 = time_of(state, params) + dt
     sums = _grain_sums(params, x1, v1)
     rates = _rates(params, t1, sums, aux)
-    half_dt = 0.5 * dt.astype(jnp.float64)
+    half_dt = 0.5 * dt.astype(wide_dtype())
     work = Ledger(state.work.values + half_dt * (state.rates.values + rates.values))
     code = _faults(config, sums, aux["overlap"])
     new_fault = (state.fault_code == 0) & (code != 0)
@@ -455,7 +462,7 @@ def energies(config: Config, params: Params, state: State) -> dict:
     m = params.mass
     v = state.velocity
     ke_cf = 0.5 * jnp.sum(m * jnp.sum(v * v, -1))
-    u = container_velocity(t, params.amplitude, params.omega)
+    u = container_velocity(t, *drive(params, t.dtype))
     v_lab = v + jnp.stack([u, jnp.zeros_like(u)])
     ke_lab = 0.5 * jnp.sum(m * jnp.sum(v_lab * v_lab, -1))
     rot = 0.5 * jnp.sum(params.inertia * state.spin**2)
@@ -473,12 +480,13 @@ def energies(config: Config, params: Params, state: State) -> dict:
 
 def observe(config: Config, params: Params, state: State) -> dict:
     """One row of the time series: time, energies (float64) and cumulative works."""
-    row = {k: v.astype(jnp.float64) for k, v in energies(config, params, state).items()}
-    row["time"] = time_of(state, params).astype(jnp.float64)
-    row["sum_mv2"] = jnp.sum(params.mass * jnp.sum(state.velocity**2, -1)).astype(jnp.float64)
+    wide = wide_dtype()
+    row = {k: v.astype(wide) for k, v in energies(config, params, state).items()}
+    row["time"] = time_of(state, params).astype(wide)
+    row["sum_mv2"] = jnp.sum(params.mass * jnp.sum(state.velocity**2, -1)).astype(wide)
     for name in LEDGER_FIELDS:
         row[name] = getattr(state.work, name)
-    row["max_overlap"] = state.max_overlap.astype(jnp.float64)
+    row["max_overlap"] = state.max_overlap.astype(wide)
     return row
 
 

@@ -2,7 +2,11 @@
 import numpy as np
 import pytest
 
-import granjax  # noqa: F401  (enables x64 before any test builds arrays)
+import jax
+
+jax.config.update("jax_enable_x64", True)  # before any test builds arrays: float64 scenes need it
+
+import granjax  # noqa: E402,F401
 
 # Tolerances, per dtype, in one place. Physics tests run in float64 unless
 # they say otherwise; float32 rows are used where a test covers both.

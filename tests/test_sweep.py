@@ -170,7 +170,7 @@ def test_a_slow_chain_restarts_afresh_after_a_failed_point(tmp_path, monkeypatch
     # a failed point's cost is recorded as an ok one's: its batch's wall time, the steps it ran
     assert store.records[1]["steps"] == 7 and store.records[1]["wall_seconds"] > 0
     assert sw.read_store(tmp_path / "s.h5").records[1]["wall_seconds"] == store.records[1]["wall_seconds"]
-    monkeypatch.setattr(gb, "run_batch", real)
+    monkeypatch.setattr(protocols, "run_scenes", real)
     fresh = sw.run_sweep(sw.SweepStore.open(tmp_path / "f.h5", sw.grid_spec(
         [40.0], [400.0 / 1.44], discard=0, average=1, n_grains=20, dtype="float64", field_cells=0),
         resume=False), progress=False)
