@@ -19,6 +19,10 @@ import sys
 import tempfile
 import time
 
+import jax
+
+jax.config.update("jax_enable_x64", True)  # the scripts' own setting: float64 scenes and ledgers
+
 import numpy as np
 
 DEFAULT_OUT_DIR = os.path.join("experiments", "results")

@@ -449,6 +449,11 @@ def _cmd_plot(args):
 
 
 def main(argv=None) -> int:
+    import jax
+
+    # the command's own setting (importing granjax changes none): float64 scenes and the
+    # float64 energy ledger need JAX's 64-bit types
+    jax.config.update("jax_enable_x64", True)
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
