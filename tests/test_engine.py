@@ -1,0 +1,75 @@
+"""The one host driver (granjax.engine): a single run is a batch of one, records and snapshots
+follow the scene's settings, bad step counts are refused before any compute."""
+import numpy as np
+import pytest
+
+import granjax as gj
+from conftest import TOL
+
+
+def _scene(**kw):
+    base = dict(n_grains=40, box_side=25.0, dtype="float64", seed=3)
+    base.update(kw)
+    return gj.paper_scene(frequency=40.0, velocity=300.0, **base)
+
+
+def test_a_single_run_is_the_batch_of_one():
+    """run() and run_scenes() of one scene: the same trajectory and records, bit for bit (the
+    same chunks, the same single-scene step)."""
+    scene = _scene()
+    one = gj.run(scene, cycles=1)
+    batch = gj.run_scenes([scene], cycles=1)
+    member = batch.results[0]
+    np.testing.assert_array_equal(np.asarray(one.state.position), np.asarray(member.state.position))
+    for name in ("time", "kinetic", "wall_work", "normal_gg"):
+        np.testing.assert_array_equal(one.records[name], member.records[name])
+    assert one.steps == member.steps == scene.steps_per_cycle
+
+
+def test_a_member_of_a_batch_follows_its_own_run():
+    """A batch of two differing drives against each run alone (vmapped kernels: equal to
+    round-off over one cycle)."""
+    scenes = [_scene(), gj.paper_scene(frequency=40.0, velocity=450.0, n_grains=40, box_side=25.0,
+                                       dtype="float64", seed=4)]
+    batch = gj.run_scenes(scenes, cycles=1, devices=None)
+    for scene, res in zip(scenes, batch.results):
+        alone = gj.run(scene, cycles=1)
+        np.testing.assert_allclose(res.records["kinetic"], alone.records["kinetic"],
+                                   rtol=TOL["float64"]["vmap"] * 1e4)
+
+
+@pytest.mark.parametrize("per_cycle", [20, 40])
+def test_records_per_cycle_is_honoured(per_cycle):
+    scene = _scene(records_per_cycle=per_cycle)
+    assert scene.steps_per_cycle % per_cycle == 0
+    res = gj.run(scene, cycles=2)
+    assert len(res.records["time"]) == 2 * per_cycle
+    np.testing.assert_allclose(np.diff(res.records["time"]), float(scene.params.dt) * scene.steps_per_cycle / per_cycle,
+                               rtol=1e-9)
+
+
+def test_snapshots_per_cycle():
+    scene = _scene()
+    res = gj.run(scene, cycles=2, snapshot_every_chunk=True, snapshots_per_cycle=4)
+    assert res.snapshots["position"].shape == (2 * 4 + 1, 40, 2)
+    np.testing.assert_array_equal(np.diff(res.snapshots["step"]), scene.steps_per_cycle // 4)
+    # a snapshot is taken at a record: the rate must divide the records per cycle
+    with pytest.raises(gj.SceneError, match="snapshots_per_cycle"):
+        gj.run(scene, cycles=1, snapshot_every_chunk=True, snapshots_per_cycle=3)
+
+
+@pytest.mark.parametrize("kw", [dict(steps=2.7), dict(steps=0), dict(steps=True), dict(steps=10, record_every=0),
+                                dict(steps=10, record_every=1.5), dict(cycles=0), dict(cycles=float("nan")),
+                                dict(steps=10, cycles=1), dict()])
+def test_bad_step_counts_are_refused(kw):
+    with pytest.raises(gj.SceneError):
+        gj.run(_scene(), **kw)
+
+
+def test_the_drive_follows_params_replace():
+    """The drive is stored once: a Scene reads it from its params (nothing stale after replace)."""
+    scene = _scene()
+    moved = scene.replace(params=scene.params.replace(amplitude=scene.params.amplitude * 2))
+    assert moved.amplitude == pytest.approx(2 * scene.amplitude, rel=1e-15)
+    assert moved.frequency == scene.frequency == 40.0
+    assert gj.run_summary(gj.run(moved, cycles=1))["velocity"] == pytest.approx(2 * 300.0, rel=1e-12)
