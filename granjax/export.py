@@ -275,3 +275,24 @@ def write_extxyz(run_path, out=None, *, frame: str = "container", walls: bool = 
             fh.write(_extxyz_frame(snaps, s, frame, walls))
     os.replace(tmp, out)
     return out
+
+
+def snapshots_of(result) -> Snapshots:
+    """The snapshots of an in-memory :class:`granjax.RunResult` (run with ``snapshot_every_chunk``)."""
+    sn, scene = result.snapshots, result.scene
+    if not sn or len(sn.get("time", ())) == 0:
+        raise SceneError("this run kept no snapshots: run it with snapshot_every_chunk=True")
+    p = scene.params
+    return Snapshots("<memory>", np.asarray(sn["time"], np.float64), np.asarray(sn["step"]),
+                     np.asarray(sn["position"]), np.asarray(sn["velocity"]), np.asarray(sn["spin"]),
+                     np.asarray(p.radius), np.asarray(scene.wall_positions()), float(p.wall_radius),
+                     float(p.box_side), float(scene.amplitude), float(p.omega), float(scene.frequency))
+
+
+def as_snapshots(source, which="snapshots") -> Snapshots:
+    """A :class:`Snapshots` from a run file's path, a :class:`granjax.RunResult` or a Snapshots."""
+    if isinstance(source, Snapshots):
+        return source
+    if hasattr(source, "snapshots") and hasattr(source, "scene"):
+        return snapshots_of(result=source)
+    return load_snapshots(source, which=which)

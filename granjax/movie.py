@@ -1,0 +1,235 @@
+"""Pictures of the bed: a movie of a run's snapshots, and one state as a PNG (matplotlib, imported lazily).
+
+The grains are drawn to scale (an :class:`matplotlib.collections.EllipseCollection` in data
+units), coloured by a quantity (:data:`QUANTITIES`: speed by default), with the container's
+wall disks and its outline; by default in the *lab* frame, where the container moves as
+x(t) = A sin(omega t) (computed from the snapshot times and the drive, see
+:class:`granjax.export.Snapshots`), or in the container frame (``frame="container"``), where it
+stands still. Every frame shows the time, the drive cycle and the drive phase omega t.
+
+A movie is written with matplotlib's writers: MP4 through :class:`~matplotlib.animation.FFMpegWriter`
+where ``ffmpeg`` is on PATH, otherwise GIF through :class:`~matplotlib.animation.PillowWriter`
+(a ``.mp4`` asked for without ffmpeg becomes a ``.gif`` beside it, with a warning). Figures are
+built on ``FigureCanvasAgg``, never pyplot, so a notebook's or GUI's backend is left alone.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import warnings
+
+import numpy as np
+
+from .export import Snapshots, as_snapshots
+from .scene import SceneError
+
+# name -> (label, signed): what a frame can be coloured by; container-frame velocities unless "_lab".
+QUANTITIES = {
+    "speed": ("speed |v| (container frame), cm/s", False),
+    "speed_lab": ("speed |v| (lab frame), cm/s", False),
+    "vx": ("v_x (container frame), cm/s", True),
+    "vy": ("v_y, cm/s", True),
+    "vx_lab": ("v_x (lab frame), cm/s", True),
+    "spin": ("spin, rad/s", True),
+    "radius": ("radius, cm", False),
+}
+MOVIE_FORMATS = (".mp4", ".gif")
+
+
+@dataclasses.dataclass
+class Movie:
+    """What :func:`movie` wrote: the path (a .gif where .mp4 was asked without ffmpeg), the
+    number of frames, the frame size in pixels (width, height) and the writer used."""
+
+    path: str
+    frames: int
+    size: tuple
+    writer: str
+
+
+def quantity_values(snaps: Snapshots, quantity: str) -> np.ndarray:
+    """(S, N) values of ``quantity`` (a key of :data:`QUANTITIES`) per snapshot and grain."""
+    if quantity not in QUANTITIES:
+        raise SceneError(f"unknown quantity {quantity!r}: choose one of {', '.join(QUANTITIES)}")
+    v = snaps.lab_velocity() if quantity.endswith("_lab") else snaps.velocity
+    v = np.asarray(v, np.float64)
+    if quantity.startswith("speed"):
+        return np.hypot(v[..., 0], v[..., 1])
+    if quantity.startswith("vx"):
+        return v[..., 0]
+    if quantity == "vy":
+        return v[..., 1]
+    if quantity == "spin":
+        return np.asarray(snaps.spin, np.float64)
+    return np.broadcast_to(np.asarray(snaps.radius, np.float64), snaps.spin.shape)
+
+
+def colour_norm(values, quantity: str, vmin=None, vmax=None):
+    """A fixed colour scale for every frame: [0, 99th percentile] for a magnitude, symmetric
+    about 0 for a signed quantity, unless ``vmin`` / ``vmax`` are given."""
+    from matplotlib.colors import Normalize
+
+    signed = QUANTITIES[quantity][1]
+    finite = np.asarray(values)[np.isfinite(values)]
+    top = float(np.percentile(np.abs(finite), 99)) if finite.size else 1.0
+    top = top if top > 0 else 1.0
+    lo = vmin if vmin is not None else (-top if signed else (0.0 if quantity != "radius" else float(finite.min())))
+    hi = vmax if vmax is not None else top
+    if not hi > lo:
+        hi = lo + 1.0
+    return Normalize(lo, hi)
+
+
+def _figure(width: int, height: int, dpi: int):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+class BedArtists:
+    """The artists of one bed picture, created once and moved frame by frame (:meth:`show`)."""
+
+    def __init__(self, fig, snaps: Snapshots, values, norm, *, quantity="speed", frame="lab", cmap=None,
+                 title=None):
+        from matplotlib.collections import EllipseCollection
+        from matplotlib.patches import Rectangle
+
+        if frame not in ("lab", "container"):
+            raise SceneError(f"frame must be 'lab' or 'container', got {frame!r}")
+        self.snaps, self.values, self.frame = snaps, values, frame
+        L, A, rw = snaps.box_side, snaps.amplitude if frame == "lab" else 0.0, snaps.wall_radius
+        pad = rw + 0.02 * L
+        ax = fig.add_axes((0.08, 0.08, 0.74, 0.80))
+        ax.set_xlim(-A - pad, L + A + pad)
+        ax.set_ylim(-pad, L + pad)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (cm, lab frame)" if frame == "lab" else "x (cm, container frame)")
+        ax.set_ylabel("y (cm)")
+        d = 2.0 * np.asarray(snaps.radius, np.float64)
+        cmap = cmap or ("coolwarm" if QUANTITIES[quantity][1] else "viridis")
+        self.grains = EllipseCollection(d, d, np.zeros_like(d), units="xy", offsets=snaps.position[0],
+                                        offset_transform=ax.transData, cmap=cmap, norm=norm,
+                                        edgecolors="k", linewidths=0.2)
+        ax.add_collection(self.grains)
+        dw = np.full(len(snaps.walls), 2.0 * rw)
+        self.walls = EllipseCollection(dw, dw, np.zeros_like(dw), units="xy", offsets=snaps.walls,
+                                       offset_transform=ax.transData, facecolors="0.6", edgecolors="0.3",
+                                       linewidths=0.2)
+        ax.add_collection(self.walls)
+        self.box = Rectangle((0.0, 0.0), L, L, fill=False, edgecolor="0.2", linewidth=0.8)
+        ax.add_patch(self.box)
+        cax = fig.add_axes((0.85, 0.08, 0.03, 0.80))
+        fig.colorbar(self.grains, cax=cax, label=QUANTITIES[quantity][0])
+        head = title or (f"f = {snaps.frequency:g} Hz, A = {snaps.amplitude:.3g} cm, "
+                         f"A omega = {snaps.amplitude * snaps.omega:.4g} cm/s")
+        fig.text(0.08, 0.955, head, fontsize=10)
+        self.clock = fig.text(0.08, 0.915, "", fontsize=9)
+        self.ax = ax
+
+    def show(self, s: int):
+        """Move the artists to snapshot ``s``."""
+        sn = self.snaps
+        x0 = float(sn.container_x()[s]) if self.frame == "lab" else 0.0
+        shift = np.array([x0, 0.0])
+        self.grains.set_offsets(np.asarray(sn.position[s], np.float64) + shift)
+        self.grains.set_array(np.asarray(self.values[s]))
+        self.walls.set_offsets(np.asarray(sn.walls, np.float64) + shift)
+        self.box.set_x(x0)
+        t = float(sn.time[s])
+        cycle = t * sn.omega / (2.0 * np.pi)
+        phase = round(float(np.degrees(sn.phase()[s]))) % 360
+        x = round(float(sn.container_x()[s]), 2) + 0.0  # no "-0.00"
+        self.clock.set_text(f"t = {t:.4f} s   cycle {cycle:.2f}   phase omega t = {phase:d} deg   x(t) = {x:+.2f} cm")
+
+
+def _even(n) -> int:
+    n = int(n)
+    if n < 16:
+        raise SceneError(f"a frame needs at least 16 pixels a side, got {n}")
+    return n + (n % 2)  # H.264 wants even sizes
+
+
+def movie_writer(out, fps: float):
+    """(path, writer, name) for ``out``: FFMpegWriter for .mp4 where ffmpeg is on PATH (else a
+    .gif beside it, with a warning), PillowWriter for .gif; any other suffix is refused."""
+    from matplotlib.animation import FFMpegWriter, PillowWriter
+
+    out = os.fspath(out)
+    suffix = os.path.splitext(out)[1].lower()
+    if suffix not in MOVIE_FORMATS:
+        raise SceneError(f"unknown movie format {suffix or out!r}: the output must end in .mp4 or .gif")
+    if not (fps > 0):
+        raise SceneError(f"fps must be positive, got {fps!r}")
+    folder = os.path.dirname(os.path.abspath(out))
+    if not os.path.isdir(folder):
+        raise SceneError(f"no such folder for the movie: {folder}")
+    if suffix == ".mp4":
+        if FFMpegWriter.isAvailable():
+            return out, FFMpegWriter(fps=fps, codec="h264", extra_args=["-pix_fmt", "yuv420p"]), "ffmpeg"
+        gif = os.path.splitext(out)[0] + ".gif"
+        warnings.warn(f"ffmpeg is not on PATH: writing a GIF ({gif}) instead of {out}", stacklevel=3)
+        out = gif
+    return out, PillowWriter(fps=fps), "pillow"
+
+
+def movie(source, out, *, quantity: str = "speed", frame: str = "lab", fps: float = 10.0, stride: int = 1,
+          width: int = 720, height: int = 600, dpi: int = 100, vmin=None, vmax=None, cmap=None,
+          progress: bool = True, title=None) -> Movie:
+    """A movie of a run's snapshots, one frame per snapshot (every ``stride``-th).
+
+    ``source``: a run file written by :func:`granjax.io.write_run` with snapshots, a
+    :class:`granjax.RunResult` run with ``snapshot_every_chunk=True``, or a
+    :class:`granjax.export.Snapshots`. ``out``: ``.mp4`` or ``.gif``. ``quantity``: the colour
+    (:data:`QUANTITIES`), on one scale for the whole movie (``vmin``/``vmax`` to fix it).
+    ``width`` x ``height``: frame size in pixels. Returns a :class:`Movie`.
+    """
+    snaps = as_snapshots(source)
+    if isinstance(stride, bool) or not isinstance(stride, (int, np.integer)) or stride < 1:
+        raise SceneError(f"stride must be a whole number >= 1, got {stride!r}")
+    path, writer, name = movie_writer(out, fps)
+    width, height = _even(width), _even(height)
+    values = quantity_values(snaps, quantity)
+    norm = colour_norm(values, quantity, vmin, vmax)
+    fig = _figure(width, height, dpi)
+    art = BedArtists(fig, snaps, values, norm, quantity=quantity, frame=frame, cmap=cmap, title=title)
+    frames = range(0, len(snaps), int(stride))
+    from tqdm.auto import tqdm
+
+    with writer.saving(fig, path, dpi):
+        for s in tqdm(frames, desc="granjax movie", unit="frame", disable=not progress):
+            art.show(s)
+            writer.grab_frame()
+    return Movie(path, len(frames), (width, height), name)
+
+
+def bed_figure(source, snapshot=-1, *, which="snapshots", quantity: str = "speed", frame: str = "lab",
+               width: int = 720, height: int = 600, dpi: int = 100, vmin=None, vmax=None, cmap=None, title=None):
+    """One state of a run as a :class:`matplotlib.figure.Figure`: snapshot ``snapshot`` (an index
+    into the snapshots, -1 the last), or with ``which="final"`` / ``"initial"`` that state of the
+    run file (no snapshots needed). The colour scale is that snapshot's own unless given."""
+    snaps = as_snapshots(source, which=which)
+    s = int(snapshot) if which == "snapshots" else 0
+    if not -len(snaps) <= s < len(snaps):
+        raise SceneError(f"snapshot {snapshot} out of range: the run holds {len(snaps)} snapshots")
+    s %= len(snaps)
+    values = quantity_values(snaps, quantity)
+    norm = colour_norm(values[s], quantity, vmin, vmax)
+    fig = _figure(_even(width), _even(height), dpi)
+    art = BedArtists(fig, snaps, values, norm, quantity=quantity, frame=frame, cmap=cmap, title=title)
+    art.show(s)
+    return fig
+
+
+def bed(source, out, snapshot=-1, **kwargs):
+    """:func:`bed_figure` saved as a PNG to ``out``; returns the figure."""
+    out = os.fspath(out)
+    if not out.lower().endswith(".png"):
+        raise SceneError(f"unknown picture format for {out!r}: the output must end in .png")
+    fig = bed_figure(source, snapshot, **kwargs)
+    folder = os.path.dirname(os.path.abspath(out))
+    os.makedirs(folder, exist_ok=True)
+    fig.savefig(out, dpi=fig.dpi)
+    return fig
