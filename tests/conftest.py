@@ -1,4 +1,5 @@
-"""Shared test settings: one tolerance table per dtype, and small scene builders."""
+"""Shared test settings: one tolerance table per dtype, the hang guard for subprocesses and
+notebooks, and small helpers."""
 import numpy as np
 import pytest
 
@@ -8,8 +9,14 @@ jax.config.update("jax_enable_x64", True)  # before any test builds arrays: floa
 
 import granjax  # noqa: E402,F401
 
-# Tolerances, per dtype, in one place. Physics tests run in float64 unless
-# they say otherwise; float32 rows are used where a test covers both.
+# Seconds a subprocess (an experiment script, the CLI) or a notebook cell may run before the
+# test calls it hung. A guard against a hang only, never a speed check: on a loaded 2-core
+# machine `experiments/fig1.py --quick` alone has taken over 4 minutes.
+HANG_TIMEOUT: int = 3600  # s
+
+# Tolerances, per dtype, in one place: a test reads the row of its scene's dtype. The rows
+# above each "only" comment exist for both dtypes; those below it for the dtype the tests that
+# read them run (make_scene and paper_scene default to float32, collide to float64).
 TOL = {
     "float64": {
         "closed_form": 2e-3,  # contact time, max compression vs Hertz closed form
@@ -24,6 +31,23 @@ TOL = {
         "forces": 1e-10,  # neighbour list vs all pairs (relative)
         "vmap": 1e-10,
         "grad_fd": 1e-2,
+        # --- float64 only (the tests that read these run float64 scenes) ---
+        "elastic": 1e-5,  # undamped collision at the automatic dt or finer: |1 - e| and 1 - e^2
+        "grad_closed_form": 0.05,  # d e / d gamma_n against the closed form's leading order (relative)
+        "stability_bound": 1e-6,  # dt_max / t_c against STABILITY_LIMIT / (t_c omega_max) (relative)
+        "ledger_contact": 1e-4,  # kinetic energy lost in one wall contact against its ledger entry (relative)
+        "pairs_position": 1e-8,  # cm: neighbour list against all pairs, positions after half a cycle
+        "pairs_energy": 1e-9,  # the same, the recorded energy (relative)
+        "same_route": 1e-9,  # one quantity by two routes (the same law spelt twice, the same start): round-off
+        "balance_quick": 1e-2,  # energy balance of the experiment scripts' 1 + 1 cycle quick points
+        "damping_oscillator": 1e-6,  # b of a driven linear oscillator against its decay rate (relative)
+        "velocity_field": 1e-5,  # a uniform drift read back from the coarse-grained field (relative)
+        "drive_removed": 1e-3,  # what is left of the drive in the cycle-averaged field, over A omega
+        "vmap_work": 1e-8,  # dissipated work of a vmapped member against its run alone, 400 steps (relative)
+        "vmap_cycle": 1e-6,  # records of a batch member against its run alone over one cycle (relative)
+        "record_times": 1e-9,  # spacing of the records against dt x steps between records (relative)
+        "autodiff_rel": 1e-12,  # jax.grad of the drive against its closed-form derivative
+        "autodiff_abs": 1e-9,
     },
     "float32": {
         "closed_form": 5e-3,
@@ -38,6 +62,12 @@ TOL = {
         "forces": 1e-4,
         "vmap": 1e-5,
         "grad_fd": 5e-2,
+        # --- float32 only (the paper scene's and make_scene's default dtype) ---
+        "continuation": 1e-6,  # lab-frame velocities kept across a change of drive (relative)
+        "dt_rule": 1e-5,  # automatic dt against t_c / 50 from the closed form's 7-digit constant (relative)
+        "balance_strong_drive": 3e-3,  # energy balance at f = 80 Hz, A omega = 2000 cm/s over 5 cycles
+        "balance_averaged": 1e-3,  # energy balance at 20 Hz, 600 cm/s, 10 + 30 cycles (fast cooling)
+        "power_mismatch": 0.03,  # wall power against contact dissipation, 30 cycles averaged (relative)
     },
 }
 

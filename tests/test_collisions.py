@@ -38,7 +38,7 @@ def test_undamped_hertz_contact_time_and_compression(r1, r2, v):
     tol = TOL["float64"]["closed_form"]
     assert abs(out["max_compression"] / xi_max - 1) < tol
     assert abs(out["contact_time"] / t_c - 1) < tol
-    assert abs(out["restitution"] - 1) < 1e-5
+    assert abs(out["restitution"] - 1) < TOL["float64"]["elastic"]
 
 
 @pytest.mark.parametrize("r1,r2", PAIRS)
@@ -133,7 +133,7 @@ def test_verlet_energy_error_converges_at_second_order_or_better():
                                     steps_per_contact=n)["restitution"] ** 2) for n in spc])
     slope = np.polyfit(np.log(1 / spc), np.log(err), 1)[0]
     assert slope > 2.0
-    assert err[1] < 1e-5  # t_c/50: the issue quotes about 2e-6
+    assert err[1] < TOL["float64"]["elastic"]  # t_c/50: the issue quotes about 2e-6
 
 
 def test_collide_rejects_bad_input():

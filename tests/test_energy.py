@@ -14,6 +14,7 @@ def conservative_scene(dtype="float64", n=100, box=30.0, seed=3):
     return gj.make_scene(pos, rad, vel, box_side=box, gamma_n=0.0, friction=False, dtype=dtype)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
 def test_conservative_scene_energy_drift(dtype):
     """Damping and friction off, no drive: |E - E0| / E0 small over 1e5 steps at the automatic dt."""
@@ -29,6 +30,7 @@ def test_conservative_scene_energy_drift(dtype):
     assert result.records["normal_gg"][-1] == 0 and result.records["tangential_gg"][-1] == 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
 def test_energy_balance_in_shaken_paper_box(dtype):
     """E_lab(t) - E_lab(0) = W_walls - D within 1e-3 of the energy that flowed, over several cycles."""

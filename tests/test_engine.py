@@ -35,7 +35,7 @@ def test_a_member_of_a_batch_follows_its_own_run():
     for scene, res in zip(scenes, batch.results):
         alone = gj.run(scene, cycles=1)
         np.testing.assert_allclose(res.records["kinetic"], alone.records["kinetic"],
-                                   rtol=TOL["float64"]["vmap"] * 1e4)
+                                   rtol=TOL["float64"]["vmap_cycle"])
 
 
 @pytest.mark.parametrize("per_cycle", [20, 40])
@@ -45,7 +45,7 @@ def test_records_per_cycle_is_honoured(per_cycle):
     res = gj.run(scene, cycles=2)
     assert len(res.records["time"]) == 2 * per_cycle
     np.testing.assert_allclose(np.diff(res.records["time"]), float(scene.params.dt) * scene.steps_per_cycle / per_cycle,
-                               rtol=1e-9)
+                               rtol=TOL["float64"]["record_times"])
 
 
 def test_snapshots_per_cycle():

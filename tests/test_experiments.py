@@ -2,7 +2,8 @@
 
 The scripts' --quick runs (and one run at a point that is known to fail) are started
 together, as subprocesses, by the first test that asks for them (the notebook test, so that
-they run while the notebook executes); the script tests then wait for their own.
+they run while the notebook executes); the script tests then wait for their own. Every test
+that runs a script or the notebook is marked slow; the fits and the plots are the fast lane.
 """
 import csv
 import json
@@ -17,6 +18,8 @@ import pytest
 
 from granjax import fit
 
+from conftest import HANG_TIMEOUT, TOL
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 EXPERIMENTS = os.path.join(ROOT, "experiments")
 sys.path.insert(0, EXPERIMENTS)
@@ -25,7 +28,7 @@ import common  # noqa: E402  (experiments/common.py)
 L, G = 100.0, 981.0
 SQRT_LG = math.sqrt(L * G)
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-SCRIPT_TIMEOUT = 240  # s; each takes 10-25 s alone on 2 cores
+slow = pytest.mark.slow
 
 
 # --- the scripts, run as a user runs them -----------------------------------------------------
@@ -52,7 +55,7 @@ class _Run:
 
     def wait(self):
         """Wait for the script; its output (stdout and stderr), asserting it exited 0."""
-        rc = self.proc.wait(timeout=SCRIPT_TIMEOUT)
+        rc = self.proc.wait(timeout=HANG_TIMEOUT)
         self.log.seek(0)
         output = self.log.read()
         assert rc == 0, f"exit {rc}:\n{output}"
@@ -104,10 +107,11 @@ def assert_ok(rows):
         assert r["status"] == "ok", r["error"]
         assert float(r["damping"]) > 0 and float(r["damping_lab_frame"]) > 0
         assert float(r["max_collective_velocity"]) > 0
-        assert float(r["balance_error"]) < 1e-2  # the energy ledger closes even in 2 cycles
+        assert float(r["balance_error"]) < TOL["float64"]["balance_quick"]  # the ledger closes even in 2 cycles
         assert int(float(r["steps"])) > 0
 
 
+@slow
 def test_notebook_runs_on_a_small_scene(runs, tmp_path):
     """explore.ipynb executes top to bottom with 60 grains and 1 + 1 cycles, prints b and
     draws the velocity field; the committed file carries no outputs."""
@@ -120,7 +124,7 @@ def test_notebook_runs_on_a_small_scene(runs, tmp_path):
     params = [c for c in code if "parameters" in c.metadata.get("tags", [])]
     assert len(params) == 1 and "N_GRAINS = 500" in params[0].source
     params[0].source = "N_GRAINS = 60\nFREQUENCY = 40.0\nVELOCITY = 300.0\nDISCARD = 1\nAVERAGE = 1\nSEED = 0\n"
-    nbclient.NotebookClient(nb, timeout=300, kernel_name="python3",
+    nbclient.NotebookClient(nb, timeout=HANG_TIMEOUT, kernel_name="python3",
                             resources={"metadata": {"path": str(tmp_path)}}).execute()
     text = "".join(o.get("text", "") for c in code for o in c.outputs if o.output_type == "stream")
     assert "60 grains" in text and "b = " in text and "V = " in text
@@ -130,6 +134,7 @@ def test_notebook_runs_on_a_small_scene(runs, tmp_path):
     assert len(images) == 1
 
 
+@slow
 def test_fig1_quick(runs):
     run = runs["fig1"]
     output = run.wait()
@@ -148,6 +153,7 @@ def test_fig1_quick(runs):
     check_png(run.out_dir / "fig1.png")
 
 
+@slow
 def test_fig2_quick(runs):
     run = runs["fig2"]
     output = run.wait()
@@ -158,6 +164,7 @@ def test_fig2_quick(runs):
     check_png(run.out_dir / "fig2.png")
 
 
+@slow
 def test_reuse_takes_points_from_an_earlier_csv_and_only_matching_ones(runs, tmp_path):
     """fig3 --reuse fig2.csv: the same protocol, grains, cycles and grid -> the points are
     copied (no sweep is run, no store written); any other option -> nothing is reused."""
@@ -169,7 +176,7 @@ def test_reuse_takes_points_from_an_earlier_csv_and_only_matching_ones(runs, tmp
     out = subprocess.run([sys.executable, "experiments/fig3.py", "--quick", "--frequencies", "40",
                           "--velocities", "300,30", "--protocols", "fast", "--fit-protocols", "fast",
                           "--max-mismatch", "inf", "--n-boot", "10", "--reuse", csv_path, "--out-dir", str(tmp_path)],
-                         cwd=ROOT, capture_output=True, text=True, timeout=SCRIPT_TIMEOUT)
+                         cwd=ROOT, capture_output=True, text=True, timeout=HANG_TIMEOUT)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "2 points reused from" in out.stdout
     assert not [p for p in os.listdir(tmp_path) if p.endswith("-sweep.h5")]  # nothing was run
@@ -189,6 +196,7 @@ def test_reuse_takes_points_from_an_earlier_csv_and_only_matching_ones(runs, tmp
     assert common.reusable_rows(args, 20.0, [300.0, 30.0], "fast") is None
 
 
+@slow
 def test_reuse_of_the_output_csv_itself_keeps_both_protocols(runs, tmp_path):
     """fig3 --reuse DIR/fig3.csv --out-dir DIR (both protocols): every point is taken from the
     CSV as it was at the start, although the script rewrites that file after each point (a
@@ -200,7 +208,7 @@ def test_reuse_of_the_output_csv_itself_keeps_both_protocols(runs, tmp_path):
     before = read_csv(tmp_path / "fig3.csv")[1]
     out = subprocess.run([sys.executable, "experiments/fig3.py", "--quick", "--max-mismatch", "inf", "--n-boot", "10",
                           "--reuse", str(tmp_path / "fig3.csv"), "--out-dir", str(tmp_path)],
-                         cwd=ROOT, capture_output=True, text=True, timeout=SCRIPT_TIMEOUT)
+                         cwd=ROOT, capture_output=True, text=True, timeout=HANG_TIMEOUT)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "fast cooling: 3 points reused" in out.stdout and "slow cooling: 3 points reused" in out.stdout
     assert not [p for p in os.listdir(tmp_path) if p.endswith("-sweep.h5")]  # nothing was run
@@ -209,6 +217,7 @@ def test_reuse_of_the_output_csv_itself_keeps_both_protocols(runs, tmp_path):
         assert [r[key] for r in after] == [r[key] for r in before]
 
 
+@slow
 def test_fig3_quick(runs):
     run = runs["fig3"]
     run.wait()
@@ -221,7 +230,7 @@ def test_fig3_quick(runs):
     v = np.array([float(r["velocity"]) for r in slow])
     np.testing.assert_allclose(v[:-1] / v[1:], 1.2)
     # the first slow-cooling point starts from the same fluidized state as fast cooling
-    assert float(slow[0]["damping"]) == pytest.approx(float(fast[0]["damping"]), rel=1e-9)
+    assert float(slow[0]["damping"]) == pytest.approx(float(fast[0]["damping"]), rel=TOL["float64"]["same_route"])
     assert [r["chain_start"] for r in slow] == ["True", "False", "False"]
     assert float(slow[1]["damping"]) != pytest.approx(float(fast[1]["damping"]), rel=1e-6)
 
@@ -239,6 +248,7 @@ def test_fig3_quick(runs):
     check_png(run.out_dir / "fig3b.png")
 
 
+@slow
 def test_fig4_quick(runs):
     """The phase diagram's quick run: a 2 x 2 scaled grid through the sweep engine."""
     from granjax import sweep as sw
@@ -251,12 +261,13 @@ def test_fig4_quick(runs):
     # the points are the grid asked for, in scaled units
     np.testing.assert_allclose(sorted(set(np.round(cols["scaled_amplitude"], 12))), [0.01, 0.05], rtol=1e-9)
     np.testing.assert_allclose(sorted(set(np.round(cols["scaled_frequency"], 9))), [40.0, 80.0], rtol=1e-9)
-    assert np.all(cols["damping"] > 0) and np.all(cols["balance_error"] < 1e-2)
+    assert np.all(cols["damping"] > 0) and np.all(cols["balance_error"] < TOL["float64"]["balance_quick"])
     _, rows = read_csv(run.out_dir / "fig4.csv")
     assert len(rows) == 4
     check_png(run.out_dir / "fig4.png")
 
 
+@slow
 def test_failed_points_are_recorded_and_the_script_goes_on(runs):
     run = runs["failing"]
     output = run.wait()
@@ -446,17 +457,19 @@ def test_plots_draw_what_they_are_given(tmp_path):
         check_png(tmp_path / name)
 
 
+@slow
 @pytest.mark.parametrize("script, args", [
     ("fig3.py", ["--batch-size", "0"]), ("fig3.py", ["--devices", "0"]),
     ("fig4.py", ["--batch-size", "0"]), ("fig4.py", ["--devices", "0"]),
 ])
 def test_a_zero_batch_size_or_device_count_is_refused_before_compute(script, args, tmp_path):
     out = subprocess.run([sys.executable, f"experiments/{script}", "--quick", *args, "--out-dir", str(tmp_path)],
-                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+                         cwd=ROOT, capture_output=True, text=True, timeout=HANG_TIMEOUT)
     assert out.returncode == 2 and "Traceback" not in out.stderr
     assert ">= 1" in out.stderr and os.listdir(tmp_path) == []
 
 
+@slow
 @pytest.mark.parametrize("args, needle", [
     (["--steps-per-contact", "0"], "positive"),
     (["--steps-per-contact", "1"], "stability bound"),  # dt = t_c: beyond what Verlet holds
@@ -464,7 +477,7 @@ def test_a_zero_batch_size_or_device_count_is_refused_before_compute(script, arg
 ])
 def test_a_time_step_the_scene_rules_refuse_stops_fig3_before_compute(args, needle, tmp_path):
     out = subprocess.run([sys.executable, "experiments/fig3.py", "--quick", *args, "--out-dir", str(tmp_path)],
-                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+                         cwd=ROOT, capture_output=True, text=True, timeout=HANG_TIMEOUT)
     assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
     assert needle in out.stderr and not [p for p in os.listdir(tmp_path) if not p.startswith(".")]
 
@@ -475,6 +488,7 @@ def _row(protocol, frequency, velocity, damping, *, mismatch=0.01, status="ok"):
                 max_overlap=0.1, steps=1000.0)
 
 
+@slow
 def test_fig3_table_reads_slopes_and_counts_from_points_with_known_laws(tmp_path):
     """Points on b = 0.3 A omega / L above sqrt(L g) and b = 0.2 g / A omega below: the table's
     least-squares slopes are +1 and -1; unsteady points are left out of both, and counted."""
@@ -510,11 +524,11 @@ def test_fig3_table_reads_slopes_and_counts_from_points_with_known_laws(tmp_path
         w.writeheader()
         w.writerows(rows)
     out = subprocess.run([sys.executable, os.path.join(EXPERIMENTS, "fig3_table.py"), str(path), "--json"],
-                         capture_output=True, text=True, timeout=60)
+                         capture_output=True, text=True, timeout=HANG_TIMEOUT)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)[0]["gas_slope"] == pytest.approx(1.0, abs=1e-9)
     bad = subprocess.run([sys.executable, os.path.join(EXPERIMENTS, "fig3_table.py"), os.path.join(ROOT, "README.md")],
-                         capture_output=True, text=True, timeout=60)
+                         capture_output=True, text=True, timeout=HANG_TIMEOUT)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and "not a fig3 CSV" in bad.stderr
 
 
@@ -542,17 +556,18 @@ def test_fig3_table_compares_two_runs_point_by_point(tmp_path):
     assert fig3_table.compare(mine, [dict(r, frequency=40.0) for r in ref]) == []
 
 
+@slow
 def test_fig3_two_cores_runs_the_four_parts_and_combines_them_without_rerunning(tmp_path):
     """experiments/fig3_two_cores.sh: the figure's two-process split (README, "Runs"), on the
     quick scene at one velocity: each of the four parts writes its own folder, and the combine
     takes every point from their CSVs (no sweep run in the top folder), both protocols at all
     six frequencies, at the fast setting."""
     script = os.path.join(EXPERIMENTS, "fig3_two_cores.sh")
-    usage = subprocess.run(["bash", script], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    usage = subprocess.run(["bash", script], cwd=ROOT, capture_output=True, text=True, timeout=HANG_TIMEOUT)
     assert usage.returncode == 2 and "usage" in usage.stderr
     out_dir = tmp_path / "two"
     out = subprocess.run(["bash", script, str(out_dir), "--quick", "--velocities", "200", "--max-mismatch", "inf",
-                          "--n-boot", "10"], cwd=ROOT, capture_output=True, text=True, timeout=600,
+                          "--n-boot", "10"], cwd=ROOT, capture_output=True, text=True, timeout=HANG_TIMEOUT,
                          env=dict(os.environ, PYTHON=sys.executable))
     assert out.returncode == 0, out.stdout + out.stderr
     for part in ("2p5hz_fast", "2p5hz_slow", "5to80hz_slow", "5to80hz_fast"):

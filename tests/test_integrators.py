@@ -325,7 +325,8 @@ def test_grad_of_restitution_wrt_gamma_n(name):
     assert abs(grad - fd) <= TOL["float64"]["grad_fd"] * abs(fd), (grad, fd)
     # and it is the physics: the closed form's de/dgamma (C1 D / gamma to leading order)
     D = 1.5 * GAMMA_N / Y * (K_HERTZ / M_EFF) ** 0.4 * V**0.2
-    assert grad == pytest.approx(-1.153449 * D / GAMMA_N * (1 - 2 * 0.798267 / 1.153449 * D), rel=0.05)
+    assert grad == pytest.approx(-1.153449 * D / GAMMA_N * (1 - 2 * 0.798267 / 1.153449 * D),
+                                 rel=TOL["float64"]["grad_closed_form"])
 
 
 # --- energy: drift of a conservative scene and the ledger of a shaken one --------------------

@@ -126,13 +126,13 @@ def test_smooth_wall_restitution_is_hertz_against_a_half_space(speed, stiffness)
     # the ledger: the kinetic energy lost went into the grain-wall normal damping, none to friction
     rec, ini = result.records, result.initial
     lost = ini["kinetic"] - rec["kinetic"][-1]
-    assert rec["normal_gw"][-1] == pytest.approx(lost, rel=1e-4)
+    assert rec["normal_gw"][-1] == pytest.approx(lost, rel=TOL["float64"]["ledger_contact"])
     assert rec["tangential_gw"][-1] == 0.0 and rec["wall_work"][-1] == 0.0
 
 
 def test_smooth_wall_undamped_contact_is_elastic():
     e, result, radii = wall_shots(100.0, 1.0, gamma_n=0.0)
-    np.testing.assert_allclose(e, 1.0, atol=1e-5)
+    np.testing.assert_allclose(e, 1.0, atol=TOL["float64"]["elastic"])
     assert result.records["normal_gw"][-1] == 0.0
     assert result.records["elastic"][-1] == 0.0  # both contacts over
 
@@ -153,7 +153,7 @@ def test_smooth_wall_dt_rule_includes_the_lightest_grain_on_a_flat_wall():
     for s in (1.0, 10.0):
         scene = gj.make_scene(pos, [r, 1.0], vel, box_side=20.0, walls="smooth", wall_stiffness=s, gravity=False)
         expected = min(t_c(m / 2, r / 2, Y), t_c(m, r, s * Y)) / 50
-        assert float(scene.params.dt) == pytest.approx(expected, rel=1e-5)
+        assert float(scene.params.dt) == pytest.approx(expected, rel=TOL["float32"]["dt_rule"])
     none = gj.make_scene(pos, [r, 1.0], vel, box_side=20.0, walls=False, gravity=False)
     stiff = gj.make_scene(pos, [r, 1.0], vel, box_side=20.0, walls="smooth", wall_stiffness=10.0, gravity=False)
     assert float(stiff.params.dt) < 0.6 * float(none.params.dt)
@@ -202,5 +202,7 @@ def test_energy_balance_in_shaken_smooth_box(smooth_run):
 def test_all_pairs_equals_list_with_smooth_walls(smooth_run):
     """The list with no wall disks (smooth walls: only grain-grain pairs) against all pairs."""
     ref = gj.run(smooth_box("all_pairs"), cycles=0.5)
-    np.testing.assert_allclose(np.asarray(smooth_run.state.position), np.asarray(ref.state.position), atol=1e-8)
-    np.testing.assert_allclose(smooth_run.records["total_lab"], ref.records["total_lab"], rtol=1e-9)
+    tol = TOL["float64"]
+    np.testing.assert_allclose(np.asarray(smooth_run.state.position), np.asarray(ref.state.position),
+                               atol=tol["pairs_position"])
+    np.testing.assert_allclose(smooth_run.records["total_lab"], ref.records["total_lab"], rtol=tol["pairs_energy"])

@@ -10,6 +10,8 @@ import granjax as gj
 from granjax.observables import cycle_window, damping, gamma, scaled_units, velocity_field
 from granjax.protocols import continue_scene, fast_cooling, slow_cooling_amplitudes
 
+from conftest import TOL
+
 
 def oscillator_result(beta, omega0=2 * math.pi * 3.0, drive=2 * math.pi * 5.0, mass=2.0, cycles=40, per_cycle=20):
     """A driven damped linear oscillator x'' + 2 beta x' + omega0^2 x = cos(drive t), with the
@@ -35,10 +37,10 @@ def test_damping_recovers_the_decay_rate_of_a_linear_oscillator(beta):
     """For x'' + 2 beta x' + ... the amplitude relaxes as exp(-beta t): b must equal beta."""
     r = oscillator_result(beta)
     out = damping(r, discard_cycles=20, cycles=20)
-    assert out["damping"] == pytest.approx(beta, rel=1e-6)
+    assert out["damping"] == pytest.approx(beta, rel=TOL["float64"]["damping_oscillator"])
     assert out["cycles_averaged"] == 20
     # and with the transient left in, still exact (P = 2 beta m v^2 at every instant)
-    assert damping(r)["damping"] == pytest.approx(beta, rel=1e-6)
+    assert damping(r)["damping"] == pytest.approx(beta, rel=TOL["float64"]["damping_oscillator"])
 
 
 def test_cycle_window_refuses_too_few_cycles():
@@ -68,11 +70,13 @@ def test_velocity_field_of_a_uniform_drift():
     f = velocity_field(r, discard_cycles=1, cycles=1, cells=10)
     occupied = ~np.isnan(f["vx"])
     assert occupied.sum() >= 50
-    np.testing.assert_allclose(f["vx"][occupied], 12.0, rtol=1e-5)
-    np.testing.assert_allclose(f["vy"][occupied], -5.0, rtol=1e-5)
-    assert f["max_collective_velocity"] == pytest.approx(13.0, rel=1e-5)
+    tol = TOL["float64"]["velocity_field"]
+    np.testing.assert_allclose(f["vx"][occupied], 12.0, rtol=tol)
+    np.testing.assert_allclose(f["vy"][occupied], -5.0, rtol=tol)
+    assert f["max_collective_velocity"] == pytest.approx(13.0, rel=tol)
 
 
+@pytest.mark.slow
 def test_two_dissipation_estimates_agree_at_the_convective_point():
     """f = 20 Hz, A omega = 600 cm/s: wall power (i) and contact dissipation (ii) within 3 %
     over the averaging window (10 cycles discarded, 30 averaged).
@@ -84,9 +88,9 @@ def test_two_dissipation_estimates_agree_at_the_convective_point():
     0.5-1.2 % (seeds 0, 1, 5); the first 2 cycles after the fluidized
     start differ by ~130 % (the start's energy draining), hence the discarded cycles."""
     point, result = fast_cooling(20.0, 600.0, discard=10, average=30)
-    assert point["power_mismatch"] < 0.03
+    assert point["power_mismatch"] < TOL["float32"]["power_mismatch"]
     assert point["damping"] > 0 and point["damping_lab_frame"] > point["damping"]
-    assert point["balance_error"] < 1e-3
+    assert point["balance_error"] < TOL["float32"]["balance_averaged"]  # fast_cooling: the paper scene, float32
 
 
 def test_slow_cooling_keeps_lab_velocities_at_the_switch():
@@ -94,7 +98,8 @@ def test_slow_cooling_keeps_lab_velocities_at_the_switch():
     state = gj.run(scene, cycles=1).state
     nxt = continue_scene(scene, state, 600.0 / (2 * math.pi * 20.0))
     u_old, u_new = 720.0, 600.0  # container velocity at phase 0 = A omega
-    np.testing.assert_allclose(nxt.velocity[:, 0] + u_new, np.asarray(state.velocity[:, 0]) + u_old, rtol=1e-6)
+    np.testing.assert_allclose(nxt.velocity[:, 0] + u_new, np.asarray(state.velocity[:, 0]) + u_old,
+                               rtol=TOL["float32"]["continuation"])  # the paper scene's default dtype
     np.testing.assert_allclose(nxt.position, np.asarray(state.position))
     np.testing.assert_allclose(np.asarray(nxt.params.radius), np.asarray(scene.params.radius))
     assert nxt.amplitude == pytest.approx(600.0 / (2 * math.pi * 20.0))
@@ -125,7 +130,7 @@ def test_velocity_field_removes_the_drive_oscillation():
     occupied = ~np.isnan(f["vx"])
     assert occupied.sum() >= 20
     # at rest in the lab = moving with -x'(t) in the container frame, which averages to 0
-    assert np.nanmax(np.hypot(f["vx"], f["vy"])) < 1e-3 * A * omega
+    assert np.nanmax(np.hypot(f["vx"], f["vy"])) < TOL["float64"]["drive_removed"] * A * omega
 
 
 def test_velocity_field_in_float32_long_times():

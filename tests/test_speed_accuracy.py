@@ -3,8 +3,8 @@ table must hold.
 
 The quick mode (20 grains in a box of 20 cm at f = 80 Hz, k = 25, 35, 50 steps per contact, 2
 seeds, 1 + 1 cycles) took 59 s alone on the loaded 2-core CPU (load average 2 to 3), most of it
-compiling the 24 programs (4 parts x 3 integrators x 2 dtypes); the limit below is generous
-against a busier machine.
+compiling the 24 programs (4 parts x 3 integrators x 2 dtypes): the whole module is slow. The
+subprocess has only the hang guard (conftest.HANG_TIMEOUT) for a limit.
 """
 import csv
 import math
@@ -15,9 +15,12 @@ import sys
 import numpy as np
 import pytest
 
+from conftest import HANG_TIMEOUT, TOL
+
+pytestmark = pytest.mark.slow
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCRIPT = os.path.join(ROOT, "experiments", "speed_accuracy.py")
-TIMEOUT = 300  # s
 INTEGRATORS = ("verlet", "gear", "euler")
 DTYPES = ("float32", "float64")
 QUICK_KS = (25, 35, 50)
@@ -30,7 +33,7 @@ D_ERRORS = ("damping_error_conv", "damping_error_gas")
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("speed_accuracy")
     proc = subprocess.run([sys.executable, SCRIPT, "--quick", "--out-dir", str(out)], cwd=ROOT,
-                          capture_output=True, text=True, timeout=TIMEOUT)
+                          capture_output=True, text=True, timeout=HANG_TIMEOUT)
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-4000:]
     with open(out / "speed_accuracy.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
@@ -89,7 +92,7 @@ def test_quick_collision_accuracy(quick):
 
     e = series("verlet", "restitution_error")
     t = series("verlet", "contact_time_error")
-    assert e[-1] < 1e-3, e
+    assert e[-1] < TOL["float64"]["restitution"], e
     assert np.all(np.diff(e) < 0), e
     assert np.all(np.diff(t) < 0), t
     assert np.all(series("gear", "contact_time_error") < t), (series("gear", "contact_time_error"), t)

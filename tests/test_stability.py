@@ -58,7 +58,8 @@ def test_automatic_dt_has_the_linear_margin_at_every_paper_drive_point(integrato
         assert dt <= t_c / 50 * (1 + 1e-12)
         assert dt_max / dt >= LINEAR_MARGIN[integrator], (f, v, dt, dt_max)
         # the bound is the scheme's limit at the peak stiffness: the same fraction of t_c
-        assert dt_max / t_c == pytest.approx(STABILITY_LIMIT[integrator] / TC_OMEGA, rel=1e-6)
+        assert dt_max / t_c == pytest.approx(STABILITY_LIMIT[integrator] / TC_OMEGA,
+                                             rel=TOL["float64"]["stability_bound"])
 
 
 def test_bounds_differ_per_integrator():

@@ -39,7 +39,7 @@ def test_vmap_over_amplitudes_equals_separate_runs():
         np.testing.assert_allclose(np.asarray(batched.position[i]), np.asarray(s.position),
                                    rtol=0, atol=TOL["float64"]["vmap"] * 25.0)
         np.testing.assert_allclose(float(batched.work.dissipated[i]), float(s.work.dissipated),
-                                   rtol=1e-8)
+                                   rtol=TOL["float64"]["vmap_work"])
     # the amplitudes really differ in outcome
     assert abs(float(batched.work.wall_work[3]) - float(batched.work.wall_work[1])) > 0
 

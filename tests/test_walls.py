@@ -5,6 +5,8 @@ import pytest
 import granjax as gj
 from granjax.walls import container_acceleration, container_position, container_velocity, wall_positions
 
+from conftest import TOL
+
 
 def test_wall_layout_touching_disks_on_the_sides():
     w = np.asarray(wall_positions(100.0, 50))
@@ -24,11 +26,12 @@ def test_container_motion_derivatives():
     import jax
 
     A, w = 3.0, 2 * np.pi * 7.0
+    rel, abs_ = TOL["float64"]["autodiff_rel"], TOL["float64"]["autodiff_abs"]
     for t in (0.0, 0.013, 0.2):
         v = jax.grad(container_position)(t, A, w)
         a = jax.grad(lambda s: container_velocity(s, A, w))(t)
-        assert float(v) == pytest.approx(float(container_velocity(t, A, w)), rel=1e-12, abs=1e-9)
-        assert float(a) == pytest.approx(float(container_acceleration(t, A, w)), rel=1e-12, abs=1e-9)
+        assert float(v) == pytest.approx(float(container_velocity(t, A, w)), rel=rel, abs=abs_)
+        assert float(a) == pytest.approx(float(container_acceleration(t, A, w)), rel=rel, abs=abs_)
 
 
 @pytest.mark.parametrize("speed", [4000.0, 6000.0])
@@ -50,6 +53,7 @@ def test_pile_driven_into_the_crevice_does_not_escape():
     assert np.all(np.asarray(r.state.position) > 0.6)
 
 
+@pytest.mark.slow
 def test_no_escape_at_the_strongest_drive():
     """f = 80 Hz, A omega = 2000 cm/s (Gamma ~ 1000), 5 cycles: every grain stays inside the wall
     disks and the run has no fault (run() raises if a disk leaves the container)."""
@@ -57,4 +61,4 @@ def test_no_escape_at_the_strongest_drive():
     r = gj.run(scene, cycles=5)
     pos = np.asarray(r.state.position)
     assert np.all((pos > 0) & (pos < 100.0))
-    assert gj.run_summary(r)["balance_error"] < 3e-3
+    assert gj.run_summary(r)["balance_error"] < TOL["float32"]["balance_strong_drive"]
