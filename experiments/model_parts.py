@@ -112,6 +112,7 @@ def measure_costs(variants, *, n, box, steps, rounds, section, log):
     import jax
 
     import granjax as gj
+    from granjax._pytree import batch_of_one, first_member
     from granjax.neighbors import grown, overflowed
     from granjax.simulate import _all_particles, init_state, rollout
 
@@ -124,9 +125,10 @@ def measure_costs(variants, *, n, box, steps, rounds, section, log):
             new = fn(cfg, p, state, steps)
             jax.block_until_ready(new.position)
             seconds = time.perf_counter() - t0
-            if not overflowed(cfg, new.nbrs):
+            if not overflowed(cfg, batch_of_one(new.nbrs))[0]:
                 return new, seconds
-            state = state.replace(nbrs=grown(cfg, p, new.nbrs, _all_particles(cfg, p, state.position), 1))
+            positions = _all_particles(cfg, p, state.position)[None]
+            state = state.replace(nbrs=first_member(grown(cfg, batch_of_one(p), positions, batch_of_one(new.nbrs), 1)))
             jax.block_until_ready(fn(cfg, p, state, steps).position)  # compile the grown list, untimed
 
     runs = {}

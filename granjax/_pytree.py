@@ -20,3 +20,13 @@ def pytree_dataclass(cls):
 
     cls.replace = replace
     return cls
+
+
+def batch_of_one(tree):
+    """A pytree with a leading batch axis of length one."""
+    return jax.tree_util.tree_map(lambda x: x[None], tree)
+
+
+def first_member(tree):
+    """Member 0 of a stacked pytree (the scene of a batch of one)."""
+    return jax.tree_util.tree_map(lambda x: x[0], tree)

@@ -6,7 +6,7 @@ that is an array leaf of :class:`granjax.Params`: drive amplitude and frequency,
 time step, material constants, radii (so the seed), geometry scalars. Their
 parameters and states are stacked along a leading batch axis and the step is
 the single-scene step under ``jax.vmap``, with one exception: the neighbour
-lists are brought up to date by :func:`granjax.neighbors.update_batch`, which
+lists are brought up to date by :func:`granjax.neighbors.update`, which
 decides a rebuild once for the whole batch (a ``lax.cond`` inside a vmap would
 become a select and rebuild every list on every step).
 
@@ -91,7 +91,7 @@ def batch_step(config: Config, params_b, state_b, active_b):
         return _one_member_step(config, params_b, state_b, active_b)
     ev = jax.vmap(evaluation_point, (None, 0, 0))(config, params_b, state_b)
     positions = jax.vmap(neighbor_positions, (None, 0, 0))(config, params_b, ev)
-    nbrs = nb.update_batch(config, lax.stop_gradient(params_b), state_b.nbrs, positions, active_b)
+    nbrs = nb.update(config, lax.stop_gradient(params_b), state_b.nbrs, positions, active_b)
     # one pair-list prefix for the whole batch (a per-member index would turn the kernel's
     # lax.switch into a select that runs every prefix)
     prefix = nb.prefix_index(config, nbrs.j)
@@ -234,7 +234,7 @@ def init_batch(config: Config, scenes: Sequence[Scene], known=()):
     velocity = jnp.stack([jnp.asarray(s.velocity, f) for s in scenes])
     spin = jnp.stack([jnp.asarray(s.spin, f) for s in scenes])
     positions_all = jax.vmap(lambda p, x: _all_particles(config, p, x))(params_b, position)
-    nbrs = nb.allocate_batch(config, params_b, positions_all, known=known)
+    nbrs = nb.allocate(config, params_b, positions_all, known=known)
     state_b = _initial_states_fn(config)(params_b, position, velocity, spin, nbrs)
     return params_b, state_b
 
@@ -306,13 +306,14 @@ def run_batch(scenes: Sequence[Scene], *, cycles: int, snapshot_every_chunk: boo
     try:
         while done < cycles:
             new_state, rec = fn(params_b, state_b, jnp.asarray(every), jnp.asarray(active))
-            over = nb.overflowed_members(config, new_state.nbrs) & active
+            over = nb.overflowed(config, new_state.nbrs) & active
             if over.any():
                 # more room, growing with the retries of this chunk (see granjax.simulate.run)
                 reallocations += 1
                 retries += 1
-                state_b = state_b.replace(nbrs=_grown_batch(config, params_b, state_b, new_state.nbrs,
-                                                             retries, known_capacities))
+                positions = jax.vmap(lambda p, x: _all_particles(config, p, x))(params_b, state_b.position)
+                state_b = state_b.replace(nbrs=nb.grown(config, params_b, positions, new_state.nbrs, retries,
+                                                        known_capacities))
                 if sharding is not None:
                     state_b = jax.device_put(state_b, sharding)
                 continue
@@ -361,11 +362,3 @@ def run_batch(scenes: Sequence[Scene], *, cycles: int, snapshot_every_chunk: boo
     return BatchResult(results, failures[:n], wall, reallocations,
                        int(np.max(np.asarray(state_b.step))), nb.capacity_of(state_b.nbrs))
 
-
-def _grown_batch(config, params_b, state_b, over_nbrs, attempt, known=()):
-    """Reallocate every member's lists with more room in the level that overflowed."""
-    cell_extra, slot_extra = (0, 0) if config.neighbors == "all_pairs" else nb.coarse_extras(over_nbrs, attempt)
-    capacity = over_nbrs.i.shape[-1] * (2 if bool(jnp.any(over_nbrs.overflow)) else 1)
-    positions = jax.vmap(lambda p, x: _all_particles(config, p, x))(params_b, state_b.position)
-    return nb.allocate_batch(config, params_b, positions, cell_extra=cell_extra, slot_extra=slot_extra,
-                             at_least=nb.capacity_of(over_nbrs), pair_capacity=capacity, known=known)

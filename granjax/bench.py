@@ -15,6 +15,7 @@ import jax
 import numpy as np
 
 from .scene import paper_scene
+from ._pytree import batch_of_one, first_member
 from .neighbors import grown, overflowed
 from .simulate import _all_particles, init_state, rollout
 
@@ -35,9 +36,10 @@ def benchmark(dtype: str = "float32", *, steps: int = 2000, repeats: int = 3, n_
         new = fn(cfg, params, state, steps)
         jax.block_until_ready(new.position)
         elapsed = time.perf_counter() - t0
-        if overflowed(cfg, new.nbrs):  # grow the list and time this repeat again
-            state = state.replace(nbrs=grown(
-                cfg, params, new.nbrs, _all_particles(cfg, params, state.position), 1))
+        if overflowed(cfg, batch_of_one(new.nbrs))[0]:  # grow the list and time this repeat again
+            positions = _all_particles(cfg, params, state.position)[None]
+            state = state.replace(nbrs=first_member(grown(cfg, batch_of_one(params), positions,
+                                                          batch_of_one(new.nbrs), 1)))
             jax.block_until_ready(fn(cfg, params, state, steps).position)  # compile, untimed
             continue
         if int(new.fault_code):
@@ -68,8 +70,7 @@ def benchmark_batch(sizes=(1, 4, 16, 64, 256), dtype: str = "float32", *, steps:
     """
     import jax.numpy as jnp
 
-    from .batch import _grown_batch, _mesh, batch_config, batch_rollout_fn, init_batch
-    from .neighbors import overflowed_members
+    from .batch import _mesh, batch_config, batch_rollout_fn, init_batch
 
     single = benchmark(dtype, steps=steps, repeats=repeats, n_grains=n_grains)
     rows = []
@@ -95,8 +96,9 @@ def benchmark_batch(sizes=(1, 4, 16, 64, 256), dtype: str = "float32", *, steps:
             new = fn(params_b, state_b, active)
             jax.block_until_ready(new.position)
             elapsed = time.perf_counter() - t0
-            if overflowed_members(config, new.nbrs).any():
-                state_b = state_b.replace(nbrs=_grown_batch(config, params_b, state_b, new.nbrs, 1))
+            if overflowed(config, new.nbrs).any():
+                positions = jax.vmap(lambda p, x: _all_particles(config, p, x))(params_b, state_b.position)
+                state_b = state_b.replace(nbrs=grown(config, params_b, positions, new.nbrs, 1))
                 if sharding is not None:
                     state_b = jax.device_put(state_b, sharding)
                 jax.block_until_ready(fn(params_b, state_b, active).position)  # compile, untimed

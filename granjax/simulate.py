@@ -31,7 +31,7 @@ import numpy as np
 from jax import lax
 
 from . import neighbors as nb
-from ._pytree import pytree_dataclass
+from ._pytree import batch_of_one, first_member, pytree_dataclass
 from .contact import Material, disk_contact, plane_contact
 from .integrators import SCHEMES
 from .scene import Config, Params, Scene
@@ -406,7 +406,7 @@ def step(config: Config, params: Params, state: State) -> State:
     one rebuild decision for the whole batch in the middle.
     """
     ev = evaluation_point(config, params, state)
-    nbrs = nb.update(config, lax.stop_gradient(params), state.nbrs, neighbor_positions(config, params, ev))
+    nbrs = nb.update_one(config, lax.stop_gradient(params), state.nbrs, neighbor_positions(config, params, ev))
     return advance(config, params, state, ev, nbrs)
 
 
@@ -439,7 +439,9 @@ def init_state(scene: Scene, *, pair_capacity: Optional[int] = None) -> State:
     position = jnp.asarray(scene.position, f)
     velocity = jnp.asarray(scene.velocity, f)
     spin = jnp.asarray(scene.spin, f)
-    nbrs = nb.allocate(config, params, _all_particles(config, params, position), pair_capacity=pair_capacity)
+    nbrs_b = nb.allocate(config, batch_of_one(params), _all_particles(config, params, position)[None],
+                         pair_capacity=pair_capacity)
+    nbrs = first_member(nbrs_b)
     return initial_state(config, params, position, velocity, spin, nbrs)
 
 
@@ -617,15 +619,16 @@ def run(
                 n_rec, every = 1, steps - done
             fn = _chunk_fn(config, n_rec)
             new_state, rec = fn(params, state, jnp.int32(every))
-            if nb.overflowed(config, new_state.nbrs):
+            if nb.overflowed(config, batch_of_one(new_state.nbrs))[0]:
                 # Never drop a contact: grow the list and redo this chunk. The spare room grows
                 # with the retries of this chunk only (not with every overflow of the run: a
                 # 60-cycle strong drive overflows in many chunks, and room that grew with the
                 # run's count reached cells of 256 and 256 slots, steps 2-3 times dearer)
                 reallocations += 1
                 retries += 1
-                pos_all = _all_particles(config, params, state.position)
-                state = state.replace(nbrs=nb.grown(config, params, new_state.nbrs, pos_all, retries))
+                pos_all = _all_particles(config, params, state.position)[None]
+                state = state.replace(nbrs=first_member(nb.grown(config, batch_of_one(params), pos_all,
+                                                           batch_of_one(new_state.nbrs), retries)))
                 continue
             retries = 0
             code = int(new_state.fault_code)
