@@ -25,6 +25,7 @@ def main(argv=None):
     from jax import lax
 
     from granjax import neighbors as nbm
+    from granjax.neighbors import jaxmd
     from granjax.scene import paper_scene
     from granjax.simulate import run, step
 
@@ -32,19 +33,19 @@ def main(argv=None):
                         integrator="gear", steps_per_contact=20)
     cfg, params = scene.config, scene.params
     state = run(scene, cycles=args.cycles, progress=False).state
-    ours = nbm._rebuilt
+    ours = jaxmd.rebuilt
 
     def compiled():
         return jax.jit(lambda s: lax.scan(lambda s, _: (step(cfg, params, s), None), s, None, length=2000)[0])
 
     try:
         fns = {}
-        for name, rebuild in (("granjax", ours), ("jax-md", lambda config, c, x: nbm._forced(c).update(x))):
-            nbm._rebuilt = rebuild
+        for name, rebuild in (("granjax", ours), ("jax-md", jaxmd.jaxmd_rebuilt)):
+            jaxmd.rebuilt = rebuild
             fns[name] = compiled()
             jax.block_until_ready(fns[name](state).position)
     finally:
-        nbm._rebuilt = ours
+        jaxmd.rebuilt = ours
     times = {name: [] for name in fns}
     for _ in range(4):
         for name, fn in fns.items():

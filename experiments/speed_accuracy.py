@@ -34,11 +34,9 @@ cost  wall seconds per simulated second of the paper scene (500 grains, f = 20 H
 
 Runs of the paper scene go through granjax.batch.run_batch, the seeds of one integrator x dtype
 x k in one batch (members of one batch run in lockstep: batching different k would make the
-short-step members pay for the long ones). Every run from a fresh neighbour allocation retraces
-the step and keeps a new executable (jax-md stores a new cell-list function in the list's
-static fields), so the script turns on JAX's persistent compilation cache in a temporary folder
-(``--compile-cache`` to keep one), which makes a recompilation of the same program a load, and
-drops the jit caches when the process holds too many memory mappings (``release``).
+short-step members pay for the long ones). Each new neighbour capacity compiles the step
+again, so the script turns on JAX's persistent compilation cache in a temporary folder
+(``--compile-cache`` to keep one), which makes a recompilation of the same program a load.
 
 Writes <out-dir>/speed_accuracy.csv (one row per integrator, dtype and k), .md (the table),
 speed_accuracy.png
@@ -129,8 +127,6 @@ def measure_cost(cfg, scene_kw):
     model's cost is kept beside the measured one. At the gas point the (d) grid only. (--quick,
     all pairs, no neighbour list: the same steps at every k, one compilation per scheme; the gas
     point not measured, the convective point's seconds per step used.)"""
-    import jax
-
     from granjax.bench import benchmark
 
     out = {"per_step": {}}
@@ -156,7 +152,6 @@ def measure_cost(cfg, scene_kw):
             log(f"cost {name:6s} {dtype}: us/step at the convective point " + ", ".join(f"k={k}: {t * 1e6:.0f}" for k, t in ps.items())
                 + f"; at k = 50 {cfg['grains'] * 1 / ps[DEFAULT_K]:.3g} particle-steps/s"
                 + f" ({time.perf_counter() - t0:.1f} s)")
-            release(jax)
     return out
 
 
@@ -198,7 +193,9 @@ def collision_errors(cfg, box):
             scene = gj.make_scene([c - [1.5 * r, 0.0], c + [1.5 * r, 0.0]], [r, r], np.zeros((2, 2)),
                                   box_side=100.0, walls=False, gravity=False, friction=False,
                                   neighbors="all_pairs", dtype=dtype, integrator=name, dt=t_c / 1000)
-            nbrs = nb.allocate(scene.config, scene.params, jnp.asarray(scene.position, dtype))
+            nbrs = jax.tree_util.tree_map(lambda x: x[0], nb.allocate(
+                scene.config, jax.tree_util.tree_map(lambda x: x[None], scene.params),
+                jnp.asarray(scene.position, dtype)[None]))
             state0 = jax.jit(sim.initial_state, static_argnums=0)(
                 scene.config, scene.params, jnp.asarray(scene.position, dtype), jnp.zeros((2, 2), dtype),
                 jnp.zeros(2, dtype), nbrs)
@@ -259,7 +256,6 @@ def paper_runs(cfg, scene_kw, parts, runs, save):
     (c): the first 2 cycles at the convective point of those, or a 2-cycle run where (d) has none.
     Each batch is added to ``runs`` and ``save()`` called; a batch already in ``runs`` is
     skipped (--resume)."""
-    import jax
 
     import granjax as gj
     from granjax.batch import run_batch
@@ -323,33 +319,7 @@ def paper_runs(cfg, scene_kw, parts, runs, save):
                                              steps_per_contact=float(k), integrator=name, dtype=dtype, **scene_kw)
                               for s in seeds]
                     batch(f"{'d' if in_d else 'c'}/{tag}/{pt}", scenes, n_cycles if in_d else 2, shaken(in_d))
-            release(jax)
     return runs
-
-
-def release(jax):
-    """Drop the compiled programs kept by jit caches. A run whose fresh neighbour allocation has
-    new shapes (granjax.neighbors._normalized rounds capacities up, so most do not; before it,
-    every one did) retraces and keeps one more executable, about 530 memory mappings each on this
-    CPU: after ~120 such runs in one process LLVM cannot map more (vm.max_map_count 65530) and the
-    process dies. Kept as a guard. The persistent cache
-    makes the next load of the same program cheap. Done when the process holds more than
-    20000 mappings (Linux; never elsewhere), since it also drops the small eager programs."""
-    import gc
-
-    try:
-        with open("/proc/self/maps") as fh:
-            if sum(1 for _ in fh) < 20000:
-                return
-    except OSError:
-        return
-    log(f"(releasing compiled programs: the process holds many memory mappings)")
-    jax.clear_caches()
-    from granjax import batch as _batch
-
-    _batch._batch_chunk_fn.cache_clear()
-    _batch.batch_rollout_fn.cache_clear()
-    gc.collect()
 
 
 # --- the table ------------------------------------------------------------------------------
