@@ -18,6 +18,10 @@ TOL = {
         "balance_euler": 5e-3,  # the same for symplectic Euler (first order)
         "balance_gear": 5e-5,  # the same for Gear (tests/test_integrators.py: 3000 steps)
         "forces": 1e-10,  # neighbour list vs all pairs (relative)
+        "pair_sums": 1e-9,  # sums over the same pairs in another order (relative)
+        "prefix": 1e-12,  # the force kernel over a prefix of the pair list vs the whole list (relative)
+        "list_trajectory": 1e-8,  # cm: a run on the neighbour list vs all pairs
+        "regrown_trajectory": 1e-9,  # cm: runs that differ only in list capacities or reallocations
         "vmap": 1e-10,
         "grad_fd": 1e-2,
     },

@@ -82,7 +82,7 @@ def test_list_batch_equals_all_pairs_batch(batch_and_singles):
 
 def test_overflow_grows_the_lists_and_redoes_the_chunk(monkeypatch, batch_and_singles):
     scenes, br, _ = batch_and_singles
-    real = nb.allocate_batch
+    real = nb.allocate
     calls = []
 
     def tiny_first(config, params_b, positions_b, **kw):
@@ -91,7 +91,7 @@ def test_overflow_grows_the_lists_and_redoes_the_chunk(monkeypatch, batch_and_si
             kw["pair_capacity"] = 8  # far too small: the first chunk must overflow
         return real(config, params_b, positions_b, **kw)
 
-    monkeypatch.setattr(nb, "allocate_batch", tiny_first)
+    monkeypatch.setattr(nb, "allocate", tiny_first)
     grown = gb.run_batch(scenes, cycles=1)
     assert grown.reallocations >= 1
     for rg, rb in zip(grown.results, br.results):
@@ -174,18 +174,18 @@ def test_a_batch_grows_its_spare_room_with_the_retries_of_one_chunk_only(monkeyp
     """As run(): overflows in chunks 2, 4 and twice in chunk 6 grow with attempts 1, 1, 1, 2."""
     scenes = _scenes()[:2]
     calls, attempts = {"n": 0}, []
-    real_over, real_grown = nb.overflowed_members, gb._grown_batch
+    real_over, real_grown = nb.overflowed, nb.grown
 
     def over(config, nbrs):
         calls["n"] += 1
         return real_over(config, nbrs) | (calls["n"] in (2, 5, 8, 9))
 
-    def grown(config, params_b, state_b, over_nbrs, attempt, known=()):
+    def grown(config, params_b, positions_b, over_nbrs, attempt, known=()):
         attempts.append(attempt)
-        return real_grown(config, params_b, state_b, over_nbrs, attempt, known)
+        return real_grown(config, params_b, positions_b, over_nbrs, attempt, known)
 
-    monkeypatch.setattr(nb, "overflowed_members", over)
-    monkeypatch.setattr(gb, "_grown_batch", grown)
+    monkeypatch.setattr(nb, "overflowed", over)
+    monkeypatch.setattr(nb, "grown", grown)
     br = gb.run_batch(scenes, cycles=7)
     assert attempts == [1, 1, 1, 2] and br.reallocations == 4
     assert all(f is None for f in br.failures)
