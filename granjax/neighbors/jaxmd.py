@@ -159,7 +159,8 @@ def rebuilt(config: Config, coarse: CoarseList, shifted) -> CoarseList:
     cl = cell_list_fns(config, coarse.box_side).update(shifted, coarse.cell_capacity)
     ids = cl.id_buffer[..., 0]  # (cells y, cells x, capacity); empty slots hold n
     cx, cy = cl.particle_cell_id[:, 0], cl.particle_cell_id[:, 1]  # at least 3 cells a side: 9 distinct
-    cells = [(jnp.mod(cy + dy, ids.shape[0]), jnp.mod(cx + dx, ids.shape[1])) for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+    cells = [(jnp.mod(cy + dy, ids.shape[0]), jnp.mod(cx + dx, ids.shape[1]))
+             for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
     candidates = jnp.concatenate([ids[y, x] for y, x in cells], axis=1)  # (N, 9 capacity)
     # the candidates' positions from the cell list's own buffer: a gather of whole cells,
     # several times cheaper on a CPU than one of every candidate's row
