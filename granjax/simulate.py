@@ -27,7 +27,7 @@ import numpy as np
 from jax import lax
 
 from . import neighbors as nb
-from ._pytree import pytree_dataclass
+from ._pytree import batch_of_one, first_member, pytree_dataclass
 from .contact import Material, disk_contact, plane_contact
 from .integrators import SCHEMES
 from .scene import Config, Params, Scene, wide_dtype
@@ -447,9 +447,9 @@ def init_state(scene: Scene, *, pair_capacity: Optional[int] = None) -> State:
     position = jnp.asarray(scene.position, f)
     velocity = jnp.asarray(scene.velocity, f)
     spin = jnp.asarray(scene.spin, f)
-    one = jax.tree_util.tree_map(lambda x: x[None], params)
-    nbrs = nb.allocate(config, one, all_particles(config, params, position)[None], pair_capacity=pair_capacity)
-    nbrs = jax.tree_util.tree_map(lambda x: x[0], nbrs)
+    nbrs_b = nb.allocate(config, batch_of_one(params), all_particles(config, params, position)[None],
+                         pair_capacity=pair_capacity)
+    nbrs = first_member(nbrs_b)
     return initial_state(config, params, position, velocity, spin, nbrs)
 
 
