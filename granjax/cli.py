@@ -22,6 +22,28 @@ import sys
 EXIT_USAGE = 2
 EXIT_UNSTABLE = 3
 
+# Bounds on what the command line accepts, checked before any compute (docs/output-safety.md).
+MAX_SEED = 2**32 - 1  # numpy's seed words; the HDF5 attribute then always fits
+MAX_STEPS = 2**31 - 1  # the step counter of one run is an int32
+MAX_FREQUENCY = 1e4  # Hz (the paper: 2.5-80 Hz)
+MAX_VELOCITY = 1e5  # cm/s, A omega (the paper: up to 2000; grains crush through each other long before)
+MAX_CYCLES = 1e7
+MAX_POINTS = 10_000  # points of one sweep
+MAX_BATCH = 4096  # scenes per batch
+MAX_BENCH_STEPS = 10**7
+MAX_REPEATS = 100
+RADIUS_RANGE = (1e-3, 1e3)  # cm, collide
+MAX_SPEED = 1e7  # cm/s, collide (a pass-through long before: exit 3 with the reason)
+MAX_STEPS_PER_CONTACT = 1e6
+MAX_DT = 1.0  # s
+# The ETA guard: a run is refused when even this throughput (particle-steps/s; faster than
+# any measured here: 1.3e7 for one scene on a CPU core, batches on a GPU) would take more than
+# --max-hours. It refuses what is certainly absurd, never a run that is merely long.
+FASTEST_RATE = {"run": 3e7, "sweep": 1e8}
+DEFAULT_MAX_HOURS = 24.0
+# The densest random fill of the paper's recipe: random sequential addition jams near 55 %.
+MAX_FILL = 0.55
+
 
 class _UsageError(Exception):
     pass
@@ -32,35 +54,61 @@ class _Parser(argparse.ArgumentParser):
         raise _UsageError(f"{self.prog}: {message} (see {self.prog} --help)")
 
 
-def _number(kind, *, positive=False, nonnegative=False, integer=False):
+def number(what, *, lo=None, hi=None, lo_open=False, integer=False):
+    """An argparse type: a finite number (``integer``: a whole one) in [lo, hi] ((lo, hi] with
+    ``lo_open``). ``what`` names it in messages ("frequency in Hz")."""
+
     def parse(text):
         try:
             value = int(text) if integer else float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {kind}, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"expected {'a whole number' if integer else 'a number'} "
+                                             f"({what}), got {text!r}") from None
         if not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"expected a finite {kind}, got {text!r}")
-        if positive and value <= 0:
-            raise argparse.ArgumentTypeError(f"must be positive, got {text}")
-        if nonnegative and value < 0:
-            raise argparse.ArgumentTypeError(f"must not be negative, got {text}")
+            raise argparse.ArgumentTypeError(f"expected a finite number ({what}), got {text!r}")
+        if lo is not None and (value <= lo if lo_open else value < lo):
+            if lo_open:
+                rule = "must be positive" if lo == 0 else f"must be above {lo:g}"
+            else:
+                rule = "must not be negative" if lo == 0 else f"must be at least {lo:g}"
+            raise argparse.ArgumentTypeError(f"{rule}, got {text}")
+        if hi is not None and value > hi:
+            raise argparse.ArgumentTypeError(f"must be at most {hi:g}, got {text}")
         return value
 
     return parse
 
 
-def _float_list(text):
-    try:
-        values = [float(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
-    if not values or not all(math.isfinite(v) and v > 0 for v in values):
-        raise argparse.ArgumentTypeError(f"expected positive numbers, got {text!r}")
-    return values
+def _number(kind, *, positive=False, nonnegative=False, integer=False):  # the name used before
+    return number(kind, lo=0 if (positive or nonnegative) else None, lo_open=positive, integer=integer)
+
+
+def _items(text):
+    parts = text.split(",")
+    if any(not p.strip() for p in parts):
+        raise argparse.ArgumentTypeError(f"empty item in {text!r} (comma-separated numbers, no empty ones)")
+    if len(parts) > MAX_POINTS:
+        raise argparse.ArgumentTypeError(f"{len(parts)} items, at most {MAX_POINTS}")
+    return parts
+
+
+def float_list(what, hi):
+    def parse(text):
+        try:
+            values = [float(x) for x in _items(text)]
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected comma-separated numbers ({what}), got {text!r}") from None
+        if not all(math.isfinite(v) and v > 0 for v in values):
+            raise argparse.ArgumentTypeError(f"expected positive finite numbers ({what}), got {text!r}")
+        if max(values) > hi:
+            raise argparse.ArgumentTypeError(f"{what} must be at most {hi:g}, got {max(values):g}")
+        return values
+
+    return parse
 
 
 def _int_list(text):
-    values = _float_list(text)
+    values = float_list("batch sizes", MAX_BATCH)(text)
     if not all(v == int(v) for v in values):
         raise argparse.ArgumentTypeError(f"expected whole numbers, got {text!r}")
     return [int(v) for v in values]
@@ -73,8 +121,12 @@ def _grid(text):
         out = (float(a_lo), float(a_hi), int(na), float(w_lo), float(w_hi), int(nw))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected A_LO:A_HI:NA,W_LO:W_HI:NW, got {text!r}") from None
+    if not all(math.isfinite(x) for x in out):
+        raise argparse.ArgumentTypeError(f"expected finite numbers, got {text!r}")
     if not (0 < out[0] <= out[1] and out[2] >= 1 and 0 < out[3] <= out[4] and out[5] >= 1):
         raise argparse.ArgumentTypeError(f"expected 0 < LO <= HI and counts >= 1, got {text!r}")
+    if out[2] * out[5] > MAX_POINTS:
+        raise argparse.ArgumentTypeError(f"{out[2] * out[5]} grid points, at most {MAX_POINTS}")
     return out
 
 
@@ -86,7 +138,7 @@ def usable_cores() -> int:
         return os.cpu_count() or 1
 
 
-def _host_devices(n):
+def host_devices(n):
     """On a CPU, split it into ``n`` (default: one per usable core) host devices for sharding.
 
     Must run before JAX starts its backend; an XLA_FLAGS setting of the user's wins.
@@ -97,19 +149,23 @@ def _host_devices(n):
         os.environ["XLA_FLAGS"] = (flags + f" --xla_force_host_platform_device_count={n}").strip()
 
 
+_host_devices = host_devices  # the name used before
+
+
+def _devices(text):
+    n = number("a number of devices", lo=1, integer=True)(text)
+    if n > usable_cores():
+        raise argparse.ArgumentTypeError(f"at most the {usable_cores()} usable cores, got {n}")
+    return n
+
+
 def _png_path(text):
     if not text.lower().endswith(".png"):
         raise argparse.ArgumentTypeError(f"output must end in .png, got {text!r}")
-    folder = os.path.dirname(os.path.abspath(text))
-    if not os.path.isdir(folder):
-        raise argparse.ArgumentTypeError(f"no such folder for the output: {folder}")
     return text
 
 
 def _out_path(text):
-    folder = os.path.dirname(os.path.abspath(text))
-    if not os.path.isdir(folder):
-        raise argparse.ArgumentTypeError(f"folder {folder!r} does not exist")
     if not text.endswith((".h5", ".hdf5")):
         raise argparse.ArgumentTypeError(f"output must end in .h5 or .hdf5, got {text!r}")
     return text
@@ -118,110 +174,234 @@ def _out_path(text):
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="granjax", description="Vibrated granular materials: a 2D soft-disk DEM in JAX (CGS units).")
     sub = p.add_subparsers(dest="command", parser_class=_Parser)
+    seed = number("an integer seed", lo=0, hi=MAX_SEED, integer=True)
+    grains = number("a number of grains", lo=1, integer=True)
+    cycles = number("a number of cycles", lo=0, hi=MAX_CYCLES, lo_open=True)
+    max_hours = number("hours", lo=0, lo_open=True)
 
     r = sub.add_parser("run", help="simulate the paper's scene", description=(
         "Simulate the scene of Saluena, Poeschel and Esipov (1999): 500 disks, radii U[0.6, 1.4] cm, "
         "box of side 100 cm with rough walls, shaken horizontally x(t) = A sin(2 pi f t)."))
-    r.add_argument("--frequency", type=_number("a frequency in Hz", positive=True), default=20.0,
-                   help="drive frequency f in Hz (default 20)")
+    r.add_argument("--frequency", type=number("a frequency in Hz", lo=0, hi=MAX_FREQUENCY, lo_open=True),
+                   default=20.0, help="drive frequency f in Hz (default 20)")
     drive = r.add_mutually_exclusive_group()
-    drive.add_argument("--velocity", type=_number("a velocity in cm/s", nonnegative=True),
+    drive.add_argument("--velocity", type=number("a velocity in cm/s", lo=0, hi=MAX_VELOCITY),
                        help="velocity amplitude A omega in cm/s (default 600)")
-    drive.add_argument("--amplitude", type=_number("an amplitude in cm", nonnegative=True),
+    drive.add_argument("--amplitude", type=number("an amplitude in cm", lo=0),
                        help="amplitude A in cm")
-    r.add_argument("--cycles", type=_number("a number of cycles", positive=True), default=5.0,
+    r.add_argument("--cycles", type=cycles, default=None,
                    help="drive cycles to simulate without --protocol (default 5)")
     r.add_argument("--protocol", choices=("fast", "slow"),
                    help="the paper's cooling protocols: discard, then average over whole cycles; "
                         "reports the damping b and both dissipation estimates")
-    r.add_argument("--discard", type=_number("a number of cycles", nonnegative=True), default=30.0,
+    r.add_argument("--discard", type=number("a number of cycles", lo=0, hi=MAX_CYCLES), default=None,
                    help="with --protocol: cycles discarded at each point (default 30)")
-    r.add_argument("--average", type=_number("a number of cycles", positive=True), default=30.0,
+    r.add_argument("--average", type=cycles, default=None,
                    help="with --protocol: cycles averaged at each point (default 30)")
-    r.add_argument("--start-velocity", type=_number("a velocity in cm/s", positive=True), default=1000.0,
+    r.add_argument("--start-velocity", type=number("a velocity in cm/s", lo=0, hi=MAX_VELOCITY, lo_open=True),
+                   default=None,
                    help="with --protocol slow: A omega of the first point, divided by 1.2 down to "
                         "--velocity (default 1000; at 2000 cm/s and f <= 20 Hz the literal model "
                         "crushes grains through each other and stops, see the README)")
-    r.add_argument("--seed", type=_number("an integer seed", integer=True, nonnegative=True), default=0)
+    r.add_argument("--seed", type=seed, default=0, help=f"0 to {MAX_SEED} (default 0)")
     r.add_argument("--dtype", choices=("float32", "float64"), default="float32")
     r.add_argument("--integrator", choices=("verlet", "gear", "euler"), default="verlet",
                    help="time-stepping scheme (README, 'Integrators and stability')")
-    r.add_argument("--grains", type=_number("a number of grains", integer=True, positive=True), default=500,
-                   help="number of grains (default 500, the paper's)")
-    r.add_argument("--dt", type=_number("a time step in s", positive=True),
+    r.add_argument("--grains", type=grains, default=500,
+                   help="number of grains (default 500, the paper's; at most what fills the box to 55 %%)")
+    r.add_argument("--dt", type=number("a time step in s", lo=0, hi=MAX_DT, lo_open=True),
                    help="time step in s (default: automatic, t_c/50)")
     r.add_argument("--out", type=_out_path, default="granjax-run.h5", help="HDF5 output (default granjax-run.h5)")
+    r.add_argument("--overwrite", action="store_true",
+                   help="replace an existing --out (only a granjax run file)")
+    r.add_argument("--max-hours", type=max_hours, default=DEFAULT_MAX_HOURS,
+                   help="refuse a run that would take longer even at the fastest known speed (default 24)")
     r.add_argument("--snapshots", action="store_true", help="store positions and velocities after every cycle")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     c = sub.add_parser("collide", help="a binary collision under the scene's force law")
-    c.add_argument("--radius1", type=_number("a radius in cm", positive=True), default=1.0)
-    c.add_argument("--radius2", type=_number("a radius in cm", positive=True), default=1.0)
-    c.add_argument("--speed", type=_number("a speed in cm/s", positive=True), default=100.0,
+    radius = number("a radius in cm", lo=RADIUS_RANGE[0], hi=RADIUS_RANGE[1])
+    c.add_argument("--radius1", type=radius, default=1.0)
+    c.add_argument("--radius2", type=radius, default=1.0)
+    c.add_argument("--speed", type=number("a speed in cm/s", lo=0, hi=MAX_SPEED, lo_open=True), default=100.0,
                    help="relative impact speed in cm/s")
-    c.add_argument("--angle", type=_number("an angle in degrees"), default=0.0,
+    c.add_argument("--angle", type=number("an angle in degrees"), default=0.0,
                    help="angle between the relative velocity and the line of centres, degrees")
     c.add_argument("--no-damping", action="store_true", help="switch off the normal damping (gamma_n = 0)")
     c.add_argument("--json", action="store_true")
 
     b = sub.add_parser("bench", help="particle-steps per second of the paper scene")
-    b.add_argument("--steps", type=_number("a number of steps", integer=True, positive=True), default=None,
-                   help="steps per timed run (default 2000; 500 with --batch)")
-    b.add_argument("--repeats", type=_number("a number of repeats", integer=True, positive=True), default=3)
+    b.add_argument("--steps", type=number("a number of steps", lo=1, hi=MAX_BENCH_STEPS, integer=True),
+                   default=None, help="steps per timed run (default 2000; 500 with --batch)")
+    b.add_argument("--repeats", type=number("a number of repeats", lo=1, hi=MAX_REPEATS, integer=True), default=3)
     b.add_argument("--batch", type=_int_list, default=None,
                    help="comma-separated batch sizes, e.g. 1,4,16,64,256: total particle-steps/s against B")
-    b.add_argument("--chart", type=_png_path, default="bench-batch.png",
+    b.add_argument("--chart", type=_png_path, default=None,
                    help="with --batch: where to save the chart (default bench-batch.png)")
-    b.add_argument("--devices", type=_number("a number of devices", integer=True, positive=True), default=None,
+    b.add_argument("--devices", type=_devices, default=None,
                    help="with --batch on a CPU: host devices to shard over (default: one per core)")
     b.add_argument("--json", action="store_true")
 
+    _sweep_parser(sub, seed, grains, max_hours)
+
+    pl = sub.add_parser("plot", help="figures from a sweep store")
+    pl.add_argument("kind", choices=("phase-diagram", "damping", "field"))
+    pl.add_argument("store", help="a sweep store written by granjax sweep")
+    pl.add_argument("--out", type=_png_path, required=True, help="PNG file (an existing PNG is replaced)")
+    pl.add_argument("--x", choices=("velocity", "gamma"), default=None, help="damping: the abscissa (default velocity)")
+    pl.add_argument("--point", type=number("a point index", lo=0, integer=True), default=None,
+                    help="field: which point (default: the one with the largest collective velocity)")
+    return p
+
+
+def _sweep_parser(sub, seed, grains, max_hours):
     w = sub.add_parser("sweep", help="a batched, resumable sweep over the (A, omega) plane", description=(
         "Every frequency with every velocity (fast cooling: every point from the standard fluidized "
         "start, batched), or one chain per frequency down the velocities (slow cooling: batched across "
         "frequencies). --grid gives the points in the paper's scaled units instead."))
-    w.add_argument("--frequencies", type=_float_list, default=None, help="Hz, comma-separated")
-    w.add_argument("--velocities", type=_float_list, default=None, help="A omega in cm/s, comma-separated")
+    w.add_argument("--frequencies", type=float_list("frequencies in Hz", MAX_FREQUENCY), default=None,
+                   help="Hz, comma-separated")
+    w.add_argument("--velocities", type=float_list("velocities in cm/s", MAX_VELOCITY), default=None,
+                   help="A omega in cm/s, comma-separated")
     w.add_argument("--grid", type=_grid, default=None, metavar="A_LO:A_HI:NA,W_LO:W_HI:NW",
                    help="log-spaced scaled amplitudes A/L and scaled frequencies omega/sqrt(g/L) (fast only)")
-    w.add_argument("--max-velocity", type=_number("a velocity in cm/s", positive=True), default=None,
+    w.add_argument("--max-velocity", type=number("a velocity in cm/s", lo=0, lo_open=True), default=None,
                    help="with --grid: drop points with A omega above this (cm/s)")
     w.add_argument("--protocol", choices=("fast", "slow"), default="fast")
-    w.add_argument("--cycles", type=_number("a number of cycles", integer=True, positive=True), default=None,
+    w.add_argument("--cycles", type=number("a number of cycles", lo=1, hi=MAX_CYCLES, integer=True), default=None,
                    help="cycles averaged (default 30); as many again are discarded unless --discard")
-    w.add_argument("--discard", type=_number("a number of cycles", integer=True, nonnegative=True), default=None)
-    w.add_argument("--seed", type=_number("an integer seed", integer=True, nonnegative=True), default=0)
-    w.add_argument("--grains", type=_number("a number of grains", integer=True, positive=True), default=500)
+    w.add_argument("--discard", type=number("a number of cycles", lo=0, hi=MAX_CYCLES, integer=True), default=None)
+    w.add_argument("--seed", type=seed, default=0, help=f"0 to {MAX_SEED} (default 0)")
+    w.add_argument("--grains", type=grains, default=500)
     w.add_argument("--dtype", choices=("float32", "float64"), default="float32")
     w.add_argument("--variant", choices=("literal", "shear_without_meff", "smooth_walls", "fill_20"),
                    default="literal", help="a reading of the paper where it is ambiguous (README, 'Variants')")
     w.add_argument("--integrator", choices=("verlet", "gear", "euler"), default="verlet",
                    help="time-stepping scheme (default verlet; 'gear' with --steps-per-contact 20 is the "
                         "fast setting for b, README 'Speed against accuracy')")
-    w.add_argument("--steps-per-contact", type=_number("a number of steps", positive=True), default=50.0,
-                   help="dt = t_c / this (default 50)")
-    w.add_argument("--batch-size", type=_number("a batch size", integer=True, positive=True), default=None,
+    w.add_argument("--steps-per-contact", type=number("a number of steps", lo=0, hi=MAX_STEPS_PER_CONTACT,
+                                                      lo_open=True),
+                   default=50.0, help="dt = t_c / this (default 50)")
+    w.add_argument("--batch-size", type=number("a batch size", lo=1, hi=MAX_BATCH, integer=True), default=None,
                    help="points per batch (default: on a CPU one per host device, i.e. per core; 16 on an "
                         "accelerator)")
-    w.add_argument("--devices", type=_number("a number of devices", integer=True, positive=True), default=None,
-                   help="on a CPU: host devices to shard each batch over (default: one per core)")
+    w.add_argument("--devices", type=_devices, default=None,
+                   help="on a CPU: host devices to shard each batch over (default: one per usable core)")
     w.add_argument("--out", type=_out_path, default="sweep.h5")
-    w.add_argument("--resume", action="store_true", help="continue the sweep stored in --out")
+    w.add_argument("--resume", action="store_true",
+                   help="continue the sweep stored in --out (none there yet: a fresh sweep, and it says so)")
+    w.add_argument("--max-hours", type=max_hours, default=DEFAULT_MAX_HOURS,
+                   help="refuse a sweep that would take longer even at the fastest known speed (default 24)")
     w.add_argument("--json", action="store_true", help="print the counts and the store path as JSON")
     w.add_argument("--no-progress", action="store_true")
 
-    pl = sub.add_parser("plot", help="figures from a sweep store")
-    pl.add_argument("kind", choices=("phase-diagram", "damping", "field"))
-    pl.add_argument("store", help="a sweep store written by granjax sweep")
-    pl.add_argument("--out", type=_png_path, required=True, help="PNG file")
-    pl.add_argument("--x", choices=("velocity", "gamma"), default="velocity", help="damping: the abscissa")
-    pl.add_argument("--point", type=_number("a point index", integer=True, nonnegative=True), default=None,
-                    help="field: which point (default: the one with the largest collective velocity)")
-    return p
+
+# --- checks shared by the commands ---------------------------------------------------------
+
+
+def _refuse(cmd, message):
+    raise _UsageError(f"granjax {cmd}: {message}")
+
+
+def _given_without(cmd, args, names, needed):
+    """Refuse options (attribute names, None when left out) that do nothing without ``needed``."""
+    for name in names:
+        if getattr(args, name) is not None:
+            _refuse(cmd, f"--{name.replace('_', '-')} does nothing without {needed}")
+
+
+def _check_grains(cmd, n):
+    """At most what random sequential addition can place in the paper's box (55 % of its inside)."""
+    from .scene import PAPER_BOX, PAPER_RADII
+
+    lo, hi = PAPER_RADII
+    mean_area = math.pi * (hi**3 - lo**3) / (3 * (hi - lo))  # pi <R^2>, R uniform in [lo, hi]
+    inside = (PAPER_BOX - 2 * (1.0 + 0.05)) ** 2  # within the wall disks (radius 1 cm) and the gap
+    most = int(MAX_FILL * inside / mean_area)
+    if n > most:
+        _refuse(cmd, f"--grains {n}: at most {most} fit in the paper's box (a {MAX_FILL:.0%} fill)")
+
+
+def _guard_steps(cmd, steps, n_total, max_hours):
+    """Refuse before any compute: a run past the int32 step counter, or (ETA guard) a total
+    that would take more than ``max_hours`` even at FASTEST_RATE. ``steps``: one per run."""
+    worst = max(steps)
+    if worst > MAX_STEPS:
+        _refuse(cmd, f"{worst:.3g} steps in one run exceed the step counter (at most {MAX_STEPS}, an int32): "
+                     f"fewer --cycles, or a longer time step")
+    hours = sum(steps) * n_total / FASTEST_RATE[cmd] / 3600.0
+    if hours > max_hours:
+        _refuse(cmd, f"{sum(steps):.3g} steps of {n_total} disks would take at least {hours:.3g} h (at "
+                     f"{FASTEST_RATE[cmd]:.0e} particle-steps/s), over --max-hours {max_hours:g}: fewer "
+                     f"--cycles or points, or a larger --max-hours")
+
+
+def _check_output(cmd, path, *, schema, overwrite, hint):
+    from .io import FileError, check_output
+
+    try:
+        check_output(path, schema=schema, overwrite=overwrite)
+    except FileError as e:
+        if e.kind == "exists":
+            _refuse(cmd, f"{path} exists; {hint}")
+        _refuse(cmd, str(e))
+
+
+# Library messages name Python arguments; the command line says its options instead.
+_CLI_TERMS = (
+    (r"Use a smaller dt or dt=None for the automatic rule", "Use a smaller --dt, or leave --dt out"),
+    (r"Use dtype='float64' \(or allow_coarse_float32=True to run anyway\)", "Use --dtype float64"),
+    (r"a smaller dt \(or the automatic rule\)", "a smaller --dt (or leaving it out)"),
+    (r"The last good state \(step \d+\) is attached as \.state; (\w)", lambda m: m.group(1).upper()),
+    (r"; make_scene\(fault_overlap=\.\.\.\) relaxes the limit", ""),
+    (r"dt=None", "no --dt"),
+    (r"n_grains", "--grains"),
+)
+
+
+def cli_terms(message) -> str:
+    """A library message in the command line's terms, on one line."""
+    import re
+
+    message = " ".join(str(message).split())
+    for pattern, replacement in _CLI_TERMS:
+        message = re.sub(pattern, replacement, message)
+    return message
+
+
+def _resolve_run(args):
+    if args.protocol is None:
+        _given_without("run", args, ("discard", "average", "start_velocity"), "--protocol")
+        args.cycles = 5.0 if args.cycles is None else args.cycles
+    else:
+        if args.cycles is not None:
+            _refuse("run", "--cycles does nothing with --protocol (it runs --discard + --average cycles)")
+        if args.dt is not None:
+            _refuse("run", "--protocol needs the automatic time step (whole cycles); drop --dt")
+        if args.snapshots:
+            _refuse("run", "--snapshots does nothing with --protocol")
+        if args.protocol == "fast":
+            _given_without("run", args, ("start_velocity",), "--protocol slow")
+        args.discard = 30.0 if args.discard is None else args.discard
+        args.average = 30.0 if args.average is None else args.average
+        args.start_velocity = 1000.0 if args.start_velocity is None else args.start_velocity
+    _check_grains("run", args.grains)
+    omega = 2 * math.pi * args.frequency
+    if args.amplitude is not None and args.amplitude * omega > MAX_VELOCITY:
+        _refuse("run", f"--amplitude {args.amplitude:g} at --frequency {args.frequency:g} is A omega = "
+                       f"{args.amplitude * omega:.3g} cm/s, at most {MAX_VELOCITY:g}")
+    from .io import RUN_SCHEMA
+
+    _check_output("run", args.out, schema=RUN_SCHEMA, overwrite=args.overwrite,
+                  hint="pass --overwrite to replace it (a granjax run file only), or choose another --out")
+
+
+# --- the commands ------------------------------------------------------------------------------
 
 
 def _cmd_run(args):
+    _resolve_run(args)
     if args.protocol:
         return _cmd_protocol(args)
     from . import SimulationError, paper_scene, run
@@ -232,14 +412,18 @@ def _cmd_run(args):
                         seed=args.seed, dtype=args.dtype, n_grains=args.grains, dt=args.dt,
                         integrator=args.integrator)
     if args.dt is not None and not scene.steps_per_cycle:
-        steps = int(round(args.cycles * 2 * math.pi / float(scene.params.omega) / args.dt))
-        kw = dict(steps=max(steps, 1))
+        steps = round(args.cycles * 2 * math.pi / float(scene.params.omega) / args.dt)
+        kw = dict(steps=steps)
     else:
+        steps = round(args.cycles * scene.steps_per_cycle)
         kw = dict(cycles=args.cycles)
+    if steps < 1:
+        _refuse("run", f"--cycles {args.cycles:g} is less than one time step")
+    _guard_steps("run", [steps], scene.config.n_total, args.max_hours)
     try:
         result = run(scene, progress=not args.no_progress, snapshot_every_chunk=args.snapshots, **kw)
     except SimulationError as e:
-        print(f"granjax run: {e}", file=sys.stderr)
+        print(f"granjax run: {cli_terms(e)}", file=sys.stderr)
         return EXIT_UNSTABLE
     write_run(args.out, result)
     s = result.summary()
@@ -259,16 +443,39 @@ def _cmd_run(args):
     return 0
 
 
+def _protocol_plan(args, velocity):
+    """The amplitudes a protocol run takes, checked (scene rules, step counter, ETA) before compute."""
+    from . import paper_scene
+    from .protocols import slow_cooling_amplitudes
+
+    amps = [velocity / (2 * math.pi * args.frequency)]
+    if args.protocol == "slow":
+        if args.start_velocity < velocity:
+            _refuse("run", "--start-velocity must be at least --velocity")
+        if velocity <= 0:
+            _refuse("run", "--protocol slow needs a positive --velocity (or --amplitude)")
+        if math.log(args.start_velocity / velocity) / math.log(1.2) > MAX_POINTS:
+            _refuse("run", f"--start-velocity / --velocity gives over {MAX_POINTS} points")
+        amps = slow_cooling_amplitudes(args.start_velocity, velocity, args.frequency)
+    per_cycle = []
+    for a in {max(amps), min(amps)}:  # the fastest drive has the shortest dt; both pass the scene rules
+        scene = paper_scene(frequency=args.frequency, amplitude=a, seed=args.seed, dtype=args.dtype,
+                            n_grains=args.grains, integrator=args.integrator)
+        per_cycle.append(scene.steps_per_cycle)
+    steps = round((args.discard + args.average) * max(per_cycle))
+    _guard_steps("run", [steps] * len(amps), scene.config.n_total, args.max_hours)
+    return amps
+
+
 def _cmd_protocol(args):
     from . import SimulationError
     from .io import write_run
-    from .protocols import fast_cooling, point_summary, slow_cooling, slow_cooling_amplitudes
+    from .protocols import fast_cooling, slow_cooling
 
-    if args.dt is not None:
-        raise _UsageError("granjax run: --protocol needs the automatic dt (whole cycles); drop --dt")
     omega = 2 * math.pi * args.frequency
     velocity = args.velocity if args.velocity is not None else (
         args.amplitude * omega if args.amplitude is not None else 600.0)
+    amps = _protocol_plan(args, velocity)
     common = dict(discard=args.discard, average=args.average, seed=args.seed, dtype=args.dtype,
                   n_grains=args.grains, progress=not args.no_progress, integrator=args.integrator)
     last = {}
@@ -279,17 +486,13 @@ def _cmd_protocol(args):
             points = [summary]
             last["result"] = result
         else:
-            if args.start_velocity < velocity:
-                raise _UsageError("granjax run: --start-velocity must be at least --velocity")
-            amps = slow_cooling_amplitudes(args.start_velocity, velocity, args.frequency)
-
             def keep(summary, result):
                 last["result"] = result
 
             points = slow_cooling(args.frequency, amps, on_point=keep, **common)
             summary = points[-1]
     except SimulationError as e:
-        print(f"granjax run: {e}", file=sys.stderr)
+        print(f"granjax run: {cli_terms(e)}", file=sys.stderr)
         return EXIT_UNSTABLE
     write_run(args.out, last["result"], extra_attrs={"point": json.dumps(summary)})
     summary = dict(summary, out=args.out)
@@ -307,9 +510,16 @@ def _cmd_protocol(args):
 
 
 def _cmd_collide(args):
+    from . import SimulationError
     from .collide import collide
 
-    r = collide(args.radius1, args.radius2, args.speed, args.angle, damping=not args.no_damping)
+    if not (-90 < args.angle < 90):
+        _refuse("collide", "--angle must lie strictly between -90 and 90 degrees")
+    try:
+        r = collide(args.radius1, args.radius2, args.speed, args.angle, damping=not args.no_damping)
+    except SimulationError as e:
+        print(f"granjax collide: {cli_terms(e)}", file=sys.stderr)
+        return EXIT_UNSTABLE
     if args.json:
         print(json.dumps(r))
     else:
@@ -321,6 +531,7 @@ def _cmd_collide(args):
 def _cmd_bench(args):
     if args.batch:
         return _cmd_bench_batch(args)
+    _given_without("bench", args, ("chart", "devices"), "--batch")
     from .bench import benchmark
 
     out = {}
@@ -336,7 +547,9 @@ def _cmd_bench(args):
 
 
 def _cmd_bench_batch(args):
-    _host_devices(args.devices)
+    args.chart = args.chart or "bench-batch.png"
+    _check_output("bench", args.chart, schema="png", overwrite=True, hint="")
+    host_devices(args.devices)
     from .bench import benchmark_batch
     from .plot import batch_throughput
 
@@ -363,42 +576,92 @@ def _sweep_spec(args):
     common = dict(protocol=args.protocol, discard=discard, average=average, seed=args.seed,
                   n_grains=args.grains, dtype=args.dtype, variant=args.variant,
                   integrator=args.integrator, steps_per_contact=float(args.steps_per_contact))
+    _check_grains("sweep", args.grains)
     if args.grid is not None:
         if args.frequencies or args.velocities:
-            raise _UsageError("granjax sweep: give either --grid or --frequencies and --velocities")
+            _refuse("sweep", "give either --grid or --frequencies and --velocities")
         if args.protocol != "fast":
-            raise _UsageError("granjax sweep: --grid is for fast cooling")
+            _refuse("sweep", "--grid is for fast cooling")
         import numpy as np
 
         a_lo, a_hi, na, w_lo, w_hi, nw = args.grid
         spec = scaled_grid(np.geomspace(a_lo, a_hi, na), np.geomspace(w_lo, w_hi, nw),
                            max_velocity=args.max_velocity, **common)
     else:
+        _given_without("sweep", args, ("max_velocity",), "--grid")
         if not args.frequencies or not args.velocities:
-            raise _UsageError("granjax sweep: give --frequencies and --velocities (or --grid)")
+            _refuse("sweep", "give --frequencies and --velocities (or --grid)")
+        if len(args.frequencies) * len(args.velocities) > MAX_POINTS:
+            _refuse("sweep", f"{len(args.frequencies) * len(args.velocities)} points, at most {MAX_POINTS}")
         spec = grid_spec(args.frequencies, args.velocities, **common)
     check_spec(spec)
+    if max(spec.velocities) > MAX_VELOCITY or max(spec.frequencies) > MAX_FREQUENCY:
+        _refuse("sweep", f"the grid reaches A omega = {max(spec.velocities):.3g} cm/s (at most {MAX_VELOCITY:g}) "
+                         f"or f = {max(spec.frequencies):.3g} Hz (at most {MAX_FREQUENCY:g}): use --max-velocity")
     return spec
+
+
+def _sweep_plan(args, spec):
+    """Every point's steps, bounded from above (scene rules, step counter, ETA) before compute.
+
+    dt depends on A omega, not on f (the impact speed the rule plans for is 2 A omega plus the
+    fall over the box), so one scene per velocity at the lowest frequency gives every point's
+    time step; over 40 velocities, the extreme ones stand for all (a bound, not the count)."""
+    from . import paper_scene
+
+    f_low = min(spec.frequencies)
+    vs = sorted(set(spec.velocities))
+    probe = vs if len(vs) <= 40 else [vs[0], vs[-1]]
+    dt = {}
+    for v in probe:
+        scene = paper_scene(frequency=f_low, velocity=v, seed=spec.seed, n_grains=spec.n_grains,
+                            dtype=spec.dtype, **spec.scene_options())
+        dt[v] = float(scene.params.dt)
+    shortest = min(dt.values())
+    cycles = spec.discard + spec.average
+    steps = [cycles * math.ceil(1.0 / (f * dt.get(v, shortest))) for f, v, _, _ in spec.points()]
+    _guard_steps("sweep", steps, scene.config.n_total, args.max_hours)
+
+
+def _open_store(args, spec):
+    from .io import FileError
+    from .sweep import SweepStore
+
+    try:
+        store = SweepStore.open(args.out, spec, resume=args.resume)
+    except FileError as e:
+        if e.kind == "exists":
+            _refuse("sweep", f"{args.out} exists: pass --resume to continue that sweep, or choose another --out")
+        if e.kind == "spec":
+            _refuse("sweep", f"{e}".replace("choose another path", "choose another --out"))
+        _refuse("sweep", str(e))
+    if args.resume and not store.resumed:
+        print(f"granjax sweep: --resume: no store at {args.out} yet; starting a fresh sweep", file=sys.stderr)
+    return store
 
 
 def _cmd_sweep(args):
     spec = _sweep_spec(args)
-    from .sweep import SweepStore
-
-    store = SweepStore.open(args.out, spec, resume=args.resume)  # refuses a foreign store before compute
-    _host_devices(args.devices)
-    from .sweep import run_sweep
-
-    if args.batch_size is None:
-        from .batch import default_batch_size
-
-        args.batch_size = default_batch_size()
+    store = _open_store(args, spec)  # the writer lock, held from here to the end
     try:
-        run_sweep(store, batch_size=args.batch_size, progress=not args.no_progress)
-    except KeyboardInterrupt:
-        print(f"granjax sweep: interrupted; {store.counts()['ok'] + store.counts()['failed']} points are "
-              f"stored in {args.out}; rerun with --resume to continue", file=sys.stderr)
-        return 130
+        _sweep_plan(args, spec)
+        host_devices(args.devices)
+        from .sweep import run_sweep
+
+        if args.batch_size is None:
+            from .batch import default_batch_size
+
+            args.batch_size = default_batch_size()
+        try:
+            run_sweep(store, batch_size=args.batch_size, progress=not args.no_progress)
+        except KeyboardInterrupt:
+            done = store.counts()["ok"] + store.counts()["failed"]
+            where = (f"{done} points are stored in {args.out}; rerun with --resume to continue"
+                     if os.path.exists(args.out) else "before the first batch was stored; nothing written")
+            print(f"granjax sweep: interrupted {where}", file=sys.stderr)
+            return 130
+    finally:
+        store.close()
     counts = store.counts()
     if args.json:
         print(json.dumps({"out": args.out, **counts}))
@@ -406,7 +669,8 @@ def _cmd_sweep(args):
         print(f"granjax sweep: {counts['ok']} points done, {counts['failed']} failed; written {args.out}")
         for r in store.records:
             if r["status"] == "failed":
-                print(f"  failed: f = {r['frequency']:g} Hz, A omega = {r['velocity']:.4g} cm/s: {r['message']}")
+                print(f"  failed: f = {r['frequency']:g} Hz, A omega = {r['velocity']:.4g} cm/s: "
+                      f"{cli_terms(r['message'])}")
     return 0
 
 
@@ -416,26 +680,29 @@ def _cmd_plot(args):
     from . import plot
     from .sweep import columns, read_store
 
-    if not os.path.exists(args.store):
-        raise _UsageError(f"granjax plot: no such file {args.store}")
-    store = read_store(args.store)
+    if args.kind != "damping" and args.x is not None:
+        _refuse("plot", "--x is for the damping plot")
+    if args.kind != "field" and args.point is not None:
+        _refuse("plot", "--point is for the field plot")
+    store = read_store(args.store)  # checked on open: one line if it is not a sound sweep store
+    _check_output("plot", args.out, schema="png", overwrite=True, hint="")
     cols = columns(store)
     ok = cols["status"] == "ok"
     if not ok.any():
-        raise _UsageError(f"granjax plot: {args.store} holds no finished point yet")
+        _refuse("plot", f"{args.store} holds no finished point yet")
     if args.kind == "phase-diagram":
         plot.phase_diagram(cols, args.out)
     elif args.kind == "damping":
-        plot.damping(cols, args.out, x=args.x)
+        plot.damping(cols, args.out, x=args.x or "velocity")
     else:
         if "field_vx" not in cols:
-            raise _UsageError(f"granjax plot: {args.store} holds no velocity fields")
+            _refuse("plot", f"{args.store} holds no velocity fields")
         k = args.point
         if k is None:
             v = np.where(ok, cols["max_collective_velocity"].astype(float), -np.inf)
             k = int(np.nanargmax(v))
         if k >= len(ok) or not ok[k]:
-            raise _UsageError(f"granjax plot: point {k} is not a finished point of {args.store}")
+            _refuse("plot", f"point {k} is not a finished point of {args.store}")
         from .scene import PAPER_BOX as L
         cells = cols["field_vx"].shape[-1]
         centres = (np.arange(cells) + 0.5) * L / cells
@@ -455,8 +722,6 @@ def main(argv=None) -> int:
         if args.command is None:
             parser.print_help()
             return EXIT_USAGE
-        if args.command == "collide" and not (-90 < args.angle < 90):
-            raise _UsageError("granjax collide: --angle must lie strictly between -90 and 90 degrees")
     except _UsageError as e:
         print(str(e), file=sys.stderr)
         return EXIT_USAGE
@@ -465,8 +730,8 @@ def main(argv=None) -> int:
     try:
         return {"run": _cmd_run, "collide": _cmd_collide, "bench": _cmd_bench, "sweep": _cmd_sweep,
                 "plot": _cmd_plot}[args.command](args)
-    except SceneError as e:
-        print(f"granjax {args.command}: {e}", file=sys.stderr)
+    except SceneError as e:  # io.FileError included
+        print(f"granjax {args.command}: {cli_terms(e)}", file=sys.stderr)
         return EXIT_USAGE
     except _UsageError as e:
         print(str(e), file=sys.stderr)

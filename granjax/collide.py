@@ -28,6 +28,7 @@ import numpy as np
 from jax import lax
 
 from .scene import (
+    Config,
     PAPER_DENSITY,
     PAPER_GAMMA_N,
     PAPER_GAMMA_S,
@@ -35,9 +36,47 @@ from .scene import (
     PAPER_YOUNGS,
     SceneError,
     hertz_contact_time,
+    hertz_max_compression,
     make_scene,
 )
-from .simulate import init_state, step
+from .simulate import FAULT_DEEP_OVERLAP, SimulationError, init_state, step
+
+FAULT_OVERLAP = Config.fault_overlap  # a run's limit: compression over this fraction of R_1 + R_2
+# An impact is resolved when float64 positions (in a box 20 (R_1 + R_2) wide) resolve its
+# deepest compression to this many spacings, and when the tangential motion during the contact
+# moves the disks apart (curvature) by less than the compression does.
+MIN_RESOLUTION = 1e6
+MIN_CONTACT_STEPS = 10
+
+
+def _pass_through(ratio, how, step_index, time):
+    return SimulationError(
+        f"the disks pass through each other: compression {ratio:.3g} of the contact distance ({how}), "
+        f"beyond the fault limit {FAULT_OVERLAP:g}; no restitution to report (a slower impact, or "
+        f"stiffer disks)", step=step_index, time=time, state=None, fault_code=FAULT_DEEP_OVERLAP)
+
+
+def _check_impact(contact, m_eff, r_eff, v_n, v_t, youngs):
+    """Refuse, before the run, an impact it cannot resolve; return the Hertz contact time.
+
+    Undamped Hertz (an upper bound on the damped compression): compression beyond the fault
+    limit is a pass-through (SimulationError); a compression under ``MIN_RESOLUTION``
+    float64 spacings is too slow; a tangential sweep ``v_t t_c`` whose curvature gap
+    ``(v_t t_c)^2 / (2 (R_1 + R_2))`` exceeds the compression is too grazing (SceneError).
+    """
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        xi = float(hertz_max_compression(m_eff, r_eff, np.float64(v_n), youngs))
+        t_c = float(hertz_contact_time(m_eff, r_eff, np.float64(v_n), youngs))
+    if not xi < FAULT_OVERLAP * contact:
+        raise _pass_through(xi / contact if math.isfinite(xi) else math.inf, "Hertz estimate", 0, 0.0)
+    resolved = MIN_RESOLUTION * float(np.spacing(20.0 * contact))
+    if not xi >= resolved:
+        raise SceneError(f"an impact this slow cannot be resolved: normal speed {v_n:.3g} cm/s compresses the "
+                         f"disks by {xi:.3g} cm, under the {resolved:.3g} cm that float64 positions resolve here")
+    if not (math.isfinite(t_c) and (v_t * t_c) ** 2 / (2.0 * contact) < xi):
+        raise SceneError(f"an impact this grazing cannot be resolved: at normal speed {v_n:.3g} cm/s the "
+                         f"tangential motion ({v_t:.3g} cm/s) parts the disks before the compression builds up")
+    return t_c
 
 
 def _trajectory(config, params, state, n_steps):
@@ -69,19 +108,34 @@ def collide(
     steps_per_contact: float = 400.0,
     dtype: str = "float64",
 ) -> dict:
-    """Collide two free disks; return the measured outcome as a dict (see module doc)."""
+    """Collide two free disks; return the measured outcome as a dict (see module doc).
+
+    Raises :class:`granjax.SceneError` for input it cannot resolve (an impact too slow or
+    too grazing for float64 positions and the step, see :func:`_check_impact`), and
+    :class:`granjax.SimulationError` when the disks would pass through each other (the
+    compression beyond :attr:`granjax.scene.Config.fault_overlap` of the contact
+    distance, predicted before the run or measured in it): no restitution is reported then.
+    """
     for name, v in (("radius1", radius1), ("radius2", radius2), ("speed", speed)):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             raise SceneError(f"{name} must be a positive number, got {v!r}")
-    if not (math.isfinite(angle) and -90.0 < angle < 90.0):
+    if not (isinstance(angle, (int, float)) and math.isfinite(angle) and -90.0 < angle < 90.0):
         raise SceneError(f"angle must lie strictly between -90 and 90 degrees, got {angle!r}")
     r1, r2 = float(radius1), float(radius2)
-    m1, m2 = density * math.pi * r1**2, density * math.pi * r2**2
+    with np.errstate(over="ignore", under="ignore"):
+        m1, m2 = (float(density * np.pi * np.float64(r) ** 2) for r in (r1, r2))
+    if not all(math.isfinite(x) and x > 0 for x in (m1, m2, m1 + m2, 20.0 * (r1 + r2))):
+        raise SceneError(f"radii {r1:g} and {r2:g} cm give masses that are not finite positive numbers")
     theta = math.radians(angle)
     # Relative velocity g = v1 - v2 points from disk 1 towards disk 2 (+x) at angle theta.
     g = np.array([speed * math.cos(theta), speed * math.sin(theta)])
     v1, v2 = g * m2 / (m1 + m2), -g * m1 / (m1 + m2)
-    gap = 1e-6 * (r1 + r2)
+    m_eff, r_eff = m1 * m2 / (m1 + m2), r1 * r2 / (r1 + r2)
+    v_n = speed * math.cos(theta)
+    t_c = _check_impact(r1 + r2, m_eff, r_eff, v_n, speed * abs(math.sin(theta)), youngs)
+    # the disks start just apart: 1e-6 of the contact distance, or less for a slow impact, so
+    # that they touch within a fraction of a step (dt <= t_c / steps_per_contact)
+    gap = min(1e-6 * (r1 + r2), 0.1 * v_n * t_c / steps_per_contact)
     size = 20.0 * (r1 + r2)
     centre = np.array([size / 2, size / 2])
     pos = np.stack([centre - [0.5 * (r1 + r2 + gap), 0.0], centre + [0.5 * (r1 + r2 + gap), 0.0]])
@@ -92,8 +146,6 @@ def collide(
         gamma_n=gamma_n if damping else 0.0, gamma_s=gamma_s, mu=mu,
         steps_per_contact=steps_per_contact, dtype=dtype, neighbors="all_pairs", shear_mass=shear_mass,
     )
-    m_eff, r_eff = m1 * m2 / (m1 + m2), r1 * r2 / (r1 + r2)
-    t_c = hertz_contact_time(m_eff, r_eff, speed * math.cos(theta), youngs)
     dt = float(scene.params.dt)
     n_steps = int(math.ceil(3.0 * t_c / dt)) + 10
     xs, vs, ws = (np.asarray(a, np.float64) for a in _trajectory_jit(
@@ -106,10 +158,16 @@ def collide(
     xi = r1 + r2 - dist
     inside = np.where(xi > 0)[0]
     if len(inside) == 0:
-        raise SceneError("the disks never touched (internal error in the collision setup)")
+        raise SceneError("the disks did not touch within the simulated time: an impact too slow or too "
+                         "grazing to resolve at these settings")
     a, b = inside[0], inside[-1]
     if b == len(xi) - 1:
-        raise SceneError("the collision did not end within the simulated time")
+        raise SceneError("the collision did not end within the simulated time (three Hertz contact times)")
+    if xi.max() > FAULT_OVERLAP * (r1 + r2):
+        raise _pass_through(float(xi.max()) / (r1 + r2), "measured", int(np.argmax(xi)), float(np.argmax(xi) * dt))
+    if b - a + 1 < MIN_CONTACT_STEPS:
+        raise SceneError(f"the contact lasted {b - a + 1} steps, too few to measure (at least "
+                         f"{MIN_CONTACT_STEPS}): an impact too grazing to resolve")
     t = np.arange(len(xi)) * dt
     t_start = t[a - 1] + dt * (-xi[a - 1]) / (xi[a] - xi[a - 1])
     t_end = t[b] + dt * xi[b] / (xi[b] - xi[b + 1])

@@ -1,41 +1,320 @@
-"""HDF5 output (h5py). The schema is documented in the README ("Output files").
+"""HDF5 output (h5py): every schema granjax writes, one atomic writer, and the output policy.
 
-A file is written under a temporary name in the same folder and renamed when
-complete, so a file with the final name is always whole.
+Schemas (docs/output-safety.md says what each holds and what is checked on reading):
+
+- ``granjax.run/1``: one simulation (:func:`write_run`, :func:`read_run`);
+- ``granjax.sweep/1``: a sweep store, one record per point (:func:`write_sweep`, :func:`read_sweep`);
+- ``granjax.experiment/1``: the points of a figure script (:func:`write_experiment`).
+
+A file is written under a temporary name (``NAME.XXXX.partial``) in the same folder and
+renamed when complete (:func:`atomic_h5`), so a file with the final name is always whole.
+The writer holds an OS lock on its temporary file while it writes; :func:`clean_partials`
+removes the ``.partial`` files that no live writer holds (left by a killed run).
+
+The output policy (:func:`check_output`), checked before any compute: the folder exists and
+is writable (a probe file is created and removed there), the name is not a folder, and an
+existing file is replaced only when the caller asks for it and it is granjax's own file of
+the same schema. A sweep store's writer holds :class:`StoreLock` (see there why a sidecar
+lock file and ``fcntl.flock``).
 """
 from __future__ import annotations
 
 import dataclasses
 import datetime
+import fcntl
+import glob
 import json
+import math
 import os
+import socket
 import tempfile
 
 import h5py
 import numpy as np
 
-SCHEMA = "granjax.run/1"
+from .scene import SceneError
+
+SCHEMA = RUN_SCHEMA = "granjax.run/1"
+SWEEP_SCHEMA = "granjax.sweep/1"
+EXPERIMENT_SCHEMA = "granjax.experiment/1"
+SCHEMA_NAMES = {RUN_SCHEMA: "a granjax run file", SWEEP_SCHEMA: "a granjax sweep store",
+                EXPERIMENT_SCHEMA: "a granjax experiment file", "png": "a PNG image"}
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 PARAM_SCALARS = ("youngs", "gamma_n", "gamma_s", "mu", "gravity", "amplitude", "omega",
                  "box_side", "wall_radius", "dt")
 
+# The sweep store: a record per point; these observables per point (NaN where a point has none).
+STATUS = ("pending", "ok", "failed")
+SWEEP_FIELDS = ("damping", "damping_lab_frame", "wall_power", "dissipation_power", "power_mismatch",
+                "max_collective_velocity", "balance_error", "max_overlap", "mean_sum_mv2", "dt", "steps",
+                "wall_seconds")
+_SWEEP_FLOATS = ("frequency", "velocity", "amplitude", "gamma", "scaled_amplitude", "scaled_frequency",
+                 "error_step", "error_time") + SWEEP_FIELDS
+_SWEEP_INTS = ("chain", "rung", "chain_start")
+_SWEEP_TEXT = ("status", "message", "protocol")
+_FIELD_KEYS = ("field_vx", "field_vy", "field_occupancy")
+# An ok point's damping b (1/s) must lie in [0, MAX_DAMPING]: the paper's b is 0.1-10 1/s;
+# 1e6 1/s would be a bed that loses its energy within a microsecond.
+MAX_DAMPING = 1e6
 
-def _atomic_h5(path, write):
-    path = os.fspath(path)
+
+class FileError(SceneError):
+    """A file granjax was asked to write or read is refused; the message is one line.
+
+    ``kind`` names the reason (``"exists"``, ``"schema"``, ``"folder"``, ``"locked"``,
+    ``"damaged"``, ...) so that a front end can word it in its own terms.
+    """
+
+    def __init__(self, message, *, kind="file", path=None):
+        super().__init__(message)
+        self.kind, self.path = kind, path
+
+
+# --- writing ---------------------------------------------------------------------------
+
+
+def _partial(path):
+    """A new temporary file beside ``path``, locked (flock) by this process while it writes."""
     folder = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(prefix=os.path.basename(path) + ".", suffix=".partial", dir=folder)
-    os.close(fd)
+    fcntl.flock(fd, fcntl.LOCK_EX)
     umask = os.umask(0)
     os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
+    os.fchmod(fd, 0o666 & ~umask)
+    return fd, tmp
+
+
+def _commit(fd, tmp, path, write):
     try:
-        with h5py.File(tmp, "w") as f:
-            write(f)
+        write(tmp)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
+    finally:
+        os.close(fd)  # releases the flock
+
+
+def atomic_h5(path, write) -> None:
+    """Write an HDF5 file by ``write(h5py.File)`` under a temporary name, then rename it to ``path``.
+
+    HDF5's own file locking is off for the temporary file: it would conflict with the
+    writer's flock on it (both are flock on Linux), and nothing else opens that file.
+    """
+    path = os.fspath(path)
+    fd, tmp = _partial(path)
+
+    def body(name):
+        with h5py.File(name, "w", locking=False) as f:
+            write(f)
+
+    _commit(fd, tmp, path, body)
+
+
+_atomic_h5 = atomic_h5  # the name this module used before
+
+
+def atomic_text(path, write) -> None:
+    """Write a text file by ``write(file object)`` under a temporary name, then rename it."""
+    path = os.fspath(path)
+    fd, tmp = _partial(path)
+
+    def body(name):
+        with open(name, "w", newline="") as fh:
+            write(fh)
+
+    _commit(fd, tmp, path, body)
+
+
+def atomic_binary(path, write) -> None:
+    """Write a binary file (a PNG figure) by ``write(file object)`` under a temporary name, then rename it."""
+    path = os.fspath(path)
+    fd, tmp = _partial(path)
+
+    def body(name):
+        with open(name, "wb") as fh:
+            write(fh)
+
+    _commit(fd, tmp, path, body)
+
+
+def clean_partials(path) -> list:
+    """Remove the temporary files a killed writer of ``path`` left; a live writer's are kept."""
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    removed = []
+    for tmp in glob.glob(os.path.join(glob.escape(folder), glob.escape(os.path.basename(path)) + ".*.partial")):
+        try:
+            fd = os.open(tmp, os.O_RDONLY)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)  # a live writer holds it
+            continue
+        try:
+            os.remove(tmp)
+            removed.append(tmp)
+        except OSError:
+            pass
+        finally:
+            os.close(fd)
+    return removed
+
+
+# --- the output policy -------------------------------------------------------------------
+
+
+def file_schema(path):
+    """What a file is: ``"png"`` for a PNG image, else the ``schema`` attribute of an HDF5
+    file, or None (not HDF5, unreadable, no schema)."""
+    try:
+        with open(path, "rb") as fh:
+            if fh.read(8) == _PNG_SIGNATURE:
+                return "png"
+    except OSError:
+        return None
+    try:
+        with h5py.File(path, "r") as f:
+            s = f.attrs.get("schema")
+    except (OSError, ValueError, KeyError, RuntimeError):
+        return None
+    return s.decode() if isinstance(s, bytes) else (str(s) if s is not None else None)
+
+
+def check_target(path) -> str:
+    """Refuse an output that cannot be created: the folder must exist and take a probe file,
+    the name must not be a folder. Returns the path. Raises :class:`FileError`."""
+    path = os.fspath(path)
+    if not path or path.endswith(os.sep):
+        raise FileError(f"{path!r} is not a file name", kind="name", path=path)
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.exists(folder):
+        raise FileError(f"folder {folder} does not exist", kind="folder", path=path)
+    if not os.path.isdir(folder):
+        raise FileError(f"{folder} is a file, not a folder", kind="folder", path=path)
+    if os.path.isdir(path):
+        raise FileError(f"{path} is a folder, not a file", kind="isdir", path=path)
+    if os.path.exists(path) and not os.path.isfile(path):
+        raise FileError(f"{path} is not a regular file", kind="isdir", path=path)
+    try:
+        fd, probe = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".probe", dir=folder)
+        os.close(fd)
+        os.remove(probe)
+    except OSError as e:
+        raise FileError(f"cannot write in folder {folder} ({e.strerror or e})", kind="unwritable",
+                        path=path) from None
+    return path
+
+
+def check_output(path, *, schema, overwrite=False) -> str:
+    """The output policy for a file of ``schema`` (an HDF5 schema, or ``"png"``) that will be
+    written whole at ``path``.
+
+    :func:`check_target`; then an existing file is refused unless ``overwrite``, and even
+    then unless it is granjax's own file of the same ``schema``; then the ``.partial``
+    files of killed writers are removed. Raises :class:`FileError`.
+    """
+    path = check_target(path)
+    if os.path.exists(path):
+        if not overwrite:
+            raise FileError(f"{path} exists; granjax does not replace it unless asked to", kind="exists",
+                            path=path)
+        found = file_schema(path)
+        if found != schema:
+            what = SCHEMA_NAMES.get(found, "not a granjax file" if found is None else f"of schema {found}")
+            raise FileError(f"{path} is {what}, not {SCHEMA_NAMES.get(schema, schema)}: granjax replaces "
+                            f"only its own file of the same kind", kind="schema", path=path)
+    clean_partials(path)
+    return path
+
+
+class StoreLock:
+    """An exclusive lock for the one writer of a file, held from before its first write.
+
+    Mechanism: ``fcntl.flock`` on a sidecar ``PATH.lock``. The lock belongs to the open file,
+    so the OS releases it when the process dies, ``kill -9`` included: a stale sidecar is
+    simply locked again by the next writer. It lives beside the store, not in it, because
+    the store is replaced by rename after every batch (a lock on the store's inode, such as
+    HDF5's own file locking, would be lost at the first rename) and because it must exist
+    before the store does. The holder's pid and host are written into the sidecar for the
+    refusal message; the ``filelock`` package, which uses the same flock, truncates the file
+    on every attempt and would erase them. On release the sidecar is removed; a writer that
+    locked a sidecar just unlinked by another checks that its file is still the one at the
+    path (same inode) and retries otherwise.
+    """
+
+    def __init__(self, path):
+        self.path = os.fspath(path)
+        self.lock_path = self.path + ".lock"
+        self._fd = None
+
+    def acquire(self) -> "StoreLock":
+        while self._fd is None:
+            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o666)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                holder = self._holder(fd)
+                os.close(fd)
+                raise FileError(f"{self.path} is being written by another granjax process ({holder}); "
+                                f"wait for it to finish or choose another output", kind="locked",
+                                path=self.path) from None
+            try:
+                same = os.fstat(fd).st_ino == os.stat(self.lock_path).st_ino
+            except FileNotFoundError:
+                same = False
+            if not same:  # the holder released and removed it between our open and flock
+                os.close(fd)
+                continue
+            os.ftruncate(fd, 0)
+            os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname()}).encode())
+            self._fd = fd
+        return self
+
+    @staticmethod
+    def _holder(fd):
+        try:
+            d = json.loads(os.pread(fd, 4096, 0).decode() or "{}")
+            return f"pid {d['pid']} on host {d['host']}"
+        except (OSError, ValueError, KeyError, UnicodeDecodeError):
+            return "holder unknown"
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        try:
+            os.remove(self.lock_path)
+        except OSError:
+            pass
+        os.close(self._fd)
+        self._fd = None
+
+    def __enter__(self):
+        return self.acquire()
+
+    def __exit__(self, *exc):
+        self.release()
+
+    def __del__(self):
+        self.release()
+
+
+# --- the run file ---------------------------------------------------------------------------
+
+
+def _seed_attr(seed):
+    if seed is None:
+        return -1
+    seed = int(seed)
+    return seed if -2**63 <= seed < 2**63 else str(seed)  # HDF5 integers are 64-bit
 
 
 def scene_attrs(scene) -> dict:
@@ -43,13 +322,13 @@ def scene_attrs(scene) -> dict:
 
     p = scene.params
     attrs = {
-        "schema": SCHEMA,
+        "schema": RUN_SCHEMA,
         "granjax_version": __version__,
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "units": "CGS (cm, g, s, dyn, erg)",
         "config": json.dumps(dataclasses.asdict(scene.config)),
         "steps_per_cycle": int(scene.steps_per_cycle),
-        "seed": -1 if scene.seed is None else int(scene.seed),
+        "seed": _seed_attr(scene.seed),
         "n_grains": int(scene.n_grains),
         "frequency": float(scene.frequency),
     }
@@ -60,7 +339,7 @@ def scene_attrs(scene) -> dict:
 
 
 def write_run(path, result, *, extra_attrs=None) -> None:
-    """Write a :class:`granjax.simulate.RunResult` to ``path``."""
+    """Write a :class:`granjax.simulate.RunResult` to ``path`` (schema ``granjax.run/1``)."""
     scene, state = result.scene, result.state
     summary = result.summary()
 
@@ -92,13 +371,34 @@ def write_run(path, result, *, extra_attrs=None) -> None:
             for k, v in result.snapshots.items():
                 sn[k] = v
 
-    _atomic_h5(path, write)
+    atomic_h5(path, write)
+
+
+def _open_checked(path, schema):
+    """``h5py.File(path, "r")`` of a file that must be granjax's ``schema``; FileError if not."""
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        raise FileError(f"{path} is a folder, not {SCHEMA_NAMES[schema]}", kind="isdir", path=path)
+    if not os.path.exists(path):
+        raise FileError(f"no such file {path}", kind="missing", path=path)
+    try:
+        f = h5py.File(path, "r")
+    except (OSError, ValueError) as e:
+        raise FileError(f"{path} is not an HDF5 file (empty, truncated or another format: "
+                        f"{str(e).splitlines()[0][:80]})", kind="damaged", path=path) from None
+    found = f.attrs.get("schema")
+    found = found.decode() if isinstance(found, bytes) else found
+    if found != schema:
+        f.close()
+        what = SCHEMA_NAMES.get(found, "not a granjax file" if found is None else f"of schema {found}")
+        raise FileError(f"{path} is {what}, not {SCHEMA_NAMES[schema]}", kind="schema", path=path)
+    return f
 
 
 def read_run(path) -> dict:
     """Everything in a run file as plain Python / numpy objects."""
     out = {}
-    with h5py.File(path, "r") as f:
+    with _open_checked(path, RUN_SCHEMA) as f:
         out["attrs"] = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
         out["summary"] = json.loads(out["attrs"]["summary"])
         out["config"] = json.loads(out["attrs"]["config"])
@@ -109,3 +409,139 @@ def read_run(path) -> dict:
 
         f.visititems(grab)
     return out
+
+
+# --- the sweep store -----------------------------------------------------------------------
+
+
+def write_sweep(path, *, spec_json, records, chain_states, capacities, field_cells) -> None:
+    """The whole sweep store (schema ``granjax.sweep/1``), atomically."""
+    from . import __version__
+
+    n = len(records)
+
+    def write(f):
+        f.attrs["schema"] = SWEEP_SCHEMA
+        f.attrs["spec"] = spec_json
+        f.attrs["granjax_version"] = __version__
+        f.attrs["units"] = "CGS (cm, g, s, dyn, erg)"
+        f.attrs["capacities"] = np.asarray(capacities, np.int64).reshape(-1, 3)
+        g = f.create_group("points")
+        for k in _SWEEP_FLOATS:
+            g[k] = np.asarray([float(r.get(k, np.nan)) for r in records], np.float64)
+        g["chain"] = np.asarray([r["chain"] for r in records], np.int32)
+        g["rung"] = np.asarray([r["rung"] for r in records], np.int32)
+        g["chain_start"] = np.asarray([int(r.get("chain_start", 0)) for r in records], np.int32)
+        for k in _SWEEP_TEXT:
+            g[k] = np.asarray([r[k] for r in records], dtype=h5py.string_dtype())
+        if field_cells:
+            for k in _FIELD_KEYS:
+                g[k] = np.stack([np.asarray(r.get(k, np.full((field_cells, field_cells), np.nan)), np.float64)
+                                 for r in records]) if n else np.zeros((0, field_cells, field_cells))
+        ch = f.create_group("chains")
+        for c, st in chain_states.items():
+            h = ch.create_group(str(c))
+            for k in ("position", "velocity", "spin"):
+                h[k] = np.asarray(st[k], np.float64)
+            h.attrs["rung"] = int(st["rung"])
+
+    atomic_h5(path, write)
+
+
+def read_sweep(path) -> dict:
+    """A sweep store's content, checked: ``spec`` (dict), ``capacities`` (rows of 3 ints),
+    ``columns`` (name -> array, one row per point), ``chains`` (index -> state dict).
+
+    Refused with :class:`FileError` (one line): not a file, not HDF5, another schema, a
+    missing or misshapen dataset, an unknown status, an ok point whose drive or damping is
+    not finite and in range (b in [0, MAX_DAMPING]), a chain state that is not finite.
+    """
+    path = os.fspath(path)
+    try:
+        with _open_checked(path, SWEEP_SCHEMA) as f:
+            spec = json.loads(f.attrs["spec"])
+            capacities = np.asarray(f.attrs.get("capacities", np.zeros((0, 3))), np.int64).reshape(-1, 3)
+            cols = {k: f["points"][k][()] for k in f["points"]}
+            chains = {int(c): {"rung": int(h.attrs["rung"]),
+                               **{k: np.asarray(h[k][()], np.float64) for k in ("position", "velocity", "spin")}}
+                      for c, h in f["chains"].items()}
+    except FileError:
+        raise
+    except (KeyError, OSError, ValueError, TypeError, RuntimeError) as e:
+        raise FileError(f"{path} is a damaged sweep store ({type(e).__name__}: "
+                        f"{str(e).splitlines()[0][:80] if str(e) else 'unreadable'})", kind="damaged",
+                        path=path) from None
+    _check_sweep(path, spec, cols, chains)
+    return {"spec": spec, "capacities": capacities, "columns": cols, "chains": chains}
+
+
+def _damaged(path, what):
+    return FileError(f"{path} is a damaged sweep store: {what}", kind="damaged", path=path)
+
+
+def _check_sweep(path, spec, cols, chains):
+    if not isinstance(spec, dict) or not isinstance(spec.get("frequencies"), list):
+        raise _damaged(path, "its spec is not a sweep's")
+    missing = [k for k in _SWEEP_FLOATS + _SWEEP_INTS + _SWEEP_TEXT if k not in cols]
+    if missing:
+        raise _damaged(path, f"no dataset points/{missing[0]}")
+    n = cols["frequency"].shape[0] if cols["frequency"].ndim == 1 else -1
+    expected = len(spec["frequencies"]) * (len(spec.get("velocities", [])) if spec.get("protocol") == "slow" else 1)
+    if n != expected:
+        raise _damaged(path, f"{n} points where its spec has {expected}")
+    for k, v in cols.items():
+        if v.shape[:1] != (n,) or (k in _FIELD_KEYS and v.ndim != 3):
+            raise _damaged(path, f"points/{k} has shape {v.shape} for {n} points")
+    status = np.asarray([s.decode() if isinstance(s, bytes) else str(s) for s in cols["status"]])
+    unknown = sorted(set(status) - set(STATUS))
+    if unknown:
+        raise _damaged(path, f"unknown status {unknown[0]!r}")
+    ok = status == "ok"
+    for k, lo, hi in (("frequency", 0.0, math.inf), ("velocity", 0.0, math.inf), ("damping", 0.0, MAX_DAMPING)):
+        v = cols[k][ok].astype(np.float64)
+        bad = ~(np.isfinite(v) & (v >= lo) & (v <= hi))
+        if k != "damping":
+            bad |= v == 0
+        if bad.any():
+            i = int(np.flatnonzero(ok)[np.argmax(bad)])
+            raise _damaged(path, f"point {i} is marked ok with {k} {cols[k][i]!r} (finite, in "
+                                 f"[{lo:g}, {hi:g}] expected)")
+    for c, st in chains.items():
+        if not all(np.all(np.isfinite(st[k])) for k in ("position", "velocity", "spin")):
+            raise _damaged(path, f"chain {c}'s end state is not finite")
+
+
+# --- the experiment file -----------------------------------------------------------------------
+
+
+def write_experiment(path, *, attrs, columns, text_columns, fields) -> None:
+    """A figure script's points (schema ``granjax.experiment/1``), atomically.
+
+    ``columns``: name -> list of values per point (``text_columns`` as strings, the rest as
+    float64); ``fields``: point index -> dict of velocity-field arrays and scalars.
+    """
+    from . import __version__
+
+    def write(f):
+        f.attrs["schema"] = EXPERIMENT_SCHEMA
+        f.attrs["granjax_version"] = __version__
+        f.attrs["created"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+        f.attrs["units"] = "CGS (cm, g, s, dyn, erg)"
+        for k, v in attrs.items():
+            f.attrs[k] = v
+        points = f.create_group("points")
+        for k, values in columns.items():
+            if k in text_columns:
+                points.create_dataset(k, data=np.array([str(v) for v in values], dtype=h5py.string_dtype()))
+            else:
+                points.create_dataset(k, data=np.asarray(values, np.float64))
+        if fields:
+            group = f.create_group("fields")
+            for index, field in fields.items():
+                g = group.create_group(f"point_{index}")
+                for key in ("vx", "vy", "occupancy", "x", "y"):
+                    g.create_dataset(key, data=np.asarray(field[key], np.float64))
+                for key in ("max_collective_velocity", "frequency", "velocity"):
+                    g.attrs[key] = float(field[key])
+
+    atomic_h5(path, write)

@@ -31,9 +31,13 @@ def _figure(width=6.0, height=4.5):
 
 
 def _save(fig, path):
+    """Save as PNG under a temporary name and rename (:func:`granjax.io.atomic_binary`): an
+    existing figure is replaced only by a whole new one."""
+    from .io import atomic_binary
+
     folder = os.path.dirname(os.path.abspath(os.fspath(path)))
     os.makedirs(folder, exist_ok=True)
-    fig.savefig(os.fspath(path), dpi=120, bbox_inches="tight")
+    atomic_binary(path, lambda fh: fig.savefig(fh, format="png", dpi=120, bbox_inches="tight"))
     return fig
 
 

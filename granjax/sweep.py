@@ -29,17 +29,12 @@ import math
 import os
 from typing import Optional, Sequence
 
-import h5py
 import numpy as np
 
-from .io import _atomic_h5
+from .io import STATUS, FileError, StoreLock, check_output, check_target, clean_partials, read_sweep, write_sweep
+from .io import SWEEP_FIELDS as FIELDS  # noqa: F401  (the observables a point record holds)
+from .io import SWEEP_SCHEMA as SCHEMA
 from .scene import GRAVITY, PAPER_BOX, SceneError
-
-SCHEMA = "granjax.sweep/1"
-STATUS = ("pending", "ok", "failed")
-FIELDS = ("damping", "damping_lab_frame", "wall_power", "dissipation_power", "power_mismatch",
-          "max_collective_velocity", "balance_error", "max_overlap", "mean_sum_mv2", "dt", "steps",
-          "wall_seconds")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -152,7 +147,13 @@ def check_spec(spec: SweepSpec):
 
 
 class SweepStore:
-    """The points of a sweep and their results, in memory and in one HDF5 file."""
+    """The points of a sweep and their results, in memory and in one HDF5 file.
+
+    A store opened for writing (:meth:`open`) holds the file's writer lock
+    (:class:`granjax.io.StoreLock`) until :meth:`close` (or until it is garbage collected,
+    or the process ends): a second writer of the same file is refused with the holder's
+    pid and host. Use it as a context manager to release the lock at the end of a block.
+    """
 
     def __init__(self, path, spec: SweepSpec, records: list, chain_states: dict, capacities=()):
         self.path = os.fspath(path)
@@ -163,26 +164,44 @@ class SweepStore:
         # which short batches may take (run_sweep); stored with the points, so a resumed sweep
         # allocates as the uninterrupted one did (the same numbers)
         self.capacities = list(capacities)
+        self.resumed = False  # open(): True when the points came from an existing store
+        self._lock = None
 
     @classmethod
-    def open(cls, path, spec: SweepSpec, *, resume: bool):
-        """A fresh store, or (``resume``) the one at ``path`` if it was written for ``spec``."""
-        path = os.fspath(path)
-        if os.path.exists(path):
+    def open(cls, path, spec: SweepSpec, *, resume: bool, overwrite: bool = False):
+        """A fresh store, or (``resume``) the one at ``path`` if it was written for ``spec``.
+
+        Checked before any compute (:func:`granjax.io.check_target`): the folder takes a file,
+        the name is not a folder; then the writer lock is taken. An existing file is refused
+        unless ``resume`` (it must be a sweep store of ``spec``) or ``overwrite`` (it must be
+        a sweep store; it is replaced at the first flush). ``resume`` with no file yet starts
+        fresh (``store.resumed`` is False): a sweep killed before its first batch left none.
+        """
+        path = check_target(path)
+        lock = StoreLock(path).acquire()
+        try:
+            store = cls._open_locked(path, spec, resume, overwrite)
+        except BaseException:
+            lock.release()
+            raise
+        store._lock = lock
+        return store
+
+    @classmethod
+    def _open_locked(cls, path, spec, resume, overwrite):
+        clean_partials(path)
+        if os.path.exists(path) and (resume or not overwrite):
             if not resume:
-                raise SceneError(f"{path} exists: pass --resume to continue that sweep, or choose another --out")
-            try:
-                with h5py.File(path, "r") as f:
-                    schema = f.attrs.get("schema")
-                    stored = f.attrs.get("spec")
-            except OSError as e:
-                raise SceneError(f"{path} is not a readable HDF5 sweep store ({e})") from None
-            if schema != SCHEMA:
-                raise SceneError(f"{path} is not a granjax sweep store (schema {schema!r})")
-            if stored != spec.to_json():
-                raise SceneError(f"{path} holds a sweep with another configuration: {stored}; "
-                                 f"resume with the same options or choose another --out")
-            return read_store(path)
+                raise FileError(f"{path} exists: pass --resume to continue that sweep, or choose another --out",
+                                kind="exists", path=path)
+            store = read_store(path)
+            if store.spec.to_json() != spec.to_json():
+                raise FileError(f"{path} holds a sweep with another configuration: {store.spec.to_json()}; "
+                                f"resume with the same options or choose another --out", kind="spec", path=path)
+            store.resumed = True
+            return store
+        if os.path.exists(path):
+            check_output(path, schema=SCHEMA, overwrite=True)  # only a sweep store is replaced
         records = [dict(frequency=f, velocity=v, amplitude=v / (2 * math.pi * f), chain=c, rung=k, chain_start=0,
                         protocol=spec.protocol, status="pending", message="")
                    for f, v, c, k in spec.points()]
@@ -195,60 +214,41 @@ class SweepStore:
         return {s: sum(r["status"] == s for r in self.records) for s in STATUS}
 
     def flush(self):
-        """Write the whole store under a temporary name and rename it over the old one."""
-        spec, recs = self.spec, self.records
-        n = len(recs)
-        cells = spec.field_cells
+        """Write the whole store under a temporary name and rename it over the old one
+        (taking the writer lock first if this store does not hold it yet)."""
+        if self._lock is None:
+            self._lock = StoreLock(self.path).acquire()
+        write_sweep(self.path, spec_json=self.spec.to_json(), records=self.records,
+                    chain_states=self.chain_states, capacities=self.capacities,
+                    field_cells=self.spec.field_cells)
 
-        def write(f):
-            from . import __version__
+    def close(self):
+        """Release the writer lock (the store stays readable in memory)."""
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
 
-            f.attrs["schema"] = SCHEMA
-            f.attrs["spec"] = spec.to_json()
-            f.attrs["granjax_version"] = __version__
-            f.attrs["units"] = "CGS (cm, g, s, dyn, erg)"
-            f.attrs["capacities"] = np.asarray(self.capacities, np.int64).reshape(-1, 3)
-            g = f.create_group("points")
-            for k in ("frequency", "velocity", "amplitude", "gamma", "scaled_amplitude", "scaled_frequency",
-                      "error_step", "error_time") + FIELDS:
-                g[k] = np.asarray([float(r.get(k, np.nan)) for r in recs], np.float64)
-            g["chain"] = np.asarray([r["chain"] for r in recs], np.int32)
-            g["rung"] = np.asarray([r["rung"] for r in recs], np.int32)
-            g["chain_start"] = np.asarray([int(r.get("chain_start", 0)) for r in recs], np.int32)
-            g["status"] = np.asarray([r["status"] for r in recs], dtype=h5py.string_dtype())
-            g["message"] = np.asarray([r["message"] for r in recs], dtype=h5py.string_dtype())
-            g["protocol"] = np.asarray([r["protocol"] for r in recs], dtype=h5py.string_dtype())
-            if cells:
-                for k in ("field_vx", "field_vy", "field_occupancy"):
-                    g[k] = np.stack([np.asarray(r.get(k, np.full((cells, cells), np.nan)), np.float64)
-                                     for r in recs]) if n else np.zeros((0, cells, cells))
-            ch = f.create_group("chains")
-            for c, st in self.chain_states.items():
-                h = ch.create_group(str(c))
-                for k in ("position", "velocity", "spin"):
-                    h[k] = np.asarray(st[k], np.float64)
-                h.attrs["rung"] = int(st["rung"])
+    def __enter__(self):
+        return self
 
-        _atomic_h5(self.path, write)
+    def __exit__(self, *exc):
+        self.close()
 
 
 def read_store(path) -> SweepStore:
-    """A store as written (for plots and for resuming)."""
-    with h5py.File(path, "r") as f:
-        if f.attrs.get("schema") != SCHEMA:
-            raise SceneError(f"{path} is not a granjax sweep store")
-        spec_d = json.loads(f.attrs["spec"])
-        spec = SweepSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in spec_d.items()})
-        from .neighbors import Capacity
+    """A store as written (for plots and for resuming), checked on open
+    (:func:`granjax.io.read_sweep`: one-line :class:`granjax.io.FileError` if damaged)."""
+    from .neighbors import Capacity
 
-        capacities = [Capacity(*(int(c) for c in row)) for row in f.attrs.get("capacities", np.zeros((0, 3)))]
-        g = f["points"]
-        n = g["frequency"].shape[0]
-        cols = {k: g[k][()] for k in g}
-        chains = {}
-        for c, h in f["chains"].items():
-            chains[int(c)] = {k: h[k][()] for k in ("position", "velocity", "spin")}
-            chains[int(c)]["rung"] = int(h.attrs["rung"])
+    d = read_sweep(path)
+    try:
+        spec = SweepSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["spec"].items()})
+    except TypeError as e:
+        raise FileError(f"{path} is a damaged sweep store: its spec does not read ({e})", kind="damaged",
+                        path=os.fspath(path)) from None
+    capacities = [Capacity(*(int(c) for c in row)) for row in d["capacities"]]
+    cols = d["columns"]
+    n = cols["frequency"].shape[0]
     records = []
     for i in range(n):
         r = {}
@@ -256,7 +256,7 @@ def read_store(path) -> SweepStore:
             x = v[i]
             r[k] = x.decode() if isinstance(x, bytes) else (x if np.ndim(x) else x.item())
         records.append(r)
-    return SweepStore(path, spec, records, chains, capacities)
+    return SweepStore(path, spec, records, d["chains"], capacities)
 
 
 def columns(store: SweepStore) -> dict:

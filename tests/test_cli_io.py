@@ -8,7 +8,7 @@ import h5py
 import numpy as np
 import pytest
 
-from granjax.io import SCHEMA, _atomic_h5, read_run
+from granjax.io import SCHEMA, atomic_h5 as _atomic_h5, read_run
 
 
 def granjax(*args, cwd=None):
@@ -48,7 +48,7 @@ def test_run_json_and_hdf5(tmp_path):
     (["run", "--dt", "0.01", "--grains", "20"], "stability bound"),
     (["run", "--out", "/nonexistent/folder/x.h5"], "does not exist"),
     (["collide", "--angle", "95"], "between -90 and 90"),
-    (["collide", "--radius1", "0"], "must be positive"),
+    (["collide", "--radius1", "0"], "must be at least"),
 ])
 def test_user_mistakes_give_one_line_and_exit_2(tmp_path, args, needle):
     p = granjax(*args, cwd=tmp_path)
