@@ -11,18 +11,16 @@ from __future__ import annotations
 
 import argparse
 import csv
-import datetime
 import json
 import math
 import os
 import sys
-import tempfile
 import time
 
 import numpy as np
 
 DEFAULT_OUT_DIR = os.path.join("experiments", "results")
-SCHEMA = "granjax.experiment/1"
+SCHEMA = "granjax.experiment/1"  # granjax.io.EXPERIMENT_SCHEMA (not imported here: JAX must not start yet)
 
 # One row per point; every script writes these columns (NaN / "" where a point has no value).
 COLUMNS = (
@@ -41,13 +39,31 @@ COLUMN_DEFAULTS = {"integrator": "verlet", "steps_per_contact": 50.0}
 # Eq. (4) is a steady-state rate: a point counts as steady (for the fits and the onset of
 # convection) when its two dissipation estimates agree this well.
 STEADY_MISMATCH = 0.1
+# Bounds of the options, as the granjax command's (granjax.cli).
+MAX_SEED, MAX_CYCLES, MAX_BATCH, MAX_STEPS_PER_CONTACT = 2**32 - 1, 1e7, 4096, 1e6
+
+
+def number(what, **bounds):
+    """argparse type: a bounded finite number (:func:`granjax.cli.number`)."""
+    from granjax.cli import number as cli_number
+
+    return cli_number(what, **bounds)
+
+
+def devices(text):
+    """argparse type: host devices, at most the usable cores."""
+    from granjax.cli import device_count
+
+    return device_count(text)
 
 
 # --- arguments ---------------------------------------------------------------------------
 
 
 def float_list(text):
-    """argparse type: "5,10,20" or "5 10 20" -> [5.0, 10.0, 20.0]."""
+    """argparse type: "5,10,20" or "5 10 20" -> [5.0, 10.0, 20.0] (no empty items)."""
+    if any(not t.strip() for t in text.split(",")):
+        raise argparse.ArgumentTypeError(f"empty item in {text!r}")
     try:
         values = [float(t) for t in text.replace(",", " ").split()]
     except ValueError:
@@ -71,18 +87,21 @@ def parser(description, *, quick, full):
                    help="drive frequencies f in Hz " + mode_help("frequencies"))
     p.add_argument("--velocities", type=float_list, metavar="V1,V2,...",
                    help="velocity amplitudes A omega in cm/s " + mode_help("velocities"))
-    p.add_argument("--discard", type=float, help="cycles discarded at each point " + mode_help("discard"))
-    p.add_argument("--average", type=float, help="cycles averaged at each point " + mode_help("average"))
-    p.add_argument("--grains", type=int, help="number of grains " + mode_help("grains"))
-    p.add_argument("--seed", type=int, default=0, help="seed of the fluidized start (default 0)")
+    cycles = number("a number of cycles", lo=0, hi=MAX_CYCLES)
+    p.add_argument("--discard", type=cycles, help="cycles discarded at each point " + mode_help("discard"))
+    p.add_argument("--average", type=cycles, help="cycles averaged at each point " + mode_help("average"))
+    p.add_argument("--grains", type=number("a number of grains", lo=1, integer=True),
+                   help="number of grains " + mode_help("grains"))
+    p.add_argument("--seed", type=number("an integer seed", lo=0, hi=MAX_SEED, integer=True), default=0,
+                   help="seed of the fluidized start (default 0)")
     # float64: the slowest drives of the paper (A omega below ~24 cm/s) are refused in float32
     # (positions in a 100 cm box cannot resolve a step of the container there)
     p.add_argument("--dtype", choices=("float32", "float64"), default="float64", help="default float64")
     p.add_argument("--out-dir", default=DEFAULT_OUT_DIR, help=f"output folder (default {DEFAULT_OUT_DIR})")
-    p.add_argument("--batch-size", type=int, default=None,
+    p.add_argument("--batch-size", type=number("a batch size", lo=1, hi=MAX_BATCH, integer=True), default=None,
                    help="points per batch of the sweep engine (default: on a CPU one per host device, "
                         "i.e. one scene per core; on an accelerator 16)")
-    p.add_argument("--devices", type=int, default=None,
+    p.add_argument("--devices", type=devices, default=None,
                    help="on a CPU: host devices to shard each batch over (default: one per core)")
     p.add_argument("--variant", default="literal",
                    choices=("literal", "shear_without_meff", "smooth_walls", "fill_20"),
@@ -90,7 +109,8 @@ def parser(description, *, quick, full):
     p.add_argument("--integrator", default=COLUMN_DEFAULTS["integrator"], choices=("verlet", "gear", "euler"),
                    help="time-stepping scheme (default verlet; README, 'Speed against accuracy': "
                         "gear with --steps-per-contact 20 is the fast setting for b)")
-    p.add_argument("--steps-per-contact", type=float, default=COLUMN_DEFAULTS["steps_per_contact"],
+    p.add_argument("--steps-per-contact", type=number("a number of steps", lo=0, hi=MAX_STEPS_PER_CONTACT,
+                                                      lo_open=True), default=COLUMN_DEFAULTS["steps_per_contact"],
                    help="dt = t_c / this (default 50, the library's)")
     p.add_argument("--resume", action="store_true",
                    help="continue the sweep stores of an interrupted run of the same script and options")
@@ -121,8 +141,10 @@ def resolve(args, *, quick, full):
         problems.append(f"--discard must be >= 0, got {args.discard}")
     if args.average <= 0:
         problems.append(f"--average must be > 0, got {args.average}")
-    if args.grains < 1:
-        problems.append(f"--grains must be >= 1, got {args.grains}")
+    from granjax.cli import max_grains
+
+    if not 1 <= args.grains <= max_grains():
+        problems.append(f"--grains must lie in 1..{max_grains()} (what fits the paper's box), got {args.grains}")
     if args.discard != int(args.discard) or args.average != int(args.average):
         problems.append("--discard and --average must be whole numbers of cycles")
     if args.batch_size is not None and args.batch_size < 1:
@@ -148,9 +170,9 @@ def default_batch_size(devices=None):
     setting of the user's wins), as ``granjax sweep`` does, and return the default batch: one
     scene per device on a CPU, 16 on an accelerator (:func:`granjax.batch.default_batch_size`).
     Must run before JAX starts its backend."""
-    from granjax.cli import _host_devices
+    from granjax.cli import host_devices
 
-    _host_devices(devices)
+    host_devices(devices)
     from granjax.batch import default_batch_size as per_device
 
     return per_device()
@@ -197,15 +219,35 @@ def describe(row) -> str:
 
 class Recorder:
     """Collects the points of one script and rewrites ``<name>.h5`` and ``<name>.csv`` after
-    each (under temporary names, then ``os.replace``), so an interrupted run keeps what it
-    measured. ``total`` is the number of points planned (for the progress lines)."""
+    each (under temporary names, then a rename: :func:`granjax.io.atomic_h5`), so an
+    interrupted run keeps what it measured. ``total`` is the number of points planned (for
+    the progress lines). Checked when made, before any compute (the output policy,
+    :func:`granjax.io.check_output`): the folder can take the files, and an existing file
+    there is replaced only if it is this kind of file (a granjax experiment file, a points CSV)."""
 
     def __init__(self, out_dir, name, args, total):
         self.out_dir, self.name, self.args, self.total = out_dir, name, args, total
-        os.makedirs(out_dir, exist_ok=True)
+        try:
+            os.makedirs(out_dir, exist_ok=True)
+        except OSError as e:
+            usage_error(f"--out-dir {out_dir}: cannot create it ({e.strerror or e})")
+        self._check()
         self.rows = []
         self.fields = {}  # row index -> velocity field dict (fig1)
         self.started = time.perf_counter()
+
+    def _check(self):
+        from granjax.io import FileError, check_output, check_target, clean_partials
+
+        try:
+            check_output(self.h5_path, schema=SCHEMA, overwrite=True)
+            check_target(self.csv_path)
+            clean_partials(self.csv_path)
+        except FileError as e:
+            usage_error(f"--out-dir: {e}")
+        if os.path.exists(self.csv_path) and not _is_points_csv(self.csv_path):
+            usage_error(f"--out-dir: {self.csv_path} is not a points CSV of these scripts; granjax replaces "
+                        f"only its own kind of file")
 
     @property
     def h5_path(self):
@@ -229,8 +271,10 @@ class Recorder:
         return {k: [r.get(k, "" if k in TEXT_COLUMNS else math.nan) for r in self.rows] for k in COLUMNS}
 
     def write(self):
-        _atomic(self.csv_path, self._write_csv, mode="w")
-        _atomic(self.h5_path, self._write_h5, mode=None)
+        from granjax.io import atomic_text
+
+        atomic_text(self.csv_path, self._write_csv)
+        self._write_h5()
 
     def _write_csv(self, fh):
         writer = csv.DictWriter(fh, fieldnames=COLUMNS, extrasaction="ignore")
@@ -238,54 +282,25 @@ class Recorder:
         for r in self.rows:
             writer.writerow({k: r.get(k, "") for k in COLUMNS})
 
-    def _write_h5(self, path):
-        import h5py
+    def _write_h5(self):
+        from granjax.io import write_experiment
 
-        import granjax
-
-        with h5py.File(path, "w") as f:
-            f.attrs["schema"] = SCHEMA
-            f.attrs["script"] = self.name
-            f.attrs["granjax_version"] = granjax.__version__
-            f.attrs["created"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
-            f.attrs["units"] = "CGS (cm, g, s, dyn, erg)"
-            f.attrs["argv"] = json.dumps(sys.argv)
-            f.attrs["parameters"] = json.dumps({k: v for k, v in vars(self.args).items()})
-            f.attrs["n_points"] = len(self.rows)
-            points = f.create_group("points")
-            for k, values in self.columns().items():
-                if k in TEXT_COLUMNS:
-                    points.create_dataset(k, data=np.array([str(v) for v in values], dtype=h5py.string_dtype()))
-                else:
-                    points.create_dataset(k, data=np.asarray(values, np.float64))
-            if self.fields:
-                group = f.create_group("fields")
-                for index, field in self.fields.items():
-                    g = group.create_group(f"point_{index}")
-                    for key in ("vx", "vy", "occupancy", "x", "y"):
-                        g.create_dataset(key, data=np.asarray(field[key], np.float64))
-                    g.attrs["max_collective_velocity"] = float(field["max_collective_velocity"])
-                    g.attrs["frequency"] = float(self.rows[index]["frequency"])
-                    g.attrs["velocity"] = float(self.rows[index]["velocity"])
+        fields = {i: dict(fd, frequency=self.rows[i]["frequency"], velocity=self.rows[i]["velocity"])
+                  for i, fd in self.fields.items()}
+        write_experiment(self.h5_path, attrs={
+            "script": self.name, "argv": json.dumps(sys.argv),
+            "parameters": json.dumps({k: v for k, v in vars(self.args).items()}),
+            "n_points": len(self.rows)}, columns=self.columns(), text_columns=TEXT_COLUMNS, fields=fields)
 
 
-def _atomic(path, write, *, mode):
-    """Write ``path`` under a temporary name in the same folder, then rename it."""
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=os.path.basename(path) + ".", suffix=".partial", dir=folder)
+def _is_points_csv(path):
+    """A CSV these scripts wrote: its header names the point columns."""
     try:
-        if mode is None:
-            os.close(fd)
-            write(tmp)
-        else:
-            with os.fdopen(fd, mode, newline="") as fh:
-                write(fh)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+        with open(path, newline="") as fh:
+            header = next(csv.reader(fh), [])
+    except (OSError, UnicodeDecodeError, csv.Error):
+        return False
+    return {"index", "frequency", "velocity", "status"} <= set(header) and set(header) <= set(COLUMNS)
 
 
 def write_json(path, data):
@@ -300,7 +315,9 @@ def write_json(path, data):
             return None
         return x
 
-    _atomic(path, lambda fh: json.dump(clean(data), fh, indent=2), mode="w")
+    from granjax.io import atomic_text
+
+    atomic_text(path, lambda fh: json.dump(clean(data), fh, indent=2))
 
 
 # --- the points, on the batched sweep engine ----------------------------------------------------
@@ -390,13 +407,12 @@ def _run_sweep_points(name, args, frequencies, velocities, protocol, keep_field,
     variant = getattr(args, "variant", "literal")
     tag = "" if variant == "literal" else f"-{variant}"
     path = os.path.join(args.out_dir, f"{name}{tag}-{protocol}-sweep.h5")
-    if os.path.exists(path) and not args.resume:
-        os.remove(path)
-    try:
-        store = sw.SweepStore.open(path, spec, resume=True)
-    except Exception as e:  # a store of other options: say so, do not mix
-        usage_error(f"{e}")
-    sw.run_sweep(store, batch_size=args.batch_size, progress=progress)
+    try:  # the writer lock from here; without --resume an earlier store of this script is replaced
+        store = sw.SweepStore.open(path, spec, resume=args.resume, overwrite=not args.resume)
+    except SceneError as e:  # a store of other options or another writer: say so, do not mix
+        usage_error(f"{e}".replace("choose another path", "choose another --out-dir"))
+    with store:
+        sw.run_sweep(store, batch_size=args.batch_size, progress=progress)
     out = []
     L, g = 100.0, 981.0
     for r in store.records:
@@ -428,10 +444,15 @@ def ok_rows(rows):
 
 
 def read_csv(path):
-    """The rows of a CSV the scripts wrote, numbers as floats."""
+    """The rows of a CSV the scripts wrote, numbers as floats, checked: an ok row must have a
+    finite positive frequency and velocity and a finite damping in [0, MAX_DAMPING]
+    (ValueError otherwise, naming the row)."""
     with open(path, newline="") as fh:
         rows = list(csv.DictReader(fh))
     out = []
+    for i, r in enumerate(rows):
+        if r.get("status") == "ok":
+            _check_ok_row(i, r)
     for r in rows:
         row = {k: (v if k in TEXT_COLUMNS else _to_float(v)) for k, v in r.items()}
         for k, v in COLUMN_DEFAULTS.items():
@@ -439,6 +460,18 @@ def read_csv(path):
                 row[k] = v
         out.append(row)
     return out
+
+
+MAX_DAMPING = 1e6  # 1/s: granjax.io.MAX_DAMPING, the bound an ok point's b must keep
+
+
+def _check_ok_row(i, r):
+    for key, lo, hi in (("frequency", 0.0, math.inf), ("velocity", 0.0, math.inf), ("damping", 0.0, MAX_DAMPING)):
+        if key not in r:
+            continue
+        v = _to_float(r[key])
+        if not (math.isfinite(v) and lo <= v <= hi and (key == "damping" or v > 0)):
+            raise ValueError(f"row {i + 1} is marked ok with {key} {r[key]!r}")
 
 
 def stepping(args) -> dict:

@@ -73,7 +73,7 @@ def number(what, *, lo=None, hi=None, lo_open=False, integer=False):
                 rule = "must not be negative" if lo == 0 else f"must be at least {lo:g}"
             raise argparse.ArgumentTypeError(f"{rule}, got {text}")
         if hi is not None and value > hi:
-            raise argparse.ArgumentTypeError(f"must be at most {hi:g}, got {text}")
+            raise argparse.ArgumentTypeError(f"must be at most {hi:.12g}, got {text}")
         return value
 
     return parse
@@ -152,7 +152,8 @@ def host_devices(n):
 _host_devices = host_devices  # the name used before
 
 
-def _devices(text):
+def device_count(text):
+    """argparse type: host devices, at most the usable cores."""
     n = number("a number of devices", lo=1, integer=True)(text)
     if n > usable_cores():
         raise argparse.ArgumentTypeError(f"at most the {usable_cores()} usable cores, got {n}")
@@ -239,7 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated batch sizes, e.g. 1,4,16,64,256: total particle-steps/s against B")
     b.add_argument("--chart", type=_png_path, default=None,
                    help="with --batch: where to save the chart (default bench-batch.png)")
-    b.add_argument("--devices", type=_devices, default=None,
+    b.add_argument("--devices", type=device_count, default=None,
                    help="with --batch on a CPU: host devices to shard over (default: one per core)")
     b.add_argument("--json", action="store_true")
 
@@ -286,7 +287,7 @@ def _sweep_parser(sub, seed, grains, max_hours):
     w.add_argument("--batch-size", type=number("a batch size", lo=1, hi=MAX_BATCH, integer=True), default=None,
                    help="points per batch (default: on a CPU one per host device, i.e. per core; 16 on an "
                         "accelerator)")
-    w.add_argument("--devices", type=_devices, default=None,
+    w.add_argument("--devices", type=device_count, default=None,
                    help="on a CPU: host devices to shard each batch over (default: one per usable core)")
     w.add_argument("--out", type=_out_path, default="sweep.h5")
     w.add_argument("--resume", action="store_true",
@@ -311,14 +312,19 @@ def _given_without(cmd, args, names, needed):
             _refuse(cmd, f"--{name.replace('_', '-')} does nothing without {needed}")
 
 
-def _check_grains(cmd, n):
-    """At most what random sequential addition can place in the paper's box (55 % of its inside)."""
+def max_grains() -> int:
+    """The most grains random sequential addition can place in the paper's box (a 55 % fill of
+    its inside: the recipe jams near there)."""
     from .scene import PAPER_BOX, PAPER_RADII
 
     lo, hi = PAPER_RADII
     mean_area = math.pi * (hi**3 - lo**3) / (3 * (hi - lo))  # pi <R^2>, R uniform in [lo, hi]
     inside = (PAPER_BOX - 2 * (1.0 + 0.05)) ** 2  # within the wall disks (radius 1 cm) and the gap
-    most = int(MAX_FILL * inside / mean_area)
+    return int(MAX_FILL * inside / mean_area)
+
+
+def _check_grains(cmd, n):
+    most = max_grains()
     if n > most:
         _refuse(cmd, f"--grains {n}: at most {most} fit in the paper's box (a {MAX_FILL:.0%} fill)")
 

@@ -226,8 +226,8 @@ def check_output(path, *, schema, overwrite=False) -> str:
         found = file_schema(path)
         if found != schema:
             what = SCHEMA_NAMES.get(found, "not a granjax file" if found is None else f"of schema {found}")
-            raise FileError(f"{path} is {what}, not {SCHEMA_NAMES.get(schema, schema)}: granjax replaces "
-                            f"only its own file of the same kind", kind="schema", path=path)
+            raise FileError(f"{path} is {what}; granjax replaces only {SCHEMA_NAMES.get(schema, schema)} there",
+                            kind="schema", path=path)
     clean_partials(path)
     return path
 

@@ -1,0 +1,272 @@
+"""Hostile and careless input: every probe is refused with one line (exit 2, or 3 for a physics
+fault), no traceback, before any compute, and no file that existed before is changed. Two
+writers of one sweep store: the second is refused naming the first, whose points all survive."""
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+from granjax import cli, io
+from granjax import sweep as sw
+
+SPEC = sw.grid_spec([40.0], [150.0, 300.0], discard=1, average=1, n_grains=30, field_cells=3)
+
+
+def _store(path, **change):
+    """A finished two-point sweep store for SPEC, written without compute; ``change`` sets
+    point 0's values (a damaged store)."""
+    recs = [dict(frequency=40.0, velocity=v, amplitude=v / (2 * np.pi * 40.0), chain=-1, rung=-1, chain_start=0,
+                 protocol="fast", status="ok", message="", damping=1.5, max_collective_velocity=3.0,
+                 power_mismatch=0.01, gamma=1.0, field_vx=np.ones((3, 3)), field_vy=np.ones((3, 3)),
+                 field_occupancy=np.ones((3, 3))) for v in SPEC.velocities]
+    recs[0].update(change)
+    io.write_sweep(path, spec_json=SPEC.to_json(), records=recs, chain_states={}, capacities=[],
+                   field_cells=3)
+
+
+@pytest.fixture
+def workspace(tmp_path, monkeypatch):
+    """Files a careless user has lying around, and every compute entry point made to fail."""
+    monkeypatch.chdir(tmp_path)
+    _store("store.h5")
+    for name, change in (("huge.h5", dict(damping=1e300)), ("negative.h5", dict(damping=-5.0)),
+                         ("nan.h5", dict(damping=np.nan))):
+        _store(name, **change)
+    _store("body.h5")
+    with h5py.File("body.h5", "a") as f:  # header intact, a dataset gone
+        del f["points/status"]
+    data = open("store.h5", "rb").read()
+    open("truncated.h5", "wb").write(data[: len(data) // 2])
+    open("random.h5", "wb").write(np.random.default_rng(0).bytes(4096))
+    open("empty.h5", "wb").close()
+    open("text.h5", "w").write("not a store\n")
+    open("notes.png", "w").write("my notes, not a figure\n")
+    os.mkdir("folder.h5")
+    with h5py.File("run.h5", "w") as f:
+        f.attrs["schema"] = io.RUN_SCHEMA
+    import granjax
+    import importlib
+
+    from granjax import bench, protocols
+
+    collide = importlib.import_module("granjax.collide")  # the module (granjax.collide is the function)
+
+    def no_compute(*a, **k):
+        raise AssertionError("compute started")
+
+    for module, name in ((granjax, "run"), (protocols, "fast_cooling"), (protocols, "slow_cooling"),
+                         (sw, "run_sweep"), (collide, "_trajectory_jit"), (bench, "benchmark"),
+                         (bench, "benchmark_batch")):
+        monkeypatch.setattr(module, name, no_compute)
+    return tmp_path
+
+
+SWEEP = ["sweep", "--frequencies", "40", "--velocities", "150,300", "--cycles", "1", "--discard", "1",
+         "--grains", "30", "--no-progress"]
+PROBES = [  # (argv, exit code, a word of the message)
+    # data loss: an existing file, an output that cannot be written, a seed HDF5 cannot hold
+    ("run --out store.h5", 2, "--overwrite"),
+    ("run --out store.h5 --overwrite", 2, "sweep store"),
+    ("run --out text.h5 --overwrite", 2, "not a granjax file"),
+    ("run --out folder.h5", 2, "folder"),
+    ("run --out text.h5/x.h5", 2, "not a folder"),
+    ("run --out missing/x.h5", 2, "does not exist"),
+    ("run --out /proc/granjax-probe.h5", 2, "cannot write"),
+    ("run --seed 100000000000000000000000000000", 2, "--seed"),
+    ("sweep --frequencies 40 --velocities 300 --seed 100000000000000000000000000000", 2, "--seed"),
+    ("sweep --frequencies 40 --velocities 300 --out store.h5", 2, "--resume"),
+    ("sweep --frequencies 40 --velocities 300 --out folder.h5", 2, "folder"),
+    ("sweep --frequencies 40 --velocities 300 --out /proc/granjax-probe.h5", 2, "cannot write"),
+    ("plot damping store.h5 --out /proc/x.png", 2, "cannot write"),
+    ("plot damping store.h5 --out notes.png", 2, "PNG"),
+    ("plot damping store.h5 --out folder.h5/", 2, ".png"),
+    # files a command reads
+    ("plot damping truncated.h5 --out a.png", 2, "HDF5"),
+    ("plot damping random.h5 --out a.png", 2, "HDF5"),
+    ("plot damping empty.h5 --out a.png", 2, "HDF5"),
+    ("plot damping text.h5 --out a.png", 2, "HDF5"),
+    ("plot damping folder.h5 --out a.png", 2, "folder"),
+    ("plot damping run.h5 --out a.png", 2, "run file"),
+    ("plot damping nothere.h5 --out a.png", 2, "no such file"),
+    ("plot damping huge.h5 --out a.png", 2, "damping"),
+    ("plot damping negative.h5 --out a.png", 2, "damping"),
+    ("plot damping nan.h5 --out a.png", 2, "damping"),
+    ("plot damping body.h5 --out a.png", 2, "status"),
+    (" ".join(SWEEP) + " --out body.h5 --resume", 2, "damaged"),
+    (" ".join(SWEEP) + " --out nan.h5 --resume", 2, "damping"),
+    (" ".join(SWEEP) + " --out run.h5 --resume", 2, "run file"),
+    ("sweep --frequencies 40 --velocities 150,200 --cycles 1 --discard 1 --grains 30 --out store.h5 --resume", 2,
+     "another configuration"),
+    # values past what can be computed
+    ("run --velocity 1e308", 2, "--velocity"),
+    ("run --amplitude 1e308", 2, "--amplitude"),
+    ("run --frequency 1e308", 2, "--frequency"),
+    ("sweep --frequencies 40 --velocities 1e308", 2, "--velocities"),
+    ("collide --radius1 1e308", 2, "--radius1"),
+    ("collide --speed 1e-300", 2, "this slow"),
+    ("run --dt 1e-12 --dtype float64", 2, "int32"),
+    ("sweep --frequencies 40 --velocities 300 --steps-per-contact 1e9", 2, "--steps-per-contact"),
+    ("sweep --frequencies 40 --velocities 300 --steps-per-contact 1e5 --cycles 1000 --grains 30 --dtype float64", 2,
+     "int32"),
+    ("sweep --frequencies 40 --velocities 300 --devices 100000", 2, "--devices"),
+    ("run --grains 1000000000", 2, "--grains"),
+    ("run --grains 111111111111111111111", 2, "--grains"),
+    ("sweep --frequencies 40 --velocities 300 --grains 1000000000", 2, "--grains"),
+    ("run --cycles 1000000000", 2, "--cycles"),
+    ("run --cycles 100000 --grains 30 --max-hours 0.01", 2, "--max-hours"),
+    ("sweep --frequencies 2.5 --velocities 300,400 --cycles 1000 --grains 30 --max-hours 0.01", 2, "--max-hours"),
+    ("sweep --grid 0.01:inf:2,1:2:2", 2, "finite"),
+    ("sweep --grid 0.01:0.1:1000,1:2:1000", 2, "grid points"),
+    ("bench --batch 1000000000", 2, "--batch"),
+    # collisions the step cannot resolve, or that pass through
+    ("collide --speed 20000", 3, "pass through"),
+    ("collide --speed 1000000", 3, "pass through"),
+    ("collide --speed 1e7", 3, "pass through"),
+    ("collide --angle 89.9999", 2, "grazing"),
+    ("collide --angle 90", 2, "--angle"),
+    # messages in the command line's terms
+    ("run --dt 0.01 --grains 20", 2, "--dt"),
+    ("run --dtype float32 --velocity 5 --grains 20", 2, "--dtype float64"),
+    ("run --frequency abc", 2, "a number"),
+    # options that would do nothing
+    ("run --discard 3", 2, "--protocol"),
+    ("run --average 3", 2, "--protocol"),
+    ("run --start-velocity 900", 2, "--protocol"),
+    ("run --protocol fast --cycles 3", 2, "--cycles"),
+    ("run --protocol fast --start-velocity 900", 2, "--protocol slow"),
+    ("run --protocol fast --dt 1e-5", 2, "--dt"),
+    ("sweep --frequencies 20,,40 --velocities 300", 2, "empty item"),
+    ("sweep --frequencies 20, --velocities 300", 2, "empty item"),
+    ("sweep --frequencies 40 --velocities 300 --max-velocity 500", 2, "--grid"),
+    ("bench --chart b.png", 2, "--batch"),
+    ("plot field store.h5 --out a.png --x gamma", 2, "--x"),
+    ("plot damping store.h5 --out a.png --point 1", 2, "--point"),
+]
+PYTHON_SYNTAX = re.compile(r"\w=(None|True|False|'|\.\.\.)|\.state\b|\w\(\w+=")
+
+
+def _files(root):
+    out = {}
+    for folder, _, names in os.walk(root):
+        for n in names:
+            p = os.path.join(folder, n)
+            out[os.path.relpath(p, root)] = open(p, "rb").read()
+    return out
+
+
+@pytest.mark.parametrize("argv,code,needle", PROBES, ids=[p[0] for p in PROBES])
+def test_each_probe_is_one_line_before_compute_and_changes_no_file(workspace, capsys, argv, code, needle):
+    before = _files(workspace)
+    assert cli.main(argv.split()) == code
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "compute started" not in err
+    assert len(err.strip().splitlines()) == 1, err
+    assert needle in err, err
+    assert not PYTHON_SYNTAX.search(err), err
+    assert _files(workspace) == before
+
+
+@pytest.mark.parametrize("argv,code,needle", [
+    ("run --out store.h5 --overwrite", 2, "sweep store"),
+    ("plot damping truncated.h5 --out a.png", 2, "HDF5"),
+    ("collide --speed 20000", 3, "pass through"),
+])
+def test_the_real_entry_point_refuses_the_same_way(tmp_path, argv, code, needle):
+    _store(tmp_path / "store.h5")
+    data = open(tmp_path / "store.h5", "rb").read()
+    open(tmp_path / "truncated.h5", "wb").write(data[: len(data) // 2])
+    before = _files(tmp_path)
+    p = subprocess.run([sys.executable, "-m", "granjax", *argv.split()], capture_output=True, text=True,
+                       cwd=tmp_path, timeout=600)
+    assert p.returncode == code
+    assert needle in p.stderr and "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    assert _files(tmp_path) == before
+
+
+def test_run_overwrites_its_own_file_only_when_asked(tmp_path):
+    out = tmp_path / "r.h5"
+    args = ["run", "--grains", "30", "--frequency", "40", "--velocity", "300", "--cycles", "0.2",
+            "--no-progress", "--json", "--out", str(out)]
+    assert cli.main(args) == 0
+    first = out.read_bytes()
+    assert cli.main(args) == 2 and out.read_bytes() == first
+    assert cli.main(args + ["--overwrite"]) == 0
+    assert io.read_run(out)["attrs"]["schema"] == io.RUN_SCHEMA
+
+
+def test_leftover_partials_are_cleaned_but_a_live_writers_are_kept(tmp_path):
+    import fcntl
+
+    target = tmp_path / "x.h5"
+    dead = tmp_path / "x.h5.abc123.partial"
+    live = tmp_path / "x.h5.def456.partial"
+    dead.write_bytes(b"left by a killed run")
+    live.write_bytes(b"being written")
+    fd = os.open(live, os.O_RDONLY)
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    try:
+        io.check_output(target, schema=io.RUN_SCHEMA)
+        assert not dead.exists() and live.exists()
+    finally:
+        os.close(fd)
+    io.check_output(target, schema=io.RUN_SCHEMA)
+    assert not live.exists()
+
+
+def test_a_killed_writers_lock_is_free_again(tmp_path):
+    path = tmp_path / "s.h5"
+    holder = subprocess.Popen([sys.executable, "-c", (
+        "import sys, time; from granjax.io import StoreLock; lock = StoreLock(sys.argv[1]).acquire(); "
+        "print('held', flush=True); time.sleep(600)"), str(path)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(io.FileError, match=f"pid {holder.pid} on host"):
+            io.StoreLock(path).acquire()
+    finally:
+        os.kill(holder.pid, signal.SIGKILL)
+        holder.wait()
+    assert os.path.exists(str(path) + ".lock")  # stale, and free: the OS released it
+    with io.StoreLock(path):
+        pass
+    assert not os.path.exists(str(path) + ".lock")
+
+
+def test_a_second_writer_of_a_store_is_refused_and_the_first_keeps_all_its_points(tmp_path, capsys):
+    out = tmp_path / "conc.h5"
+    first = subprocess.Popen([sys.executable, "-m", "granjax", "sweep", "--frequencies", "40", "--velocities",
+                              "150,300,450", "--cycles", "2", "--grains", "30", "--batch-size", "1", "--devices",
+                              "1", "--no-progress", "--json", "--out", str(out)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 600
+    while not os.path.exists(str(out) + ".lock") and first.poll() is None and time.time() < deadline:
+        time.sleep(0.02)
+    assert first.poll() is None, first.communicate()
+    code = cli.main(["sweep", "--frequencies", "20", "--velocities", "150,300,450", "--cycles", "2",
+                     "--grains", "30", "--no-progress", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and f"pid {first.pid} on host" in err and len(err.strip().splitlines()) == 1
+    code = cli.main(["sweep", "--frequencies", "40", "--velocities", "150,300,450", "--cycles", "2",
+                     "--grains", "30", "--no-progress", "--out", str(out), "--resume"])
+    assert code == 2 and f"pid {first.pid}" in capsys.readouterr().err  # resuming is writing too
+    stdout, stderr = first.communicate(timeout=600)
+    assert first.returncode == 0, stderr[-2000:]
+    assert json.loads(stdout)["ok"] == 3
+    store = sw.read_store(out)
+    assert [r["status"] for r in store.records] == ["ok"] * 3
+    assert {r["frequency"] for r in store.records} == {40.0}
+    assert not os.path.exists(str(out) + ".lock")
+
+
+def test_resume_without_a_store_starts_fresh_and_says_so(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(sw, "run_sweep", lambda store, **kw: store)
+    out = tmp_path / "new.h5"
+    assert cli.main(SWEEP + ["--out", str(out), "--resume"]) == 0
+    err = capsys.readouterr().err
+    assert "no store" in err and "fresh" in err
