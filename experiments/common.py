@@ -73,6 +73,11 @@ def float_list(text):
     return values
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, as the granjax command
+        usage_error(f"{message} (see --help)")
+
+
 def parser(description, *, quick, full):
     """The arguments every figure script takes. ``quick`` and ``full`` are the defaults of
     the two modes (dicts keyed like the arguments); an option given explicitly wins."""
@@ -80,7 +85,7 @@ def parser(description, *, quick, full):
     def mode_help(key, unit=""):
         return f"(quick: {_fmt(quick[key])}{unit}; full: {_fmt(full[key])}{unit})"
 
-    p = argparse.ArgumentParser(description=description)
+    p = _Parser(description=description)
     p.add_argument("--quick", action="store_true",
                    help="CI-sized run: few grains, 1 discarded + 1 averaged cycle, 2-3 points (seconds)")
     p.add_argument("--frequencies", type=float_list, metavar="F1,F2,...",

@@ -454,7 +454,8 @@ def test_a_zero_batch_size_or_device_count_is_refused_before_compute(script, arg
     out = subprocess.run([sys.executable, f"experiments/{script}", "--quick", *args, "--out-dir", str(tmp_path)],
                          cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert out.returncode == 2 and "Traceback" not in out.stderr
-    assert ">= 1" in out.stderr and os.listdir(tmp_path) == []
+    assert (">= 1" in out.stderr or "at least 1" in out.stderr) and len(out.stderr.strip().splitlines()) == 1
+    assert os.listdir(tmp_path) == []
 
 
 @pytest.mark.parametrize("args, needle", [
