@@ -221,6 +221,20 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
 
+    _collide_and_bench_parsers(sub)
+    _sweep_parser(sub, seed, grains, max_hours)
+
+    pl = sub.add_parser("plot", help="figures from a sweep store")
+    pl.add_argument("kind", choices=("phase-diagram", "damping", "field"))
+    pl.add_argument("store", help="a sweep store written by granjax sweep")
+    pl.add_argument("--out", type=_png_path, required=True, help="PNG file (an existing PNG is replaced)")
+    pl.add_argument("--x", choices=("velocity", "gamma"), default=None, help="damping: the abscissa (default velocity)")
+    pl.add_argument("--point", type=number("a point index", lo=0, integer=True), default=None,
+                    help="field: which point (default: the one with the largest collective velocity)")
+    return p
+
+
+def _collide_and_bench_parsers(sub):
     c = sub.add_parser("collide", help="a binary collision under the scene's force law")
     radius = number("a radius in cm", lo=RADIUS_RANGE[0], hi=RADIUS_RANGE[1])
     c.add_argument("--radius1", type=radius, default=1.0)
@@ -243,17 +257,6 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--devices", type=device_count, default=None,
                    help="with --batch on a CPU: host devices to shard over (default: one per core)")
     b.add_argument("--json", action="store_true")
-
-    _sweep_parser(sub, seed, grains, max_hours)
-
-    pl = sub.add_parser("plot", help="figures from a sweep store")
-    pl.add_argument("kind", choices=("phase-diagram", "damping", "field"))
-    pl.add_argument("store", help="a sweep store written by granjax sweep")
-    pl.add_argument("--out", type=_png_path, required=True, help="PNG file (an existing PNG is replaced)")
-    pl.add_argument("--x", choices=("velocity", "gamma"), default=None, help="damping: the abscissa (default velocity)")
-    pl.add_argument("--point", type=number("a point index", lo=0, integer=True), default=None,
-                    help="field: which point (default: the one with the largest collective velocity)")
-    return p
 
 
 def _sweep_parser(sub, seed, grains, max_hours):

@@ -153,6 +153,20 @@ def collide(
     x0 = np.concatenate([pos[None], xs])
     v0 = np.concatenate([np.stack([v1, v2])[None], vs])
     w0 = np.concatenate([np.zeros((1, 2)), ws])
+    out = _measure(x0, v0, w0, r1, r2, dt, speed)
+    return {
+        "radius1": r1,
+        "radius2": r2,
+        "speed": float(speed),
+        "angle": float(angle),
+        "damping": bool(damping),
+        **out,
+        "dt": dt,
+    }
+
+
+def _measure(x0, v0, w0, r1, r2, dt, speed):
+    """The outcome from the trajectory (positions, velocities, spins; the start first)."""
     d = x0[:, 1] - x0[:, 0]
     dist = np.linalg.norm(d, axis=-1)
     xi = r1 + r2 - dist
@@ -192,15 +206,9 @@ def collide(
     vt_before = g_before @ t_before + r1 * w0[a - 1, 0] + r2 * w0[a - 1, 1]
     vt_after = g_after @ t_after + r1 * w0[b + 1, 0] + r2 * w0[b + 1, 1]
     return {
-        "radius1": r1,
-        "radius2": r2,
-        "speed": float(speed),
-        "angle": float(angle),
-        "damping": bool(damping),
         "restitution": float(-(g_after @ n_after) / (g_before @ n_before)),
         "tangential_restitution": float(vt_after / vt_before) if abs(vt_before) > 1e-12 * speed else float("nan"),
         "contact_time": float(t_end - t_start),
         "max_compression": float(peak),
-        "dt": dt,
         "steps_in_contact": int(b - a + 1),
     }
