@@ -270,3 +270,20 @@ def test_resume_without_a_store_starts_fresh_and_says_so(tmp_path, capsys, monke
     assert cli.main(SWEEP + ["--out", str(out), "--resume"]) == 0
     err = capsys.readouterr().err
     assert "no store" in err and "fresh" in err
+
+
+@pytest.mark.parametrize("content,needle", [
+    ("index,frequency,velocity,damping,status,protocol,power_mismatch,gamma\n0,20,300,1e300,ok,fast,0.01,1\n",
+     "damping"),
+    ("index,frequency,velocity,damping,status,protocol,power_mismatch,gamma\n0,20,300,nan,ok,fast,0.01,1\n",
+     "damping"),
+    ("\x00\x01garbage", "not a fig3 CSV"),
+])
+def test_fig3_table_refuses_a_csv_whose_ok_points_are_not_sound(tmp_path, content, needle):
+    path = tmp_path / "fig3.csv"
+    path.write_text(content)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    p = subprocess.run([sys.executable, os.path.join(root, "experiments", "fig3_table.py"), str(path)],
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
