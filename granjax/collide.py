@@ -44,9 +44,15 @@ from .simulate import FAULT_DEEP_OVERLAP, SimulationError, init_state, step
 FAULT_OVERLAP = Config.fault_overlap  # a run's limit: compression over this fraction of R_1 + R_2
 # An impact is resolved when float64 positions (in a box 20 (R_1 + R_2) wide) resolve its
 # deepest compression to this many spacings, and when the tangential motion during the contact
-# moves the disks apart (curvature) by less than the compression does.
+# does not part the disks (curvature) by more than MAX_GRAZING compressions.
 MIN_RESOLUTION = 1e6
 MIN_CONTACT_STEPS = 10
+# The curvature gap the tangential motion opens during a contact, (v_t t_c)^2 / (2 (R_1 + R_2)),
+# may exceed the compression: the line of centres turns with the disks (at 70 degrees and
+# 1000 cm/s it is 3 times the compression, and the outcome matches an independent ODE; at
+# 89 degrees and 100 cm/s 18 times, e = 0.9995; at 89.9 degrees 290 times, e > 1: unresolved). Past
+# this many times the disks part before the normal impact develops.
+MAX_GRAZING = 100.0
 
 
 def _pass_through(ratio, how, step_index, time):
@@ -62,7 +68,7 @@ def _check_impact(contact, m_eff, r_eff, v_n, v_t, youngs):
     Undamped Hertz (an upper bound on the damped compression): compression beyond the fault
     limit is a pass-through (SimulationError); a compression under ``MIN_RESOLUTION``
     float64 spacings is too slow; a tangential sweep ``v_t t_c`` whose curvature gap
-    ``(v_t t_c)^2 / (2 (R_1 + R_2))`` exceeds the compression is too grazing (SceneError).
+    ``(v_t t_c)^2 / (2 (R_1 + R_2))`` exceeds ``MAX_GRAZING`` compressions is too grazing (SceneError).
     """
     with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
         xi = float(hertz_max_compression(m_eff, r_eff, np.float64(v_n), youngs))
@@ -73,7 +79,7 @@ def _check_impact(contact, m_eff, r_eff, v_n, v_t, youngs):
     if not xi >= resolved:
         raise SceneError(f"an impact this slow cannot be resolved: normal speed {v_n:.3g} cm/s compresses the "
                          f"disks by {xi:.3g} cm, under the {resolved:.3g} cm that float64 positions resolve here")
-    if not (math.isfinite(t_c) and (v_t * t_c) ** 2 / (2.0 * contact) < xi):
+    if not (math.isfinite(t_c) and (v_t * t_c) ** 2 / (2.0 * contact) < MAX_GRAZING * xi):
         raise SceneError(f"an impact this grazing cannot be resolved: at normal speed {v_n:.3g} cm/s the "
                          f"tangential motion ({v_t:.3g} cm/s) parts the disks before the compression builds up")
     return t_c

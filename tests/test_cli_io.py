@@ -122,9 +122,9 @@ def test_unstable_run_exits_3_without_output(tmp_path):
 @pytest.mark.parametrize("protocol", ["fast", "slow"])
 def test_run_protocol_json(tmp_path, protocol):
     out = tmp_path / "p.h5"
+    start = ["--start-velocity", "360"] if protocol == "slow" else []  # refused with fast: it does nothing
     p = granjax("run", "--protocol", protocol, "--grains", "60", "--frequency", "40", "--velocity", "300",
-                "--start-velocity", "360", "--discard", "1", "--average", "1", "--json", "--no-progress",
-                "--out", str(out))
+                *start, "--discard", "1", "--average", "1", "--json", "--no-progress", "--out", str(out))
     assert p.returncode == 0, p.stderr
     s = json.loads(p.stdout)
     assert {"damping", "wall_power", "dissipation_power", "power_mismatch", "max_collective_velocity"} <= set(s)
