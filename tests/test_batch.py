@@ -155,7 +155,7 @@ def test_sharded_batch_equals_one_device(tmp_path):
         work = [abs(a.records["wall_work"][-1] / b.records["wall_work"][-1] - 1) for a, b in zip(many.results, one.results)]
         print(json.dumps({"dpos": out, "dwork": work, "steps": [r.steps for r in many.results]}))
     """)
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_ENABLE_X64="1")
     proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     r = json.loads(proc.stdout.strip().splitlines()[-1])

@@ -8,7 +8,7 @@ import h5py
 import numpy as np
 import pytest
 
-from granjax.io import SCHEMA, _atomic_h5, read_run
+from granjax.io import SCHEMA, atomic_h5 as _atomic_h5, read_run
 
 
 def granjax(*args, cwd=None):
@@ -48,7 +48,7 @@ def test_run_json_and_hdf5(tmp_path):
     (["run", "--dt", "0.01", "--grains", "20"], "stability bound"),
     (["run", "--out", "/nonexistent/folder/x.h5"], "does not exist"),
     (["collide", "--angle", "95"], "between -90 and 90"),
-    (["collide", "--radius1", "0"], "must be positive"),
+    (["collide", "--radius1", "0"], "must be at least"),
 ])
 def test_user_mistakes_give_one_line_and_exit_2(tmp_path, args, needle):
     p = granjax(*args, cwd=tmp_path)
@@ -122,9 +122,9 @@ def test_unstable_run_exits_3_without_output(tmp_path):
 @pytest.mark.parametrize("protocol", ["fast", "slow"])
 def test_run_protocol_json(tmp_path, protocol):
     out = tmp_path / "p.h5"
+    start = ["--start-velocity", "360"] if protocol == "slow" else []  # refused with fast: it does nothing
     p = granjax("run", "--protocol", protocol, "--grains", "60", "--frequency", "40", "--velocity", "300",
-                "--start-velocity", "360", "--discard", "1", "--average", "1", "--json", "--no-progress",
-                "--out", str(out))
+                *start, "--discard", "1", "--average", "1", "--json", "--no-progress", "--out", str(out))
     assert p.returncode == 0, p.stderr
     s = json.loads(p.stdout)
     assert {"damping", "wall_power", "dissipation_power", "power_mismatch", "max_collective_velocity"} <= set(s)
