@@ -114,7 +114,7 @@ def parser(description, *, quick, full):
                    help="on a CPU: host devices to shard each batch over (default: one per core)")
     p.add_argument("--variant", default="literal",
                    choices=("literal", "shear_without_meff", "smooth_walls", "fill_20"),
-                   help="a reading of the paper where it is ambiguous (granjax.scene.VARIANTS; default literal)")
+                   help="a reading of the paper where it is ambiguous (granjax.build.VARIANTS; default literal)")
     p.add_argument("--integrator", default=COLUMN_DEFAULTS["integrator"], choices=("verlet", "gear", "euler"),
                    help="time-stepping scheme (default verlet; README, 'Speed against accuracy': "
                         "gear with --steps-per-contact 20 is the fast setting for b)")
@@ -332,7 +332,7 @@ def write_json(path, data):
 # --- the points, on the batched sweep engine ----------------------------------------------------
 
 
-def _same(a, b):
+def same(a, b):
     return math.isclose(float(a), float(b), rel_tol=1e-9)
 
 
@@ -347,11 +347,11 @@ def reusable_rows(args, frequency, velocities, protocol, tables=None):
                   variant=getattr(args, "variant", "literal"), **stepping(args))
     for path in args.reuse:
         table = tables[path] if tables is not None else read_csv(path)
-        rows = [r for r in table if _same(r["frequency"], frequency)
-                and all((r[k] == v) if isinstance(v, str) else _same(r[k], v) for k, v in wanted.items())]
+        rows = [r for r in table if same(r["frequency"], frequency)
+                and all((r[k] == v) if isinstance(v, str) else same(r[k], v) for k, v in wanted.items())]
         found = []
         for v in velocities:
-            match = [r for r in rows if _same(r["velocity"], v)]
+            match = [r for r in rows if same(r["velocity"], v)]
             if not match:
                 break
             row = dict(match[0], chain_start=bool(match[0]["chain_start"]), reused_from=path)
@@ -396,7 +396,7 @@ def run_points(recorder, args, frequencies, velocities, protocol, *, keep_field=
     rows = []
     for f in frequencies:
         for row, field in (((r, None) for r in reused[f]) if reused[f] is not None else
-                           ((r, fd) for r, fd in new if _same(r["frequency"], f))):
+                           ((r, fd) for r, fd in new if same(r["frequency"], f))):
             rows.append(recorder.add(row, field))
     return rows
 

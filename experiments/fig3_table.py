@@ -108,7 +108,7 @@ def compare(rows, reference, *, max_mismatch=common.STEADY_MISMATCH):
     for f in sorted({r["frequency"] for r in rows}):
         for protocol in ("slow", "fast"):
             mine = [r for r in rows if r["frequency"] == f and r["protocol"] == protocol]
-            ref = [r for r in reference if common._same(r["frequency"], f) and r["protocol"] == protocol]
+            ref = [r for r in reference if common.same(r["frequency"], f) and r["protocol"] == protocol]
             if not mine or not ref:
                 continue
             by_v = {round(r["velocity"], 6): r for r in ref}

@@ -26,7 +26,7 @@ def main(argv=None):
 
     from granjax import neighbors as nbm
     from granjax.neighbors import jaxmd
-    from granjax.scene import paper_scene
+    from granjax.build import paper_scene
     from granjax import run
     from granjax.simulate import step
 

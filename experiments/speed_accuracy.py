@@ -167,7 +167,8 @@ def collision_errors(cfg, box):
     import granjax as gj
     from granjax import neighbors as nb
     from granjax import simulate as sim
-    from granjax.scene import PAPER_DENSITY, PAPER_YOUNGS, hertz_contact_time
+    from granjax.scene import PAPER_DENSITY, PAPER_MODULUS
+    from granjax.build import hertz_contact_time
 
     sys.path.insert(0, os.path.join(ROOT, "tests"))
     from reference import collision as reference_collision
@@ -176,7 +177,7 @@ def collision_errors(cfg, box):
     speed = planned_impact(cfg["points"][MAIN][1], box)
     m = PAPER_DENSITY * math.pi * r * r
     m_eff, r_eff = m / 2, r / 2
-    t_c = hertz_contact_time(m_eff, r_eff, speed, PAPER_YOUNGS)
+    t_c = hertz_contact_time(m_eff, r_eff, speed, PAPER_MODULUS)
     ref = reference_collision(r, r, speed, friction=False)
     ks = np.asarray(cfg["ks"], float)
     phases = np.arange(cfg["phases"]) / cfg["phases"]
@@ -444,7 +445,7 @@ def pareto(points):
 def plot(rows, path, title, points):
     from matplotlib.ticker import FuncFormatter
 
-    from granjax.plot import _figure, _legend, _save
+    from granjax.plot import add_legend as _legend, new_figure as _figure, save_figure as _save
 
     colours = {"verlet": "C0", "gear": "C1", "euler": "C2"}
     fig = _figure(15.0, 9.0)

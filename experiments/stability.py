@@ -1,7 +1,7 @@
 """Where each integrator fails: the largest stable dt against impact speed, and the symptom.
 
 Four measurements (CGS units; t_c is the undamped Hertz contact time of the pair at the impact
-speed, granjax.scene.hertz_contact_time):
+speed, granjax.build.hertz_contact_time):
 
 1. linear: the stability limit omega dt of each scheme on the linearised contact
    x'' = -omega^2 x - 2 zeta omega x' (the spectral radius of its one-step matrix, computed
@@ -127,7 +127,7 @@ def linear_limits(zetas=(0.0, 0.005, 0.01, 0.05, 0.1), growth=1e-3):
 # --- 2. binary collisions ----------------------------------------------------------------
 
 
-def pair_constants(r1, r2, fixed, density=2.0, youngs=7.5e7):
+def pair_constants(r1, r2, fixed, density=2.0, modulus=7.5e7):
     m1 = density * math.pi * r1**2
     m2 = density * math.pi * r2**2
     m_eff = m1 if fixed else m1 * m2 / (m1 + m2)
@@ -135,13 +135,13 @@ def pair_constants(r1, r2, fixed, density=2.0, youngs=7.5e7):
     return m1, m2, m_eff, r_eff
 
 
-def restitution_reference(m_eff, r_eff, speed, gamma_n, youngs=7.5e7):
+def restitution_reference(m_eff, r_eff, speed, gamma_n, modulus=7.5e7):
     """The clipped-force restitution of a head-on viscoelastic Hertz impact (SPEC: Pade [1/4]
     of Mueller and Poeschel 2011, good to 5e-5 for e > 0.89)."""
     if gamma_n == 0:
         return 1.0
-    k = (2.0 / 3.0) * youngs * math.sqrt(r_eff)
-    d = 1.5 * gamma_n / youngs * (k / m_eff) ** 0.4 * speed**0.2
+    k = (2.0 / 3.0) * modulus * math.sqrt(r_eff)
+    d = 1.5 * gamma_n / modulus * (k / m_eff) ** 0.4 * speed**0.2
     x = math.sqrt(d)
     return (1 + 0.501086 * x) / (1 + 0.501086 * x + 1.15345 * x**2 + 0.577977 * x**3 + 0.532178 * x**4)
 
@@ -160,7 +160,7 @@ def collision_batch(integrator, dtype, pair, speeds, ratios, phases, gammas, *, 
 
     import granjax as gj
     from granjax import simulate as sim
-    from granjax.scene import hertz_contact_time
+    from granjax.build import hertz_contact_time
 
     r1, r2, fixed = PAIRS[pair]
     m1, m2, m_eff, r_eff = pair_constants(r1, r2, fixed)

@@ -1,5 +1,5 @@
 """Which reading of the paper reproduces its magnitudes? b(A omega) at f = 20 Hz for each
-named scene variant (granjax.scene.VARIANTS), fast cooling, and the paper's laws fitted to each.
+named scene variant (granjax.build.VARIANTS), fast cooling, and the paper's laws fitted to each.
 
 Variants (scene options, never constants tuned to match): "literal" (eqs. 1-3 as printed),
 "shear_without_meff" (F_S = gamma_S v_rel, gamma_S = 30 g/s), "smooth_walls" (flat walls, no

@@ -9,7 +9,8 @@ before making arrays. The ``granjax`` command and the experiment scripts switch 
 """
 __version__ = "0.1.0"
 
-from .scene import Config, Params, Scene, SceneError, make_scene, paper_scene, time_step_rule  # noqa: E402
+from .scene import Config, Params, Scene, SceneError  # noqa: E402
+from .build import Container, Drive, Material, Numerics, Parts, make_scene, paper_scene, time_step_rule  # noqa: E402
 from .simulate import Ledger, SimulationError, State, energies, init_state, observe, rollout, step  # noqa: E402
 from .engine import BatchResult, MemberFailure, RunResult, run, run_scenes  # noqa: E402
 
@@ -19,6 +20,7 @@ from .protocols import fast_cooling, slow_cooling, slow_cooling_amplitudes  # no
 
 __all__ = [
     "Config", "Params", "Scene", "SceneError", "make_scene", "paper_scene", "time_step_rule",
+    "Container", "Drive", "Material", "Numerics", "Parts",
     "Ledger", "RunResult", "SimulationError", "State", "energies", "init_state", "observe",
     "rollout", "run", "step", "__version__", "BatchResult", "MemberFailure", "run_scenes",
     "collide", "damping", "gamma", "run_summary", "scaled_units", "velocity_field",

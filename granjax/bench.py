@@ -15,7 +15,7 @@ import jax
 import numpy as np
 
 from .engine import Driver
-from .scene import paper_scene
+from .build import paper_scene
 
 
 def _timed(driver: Driver, steps: int, repeats: int):

@@ -27,18 +27,8 @@ import jax
 import numpy as np
 from jax import lax
 
-from .scene import (
-    Config,
-    PAPER_DENSITY,
-    PAPER_GAMMA_N,
-    PAPER_GAMMA_S,
-    PAPER_MU,
-    PAPER_YOUNGS,
-    SceneError,
-    hertz_contact_time,
-    hertz_max_compression,
-    make_scene,
-)
+from .build import hertz_contact_time, hertz_max_compression, make_scene
+from .scene import PAPER_DENSITY, PAPER_GAMMA_N, PAPER_GAMMA_S, PAPER_MODULUS, PAPER_MU, Config, SceneError
 from .simulate import FAULT_DEEP_OVERLAP, SimulationError, init_state, step
 
 FAULT_OVERLAP = Config.fault_overlap  # a run's limit: compression over this fraction of R_1 + R_2
@@ -62,7 +52,7 @@ def _pass_through(ratio, how, step_index, time):
         f"stiffer disks)", step=step_index, time=time, state=None, fault_code=FAULT_DEEP_OVERLAP)
 
 
-def _check_impact(contact, m_eff, r_eff, v_n, v_t, youngs):
+def _check_impact(contact, m_eff, r_eff, v_n, v_t, modulus):
     """Refuse, before the run, an impact it cannot resolve; return the Hertz contact time.
 
     Undamped Hertz (an upper bound on the damped compression): compression beyond the fault
@@ -71,8 +61,8 @@ def _check_impact(contact, m_eff, r_eff, v_n, v_t, youngs):
     ``(v_t t_c)^2 / (2 (R_1 + R_2))`` exceeds ``MAX_GRAZING`` compressions is too grazing (SceneError).
     """
     with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
-        xi = float(hertz_max_compression(m_eff, r_eff, np.float64(v_n), youngs))
-        t_c = float(hertz_contact_time(m_eff, r_eff, np.float64(v_n), youngs))
+        xi = float(hertz_max_compression(m_eff, r_eff, np.float64(v_n), modulus))
+        t_c = float(hertz_contact_time(m_eff, r_eff, np.float64(v_n), modulus))
     if not xi < FAULT_OVERLAP * contact:
         raise _pass_through(xi / contact if math.isfinite(xi) else math.inf, "Hertz estimate", 0, 0.0)
     resolved = MIN_RESOLUTION * float(np.spacing(20.0 * contact))
@@ -106,7 +96,7 @@ def collide(
     friction: bool = True,
     attractive: bool = False,
     density: float = PAPER_DENSITY,
-    youngs: float = PAPER_YOUNGS,
+    modulus: float = PAPER_MODULUS,
     gamma_n: float = PAPER_GAMMA_N,
     gamma_s: float = PAPER_GAMMA_S,
     mu: float = PAPER_MU,
@@ -138,7 +128,7 @@ def collide(
     v1, v2 = g * m2 / (m1 + m2), -g * m1 / (m1 + m2)
     m_eff, r_eff = m1 * m2 / (m1 + m2), r1 * r2 / (r1 + r2)
     v_n = speed * math.cos(theta)
-    t_c = _check_impact(r1 + r2, m_eff, r_eff, v_n, speed * abs(math.sin(theta)), youngs)
+    t_c = _check_impact(r1 + r2, m_eff, r_eff, v_n, speed * abs(math.sin(theta)), modulus)
     # the disks start just apart: 1e-6 of the contact distance, or less for a slow impact, so
     # that they touch within a fraction of a step (dt <= t_c / steps_per_contact)
     gap = min(1e-6 * (r1 + r2), 0.1 * v_n * t_c / steps_per_contact)
@@ -148,7 +138,7 @@ def collide(
     scene = make_scene(
         pos, [r1, r2], np.stack([v1, v2]), np.zeros(2),
         density=density, box_side=size, walls=False, gravity=False,
-        friction=friction, attractive=attractive, youngs=youngs,
+        friction=friction, attractive=attractive, modulus=modulus,
         gamma_n=gamma_n if damping else 0.0, gamma_s=gamma_s, mu=mu,
         steps_per_contact=steps_per_contact, dtype=dtype, neighbors="all_pairs", shear_mass=shear_mass,
     )

@@ -53,7 +53,7 @@ def _safe_sqrt_jvp(primals, tangents):
 class Material(NamedTuple):
     """The constants of eqs. (1)-(2); array leaves (traceable)."""
 
-    youngs: jax.Array  # Y / (1 - nu^2), dyn/cm^2
+    modulus: jax.Array  # Y / (1 - nu^2), dyn/cm^2
     gamma_n: jax.Array  # a Y / (1 - nu^2), dyn s / cm^2
     gamma_s: jax.Array  # 1/s
     mu: jax.Array  # Coulomb friction coefficient
@@ -74,7 +74,7 @@ def normal_force(xi, xi_dot, r_eff, material: Material, attractive: bool = False
     """Eq. (1). Returns (F_N, elastic part F_el). ``xi`` must be >= 0."""
     sqrt_xi = safe_sqrt(xi)
     sqrt_r = jnp.sqrt(r_eff)
-    f_el = sqrt_r * material.youngs * (2.0 / 3.0) * xi * sqrt_xi
+    f_el = sqrt_r * material.modulus * (2.0 / 3.0) * xi * sqrt_xi
     f_n = f_el + sqrt_r * material.gamma_n * sqrt_xi * xi_dot
     if not attractive:
         f_n = jnp.maximum(f_n, 0.0)
@@ -89,7 +89,7 @@ def shear_force(v_rel, f_n, m_eff, material: Material):
 
 def elastic_energy(xi, r_eff, material: Material):
     """Potential of the Hertz force: integral of F_el d(xi)."""
-    return (4.0 / 15.0) * material.youngs * jnp.sqrt(r_eff) * xi**2 * safe_sqrt(xi)
+    return (4.0 / 15.0) * material.modulus * jnp.sqrt(r_eff) * xi**2 * safe_sqrt(xi)
 
 
 def disk_contact(

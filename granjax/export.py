@@ -37,6 +37,7 @@ import h5py
 import numpy as np
 
 from .scene import SceneError
+from .walls import scene_walls
 
 FORMATS = {"xdmf": ".xdmf", "extxyz": ".xyz"}
 _FIELDS = ("time", "step", "position", "velocity", "spin")
@@ -285,7 +286,7 @@ def snapshots_of(result) -> Snapshots:
     p = scene.params
     return Snapshots("<memory>", np.asarray(sn["time"], np.float64), np.asarray(sn["step"]),
                      np.asarray(sn["position"]), np.asarray(sn["velocity"]), np.asarray(sn["spin"]),
-                     np.asarray(p.radius), np.asarray(scene.wall_positions()), float(p.wall_radius),
+                     np.asarray(p.radius), np.asarray(scene_walls(scene)), float(p.wall_radius),
                      float(p.box_side), float(scene.amplitude), float(p.omega), float(scene.frequency))
 
 

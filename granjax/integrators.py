@@ -178,7 +178,7 @@ SCHEMES = {"verlet": velocity_verlet, "gear": gear, "euler": symplectic_euler}
 # - gear: undamped, a weak growth from 0.31 (|rho| - 1 < 1e-3 a step up to 0.61) and a strong
 #   one from 0.81; with zeta = 0.005 stable to 0.71, 0.01 to 0.76, 0.05 to 0.625, 0.1 to
 #   0.495. The bound is 0.75 (grain contacts).
-# The refusal bound of granjax.scene.time_step_rule is this limit at the peak stiffness of the
+# The refusal bound of granjax.build.time_step_rule is this limit at the peak stiffness of the
 # planned impact; measured undamped head-on impacts keep e <= 1.01 only up to dt / t_c = 0.153
 # (verlet, euler; the bound is 0.496) and 0.134 (gear; 0.186) (experiments/results/stability.md).
 STABILITY_LIMIT = {"verlet": 2.0, "euler": 2.0, "gear": 0.75}

@@ -33,6 +33,7 @@ import h5py
 import numpy as np
 
 from .scene import SceneError
+from .walls import scene_walls
 
 SCHEMA = RUN_SCHEMA = "granjax.run/1"
 SWEEP_SCHEMA = "granjax.sweep/1"
@@ -41,7 +42,7 @@ SCHEMA_NAMES = {RUN_SCHEMA: "a granjax run file", SWEEP_SCHEMA: "a granjax sweep
                 EXPERIMENT_SCHEMA: "a granjax experiment file", "png": "a PNG image"}
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
-PARAM_SCALARS = ("youngs", "gamma_n", "gamma_s", "mu", "gravity", "amplitude", "omega",
+PARAM_SCALARS = ("modulus", "gamma_n", "gamma_s", "mu", "g", "amplitude", "frequency", "omega",
                  "box_side", "wall_radius", "dt")
 
 # The sweep store: a record per point; these observables per point (NaN where a point has none).
@@ -354,7 +355,7 @@ def write_run(path, result, *, extra_attrs=None) -> None:
         d = f.create_group("disks")
         d["radius"] = np.asarray(scene.params.radius)
         d["mass"] = np.asarray(scene.params.mass)
-        f["walls/position"] = scene.wall_positions()
+        f["walls/position"] = scene_walls(scene)
         ini = f.create_group("initial")
         ini["position"], ini["velocity"], ini["spin"] = scene.position, scene.velocity, scene.spin
         fin = f.create_group("final")

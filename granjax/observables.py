@@ -42,7 +42,7 @@ def run_summary(result) -> dict:
     duration = final["time"] - init["time"]
     amplitude = float(scene.amplitude)
     omega = 2 * math.pi * float(scene.frequency)
-    g = float(p.gravity)
+    g = float(p.g)
     dissipated = _dissipated(init, final)
     parts = {k: (final[k] - init[k]) / duration for k in DISSIPATION_PARTS}
     return {

@@ -21,7 +21,7 @@ FREQUENCY_MARKERS = {2.5: "<", 5.0: "D", 10.0: "s", 20.0: "o", 40.0: ">", 80.0: 
 OTHER_MARKERS = "vphP*X8"
 
 
-def _figure(width=6.0, height=4.5):
+def new_figure(width=6.0, height=4.5):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -30,7 +30,7 @@ def _figure(width=6.0, height=4.5):
     return fig
 
 
-def _save(fig, path):
+def save_figure(fig, path):
     """Save as PNG under a temporary name and rename (:func:`granjax.io.atomic_binary`): an
     existing figure is replaced only by a whole new one."""
     from .io import atomic_binary
@@ -41,7 +41,7 @@ def _save(fig, path):
     return fig
 
 
-def _legend(ax, **kwargs):
+def add_legend(ax, **kwargs):
     if ax.get_legend_handles_labels()[0]:  # nothing drawn (every point failed): no legend
         ax.legend(**kwargs)
 
@@ -92,7 +92,7 @@ def velocity_field(field: dict, path, *, title=None, ax=None):
     """
     fig = None
     if ax is None:
-        fig = _figure(5.0, 5.0)
+        fig = new_figure(5.0, 5.0)
         ax = fig.add_subplot()
     vx, vy = np.asarray(field["vx"], np.float64), np.asarray(field["vy"], np.float64)
     x, y = np.asarray(field["x"], np.float64), np.asarray(field["y"], np.float64)
@@ -111,7 +111,7 @@ def velocity_field(field: dict, path, *, title=None, ax=None):
     ax.set_ylabel("y (cm)")
     ax.set_title(title if title is not None else f"V = {V:.3g} cm/s")
     if fig is not None:
-        _save(fig, path)
+        save_figure(fig, path)
     return fig if fig is not None else ax.figure
 
 
@@ -123,7 +123,7 @@ def velocity_fields(fields, titles, path, *, columns=None):
         raise ValueError("velocity_fields needs at least one field")
     columns = columns or min(n, 5)
     rows = math.ceil(n / columns)
-    fig = _figure(3.2 * columns, 3.4 * rows)
+    fig = new_figure(3.2 * columns, 3.4 * rows)
     for k, (field, title) in enumerate(zip(fields, titles)):
         ax = fig.add_subplot(rows, columns, k + 1)
         if field is None:
@@ -133,7 +133,7 @@ def velocity_fields(fields, titles, path, *, columns=None):
             ax.set_yticks([])
             continue
         velocity_field(field, None, title=title, ax=ax)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def collective_velocity(points, path, *, critical=None, max_mismatch=0.1):
@@ -142,7 +142,7 @@ def collective_velocity(points, path, *, critical=None, max_mismatch=0.1):
     dissipation estimates differ by more than ``max_mismatch`` (the bed not yet steady) are
     drawn pale, joined by a dotted line."""
     cols = _columns(points)
-    fig = _figure()
+    fig = new_figure()
     ax = fig.add_subplot()
     any_unsteady = False
     for f, marker, colour, idx in _by_frequency(cols):
@@ -166,8 +166,8 @@ def collective_velocity(points, path, *, critical=None, max_mismatch=0.1):
     ax.set_yscale("log")
     ax.set_xlabel(r"$A\omega$ (cm/s)")
     ax.set_ylabel("V (cm/s)")
-    _legend(ax, fontsize=8)
-    return _save(fig, path)
+    add_legend(ax, fontsize=8)
+    return save_figure(fig, path)
 
 
 def damping(points, path, *, x="velocity", fit=None, L=100.0, g=981.0):
@@ -183,7 +183,7 @@ def damping(points, path, *, x="velocity", fit=None, L=100.0, g=981.0):
     if x not in ("velocity", "gamma"):
         raise ValueError(f"x must be 'velocity' or 'gamma', got {x!r}")
     cols = _columns(points)
-    fig = _figure()
+    fig = new_figure()
     ax = fig.add_subplot()
     protocols = cols.get("protocol", np.full(len(cols.get("velocity", [])), "fast"))
     for f, marker, colour, idx in _by_frequency(cols):
@@ -213,8 +213,8 @@ def damping(points, path, *, x="velocity", fit=None, L=100.0, g=981.0):
     ax.set_yscale("log")
     ax.set_xlabel(r"$A\omega$ (cm/s)" if x == "velocity" else r"$\Gamma = A\omega^2/g$")
     ax.set_ylabel("b (1/s)")
-    _legend(ax, fontsize=7, ncol=2)
-    return _save(fig, path)
+    add_legend(ax, fontsize=7, ncol=2)
+    return save_figure(fig, path)
 
 
 def phase_diagram(points, path, *, L=100.0, g=981.0, grain_radius=1.0, max_mismatch=0.1):
@@ -231,7 +231,7 @@ def phase_diagram(points, path, *, L=100.0, g=981.0, grain_radius=1.0, max_misma
     a = cols["velocity"].astype(float) / omega / L  # failed points have no measured columns
     w = omega / math.sqrt(g / L)
     b = cols["damping"].astype(float)
-    fig = _figure(6.0, 5.0)
+    fig = new_figure(6.0, 5.0)
     ax = fig.add_subplot()
     keep = np.isfinite(b) & (b > 0)
     if keep.any():
@@ -261,15 +261,15 @@ def phase_diagram(points, path, *, L=100.0, g=981.0, grain_radius=1.0, max_misma
         ax.set_ylim(min(a.min(), 1e-3) / 1.5, max(a.max(), 1.0) * 1.5)
     ax.set_xlabel(r"$\omega / \sqrt{g/L}$")
     ax.set_ylabel(r"$A / L$")
-    _legend(ax, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=3)  # below: no point hidden
-    return _save(fig, path)
+    add_legend(ax, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=3)  # below: no point hidden
+    return save_figure(fig, path)
 
 
 def batch_throughput(bench: dict, path):
     """Total particle-steps per second against batch size (``granjax bench --batch``), with the
     single-scene figure of the same run as a line."""
     rows = bench["batches"]
-    fig = _figure(5.0, 3.8)
+    fig = new_figure(5.0, 3.8)
     ax = fig.add_subplot()
     ax.plot([r["batch"] for r in rows], [r["particle_steps_per_second"] for r in rows], "o-", label="batch, total")
     ax.axhline(bench["single"], color="grey", ls="--", label="single scene (same run)")
@@ -278,15 +278,15 @@ def batch_throughput(bench: dict, path):
     ax.set_xlabel("batch size B")
     ax.set_ylabel("particle-steps / s")
     ax.set_title(f"{bench['dtype']}, {bench['n_grains']} grains per scene", fontsize=9)
-    _legend(ax, fontsize=8)
-    return _save(fig, path)
+    add_legend(ax, fontsize=8)
+    return save_figure(fig, path)
 
 
 def variants(points, path, *, C_g=0.1, C_l=0.45, L=100.0, g=981.0):
     """b against A omega, one colour per scene variant (``variant`` key), log-log, with the
     paper's lines b = C_g A omega / L and b = C_l g / (A omega) (C_g = 0.1, C_l = 0.45)."""
     cols = _columns(points)
-    fig = _figure()
+    fig = new_figure()
     ax = fig.add_subplot()
     names = list(dict.fromkeys(str(v) for v in cols.get("variant", [])))
     for k, name in enumerate(names):
@@ -301,5 +301,5 @@ def variants(points, path, *, C_g=0.1, C_l=0.45, L=100.0, g=981.0):
     ax.set_yscale("log")
     ax.set_xlabel(r"$A\omega$ (cm/s)")
     ax.set_ylabel("b (1/s), container frame")
-    _legend(ax, fontsize=7)
-    return _save(fig, path)
+    add_legend(ax, fontsize=7)
+    return save_figure(fig, path)

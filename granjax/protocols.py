@@ -21,7 +21,8 @@ from typing import Callable, Iterable, Optional, Sequence
 import numpy as np
 
 from .observables import damping, gamma, scaled_units, velocity_field
-from .scene import Scene, SceneError, paper_scene
+from .scene import Scene, SceneError
+from .build import paper_scene
 from .engine import run, run_scenes
 from .observables import run_summary
 
@@ -38,8 +39,8 @@ def point_summary(result, *, discard: float, average: float, field_cells: int) -
         "frequency": f,
         "amplitude": A,
         "velocity": A * omega,
-        "gamma": gamma(A, omega, float(scene.params.gravity)),
-        "scaled": scaled_units(A, omega, L, float(scene.params.gravity)),
+        "gamma": gamma(A, omega, float(scene.params.g)),
+        "scaled": scaled_units(A, omega, L, float(scene.params.g)),
         "dt": float(scene.params.dt),
         "steps": result.steps,
         "discard_cycles": discard,

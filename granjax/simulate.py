@@ -139,7 +139,7 @@ def drive(params: Params, dtype):
 
 
 def material(params: Params) -> Material:
-    return Material(params.youngs, params.gamma_n, params.gamma_s, params.mu)
+    return Material(params.modulus, params.gamma_n, params.gamma_s, params.mu)
 
 
 def time_of(state: State, params: Params):
@@ -218,7 +218,7 @@ def contact_forces(config: Config, params: Params, position, velocity, spin, t, 
         vx_g, vy_g = velocity[:, 0], velocity[:, 1]
         xi_dot_b = jnp.stack([-vx_g, vx_g, -vy_g, vy_g], -1)  # moving outward compresses
         stiff = config.backstop_stiffness
-        backstop_material = Material(stiff * mat.youngs, stiff * mat.gamma_n, mat.gamma_s, mat.mu)
+        backstop_material = Material(stiff * mat.modulus, stiff * mat.gamma_n, mat.gamma_s, mat.mu)
         f_b, e_b, d_b = plane_contact(
             xi_b, xi_dot_b, jnp.broadcast_to(params.radius[:, None], xi_b.shape), backstop_material,
             config.attractive,
@@ -237,7 +237,7 @@ def contact_forces(config: Config, params: Params, position, velocity, spin, t, 
     drive_accel = -container_acceleration(t, *drive(params, f))
     accel = accel + jnp.stack([drive_accel, jnp.zeros_like(drive_accel)])
     if config.gravity:
-        accel = accel + jnp.stack([jnp.zeros_like(params.gravity), -params.gravity])
+        accel = accel + jnp.stack([jnp.zeros_like(params.g), -params.g])
     spin_accel = torque / params.inertia if config.friction else jnp.zeros_like(spin)
 
     aux = dict(
@@ -302,7 +302,7 @@ def _row_sums(rows):
     return rows @ jnp.ones((rows.shape[-1],), rows.dtype)
 
 
-def _grain_sums(params: Params, position, velocity):
+def grain_sums(params: Params, position, velocity):
     """(P_x, sum m v^2, disks outside the container, a probe that is finite iff every
     position and velocity is) of the grains, in one pass."""
     m = params.mass
@@ -335,7 +335,7 @@ def _rates(params: Params, t, sums, aux) -> Ledger:
     )
 
 
-def _faults(config: Config, sums, overlap):
+def faults(config: Config, sums, overlap):
     """Fault bits from :func:`_grain_sums` and the deepest overlap.
 
     A NaN or infinity in any position or velocity makes the probe sum non-finite;
@@ -381,11 +381,11 @@ def advance(config: Config, params: Params, state: State, ev: Evaluation, nbrs, 
                                         state.spin_accel, state.extra, ev.position, ev.velocity,
                                         ev.spin, a1, alpha1, dt)
     t1 = time_of(state, params) + dt
-    sums = _grain_sums(params, x1, v1)
+    sums = grain_sums(params, x1, v1)
     rates = _rates(params, t1, sums, aux)
     half_dt = 0.5 * dt.astype(wide_dtype())
     work = Ledger(state.work.values + half_dt * (state.rates.values + rates.values))
-    code = _faults(config, sums, aux["overlap"])
+    code = faults(config, sums, aux["overlap"])
     new_fault = (state.fault_code == 0) & (code != 0)
     return State(
         position=x1,
@@ -432,7 +432,7 @@ def initial_state(config: Config, params: Params, position, velocity, spin, nbrs
         step=jnp.zeros((), jnp.int32),
         nbrs=nbrs,
         work=Ledger.zeros(),
-        rates=_rates(params, t0, _grain_sums(params, position, velocity), aux),
+        rates=_rates(params, t0, grain_sums(params, position, velocity), aux),
         elastic_energy=aux["elastic"],
         max_overlap=jnp.asarray(aux["overlap"], position.dtype),
         fault_code=jnp.zeros((), jnp.int32),
@@ -466,7 +466,7 @@ def energies(config: Config, params: Params, state: State) -> dict:
     v_lab = v + jnp.stack([u, jnp.zeros_like(u)])
     ke_lab = 0.5 * jnp.sum(m * jnp.sum(v_lab * v_lab, -1))
     rot = 0.5 * jnp.sum(params.inertia * state.spin**2)
-    pot = jnp.sum(m * params.gravity * state.position[:, 1]) if config.gravity else jnp.zeros_like(ke_cf)
+    pot = jnp.sum(m * params.g * state.position[:, 1]) if config.gravity else jnp.zeros_like(ke_cf)
     return dict(
         kinetic_lab=ke_lab,
         kinetic=ke_cf,

@@ -52,8 +52,8 @@ class SweepSpec:
     n_grains: int = 500
     dtype: str = "float32"
     field_cells: int = 20
-    variant: str = "literal"  # a reading of the paper, granjax.scene.VARIANTS
-    # the time stepping (granjax.scene.make_scene): the defaults are the library's; README,
+    variant: str = "literal"  # a reading of the paper, granjax.build.VARIANTS
+    # the time stepping (granjax.build.make_scene): the defaults are the library's; README,
     # "Speed against accuracy", names gear at 20 steps a contact as the fast setting for b
     integrator: str = "verlet"
     steps_per_contact: float = 50.0
@@ -80,7 +80,7 @@ class SweepSpec:
         return json.dumps(d, sort_keys=True)
 
     def scene_options(self) -> dict:
-        """The keyword arguments of :func:`granjax.scene.paper_scene` this spec sets."""
+        """The keyword arguments of :func:`granjax.build.paper_scene` this spec sets."""
         kw = {} if self.variant == "literal" else {"variant": self.variant}
         kw.update(integrator=self.integrator, steps_per_contact=float(self.steps_per_contact))
         return kw
@@ -135,11 +135,11 @@ def check_spec(spec: SweepSpec):
         raise SceneError("need --discard >= 0 and --average >= 1 whole cycles")
     if spec.n_grains < 1:
         raise SceneError("need at least one grain")
-    from .scene import VARIANTS
+    from .build import VARIANTS
 
     if spec.variant not in VARIANTS:
         raise SceneError(f"variant must be one of {', '.join(VARIANTS)}, got {spec.variant!r}")
-    from .scene import INTEGRATORS
+    from .build import INTEGRATORS
 
     if spec.integrator not in INTEGRATORS:
         raise SceneError(f"integrator must be one of {', '.join(INTEGRATORS)}, got {spec.integrator!r}")
@@ -285,8 +285,8 @@ def columns(store: SweepStore) -> dict:
 # --- running -----------------------------------------------------------------------
 
 
-def _scene(spec: SweepSpec, frequency, velocity):
-    from .scene import paper_scene
+def point_scene(spec: SweepSpec, frequency, velocity):
+    from .build import paper_scene
 
     return paper_scene(frequency=frequency, velocity=velocity, seed=spec.seed, n_grains=spec.n_grains,
                        dtype=spec.dtype, **spec.scene_options())
@@ -296,7 +296,7 @@ def check_scene(spec: SweepSpec, frequency, velocity):
     """Build one point's scene, so that options its rules refuse (a dt above the integrator's
     stability bound, float32 at a drive it cannot resolve) fail with their message before a
     sweep starts. Raises :class:`granjax.SceneError`."""
-    _scene(spec, frequency, velocity)
+    point_scene(spec, frequency, velocity)
 
 
 def _fill(record, summary, result, spec):
@@ -328,7 +328,7 @@ def batches_fast(store: SweepStore, batch_size: int):
     uninterrupted one would have (and gets the same numbers).
     """
     pend = store.pending()
-    scenes = {i: _scene(store.spec, store.records[i]["frequency"], store.records[i]["velocity"]) for i in pend}
+    scenes = {i: point_scene(store.spec, store.records[i]["frequency"], store.records[i]["velocity"]) for i in pend}
     order = sorted(pend, key=lambda i: (scenes[i].steps_per_cycle, i))
     groups = [order[k:k + batch_size] for k in range(0, len(order), batch_size)]
     return [(g, [scenes[i] for i in g]) for g in groups]
@@ -409,7 +409,7 @@ def _run_slow(store, batch_size, progress, devices, finish):
     # every scene of the ladder is built (and so checked) before any compute: a point the
     # scene rules refuse (e.g. float32 at a slow drive) stops the sweep here, not midway
     for i in store.pending():
-        _scene(spec, store.records[i]["frequency"], store.records[i]["velocity"])
+        point_scene(spec, store.records[i]["frequency"], store.records[i]["velocity"])
     by_chain = {}
     for i, rec in enumerate(store.records):
         by_chain.setdefault(rec["chain"], []).append(i)
@@ -442,6 +442,6 @@ def _run_slow(store, batch_size, progress, devices, finish):
             indices.append(i)
         finish(indices, br)
 
-    run_chains(chains, lambda f, v: _scene(spec, f, v), cycles=spec.discard + spec.average, batch_size=batch_size,
+    run_chains(chains, lambda f, v: point_scene(spec, f, v), cycles=spec.discard + spec.average, batch_size=batch_size,
                on_batch=on_batch, known=lambda scenes: _known(store, scenes), scene_kwargs=spec.scene_options(),
                progress=progress, devices=devices)

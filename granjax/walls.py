@@ -37,6 +37,7 @@ paper's drives a wall of the grains' own stiffness lets small grains through
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 
 def wall_positions(box_side, per_side: int):
@@ -54,6 +55,13 @@ def wall_positions(box_side, per_side: int):
     top = jnp.stack([box_side - s, full], -1)
     left = jnp.stack([zero, box_side - s], -1)
     return jnp.concatenate([bottom, right, top, left], 0)
+
+
+def scene_walls(scene):
+    """(n_wall, 2) host array: the wall-disk centres of a scene (none without rough walls)."""
+    if not scene.config.walls:
+        return np.zeros((0, 2))
+    return np.asarray(wall_positions(scene.params.box_side, scene.config.wall_per_side))
 
 
 def container_position(t, amplitude, omega):

@@ -14,7 +14,7 @@ from scipy.integrate import solve_ivp
 YOUNGS, GAMMA_N, GAMMA_S, MU, DENSITY = 7.5e7, 7.0e2, 30.0, 0.5, 2.0
 
 
-def collision(r1, r2, speed, angle_deg=0.0, *, youngs=YOUNGS, gamma_n=GAMMA_N, gamma_s=GAMMA_S,
+def collision(r1, r2, speed, angle_deg=0.0, *, modulus=YOUNGS, gamma_n=GAMMA_N, gamma_s=GAMMA_S,
               mu=MU, density=DENSITY, attractive=False, friction=True, rtol=1e-11):
     m1, m2 = density * math.pi * r1**2, density * math.pi * r2**2
     i1, i2 = 0.5 * m1 * r1**2, 0.5 * m2 * r2**2
@@ -32,7 +32,7 @@ def collision(r1, r2, speed, angle_deg=0.0, *, youngs=YOUNGS, gamma_n=GAMMA_N, g
         # unit vector from disk 2 to disk 1
         nx, ny = rx / d, ry / d
         xidot = -(gx * nx + gy * ny)
-        fn = math.sqrt(reff) * (youngs * 2.0 / 3.0 * xi**1.5 + gamma_n * math.sqrt(xi) * xidot)
+        fn = math.sqrt(reff) * (modulus * 2.0 / 3.0 * xi**1.5 + gamma_n * math.sqrt(xi) * xidot)
         if not attractive:
             fn = max(fn, 0.0)
         # tangent (n_y, -n_x); slip velocity of the contact point, eq. (3)
@@ -55,7 +55,7 @@ def collision(r1, r2, speed, angle_deg=0.0, *, youngs=YOUNGS, gamma_n=GAMMA_N, g
     separated.terminal = True
     separated.direction = -1
 
-    k = (2 / 3) * youngs * math.sqrt(reff)
+    k = (2 / 3) * modulus * math.sqrt(reff)
     tc = 3.218065 * (meff**2 / (k**2 * speed * math.cos(th))) ** 0.2
     sol = solve_ivp(rhs, (0, 5 * tc), y0, method="DOP853", rtol=rtol, atol=1e-14 * speed,
                     events=separated, dense_output=True, max_step=tc / 200)

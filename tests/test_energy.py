@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 import granjax as gj
-from granjax.scene import random_disks
+from granjax.build import random_disks
 
 from conftest import TOL
 

@@ -23,8 +23,8 @@ def two_disks(**kw):
     (dict(pos=[[10.0, 10.0], [29.5, 10.0]]), "outside the container"),
     (dict(pos=[[10.0, 10.0], [1.5, 10.0]]), "overlaps wall disk"),
     (dict(pos=[[10.0, np.nan], [20.0, 10.0]]), "NaN"),
-    (dict(youngs=float("nan")), "finite"),
-    (dict(youngs=-1.0), "positive"),
+    (dict(modulus=float("nan")), "finite"),
+    (dict(modulus=-1.0), "positive"),
     (dict(gamma_n=-5.0), "non-negative"),
     (dict(mu=-0.1), "non-negative"),
     (dict(gamma_s=float("inf")), "finite"),
@@ -80,7 +80,7 @@ def test_fault_bits_of_each_failure_from_the_one_pass_sums(dtype):
     """The step's fault checks (one pass of sums over the grains): each kind of failure
     sets its own bit, a healthy state none; a NaN or infinity anywhere is caught, and a
     centre past any of the four sides."""
-    from granjax.simulate import FAULT_DEEP_OVERLAP, FAULT_NONFINITE, FAULT_OUTSIDE, _faults, _grain_sums
+    from granjax.simulate import FAULT_DEEP_OVERLAP, FAULT_NONFINITE, FAULT_OUTSIDE, faults, grain_sums
 
     s = gj.make_scene([[10.0, 10.0], [20.0, 10.0], [15.0, 20.0]], [1.0, 1.0, 1.0],
                       [[5.0, -3.0], [0.0, 2.0], [-1.0, 0.0]], box_side=30.0, walls=False, gravity=False,
@@ -90,8 +90,8 @@ def test_fault_bits_of_each_failure_from_the_one_pass_sums(dtype):
     vel0 = np.asarray(s.velocity, dtype)
 
     def code(pos=pos0, vel=vel0, overlap=0.1):
-        sums = _grain_sums(params, jnp.asarray(pos, dtype), jnp.asarray(vel, dtype))
-        return int(_faults(cfg, sums, jnp.asarray(overlap, dtype)))
+        sums = grain_sums(params, jnp.asarray(pos, dtype), jnp.asarray(vel, dtype))
+        return int(faults(cfg, sums, jnp.asarray(overlap, dtype)))
 
     assert code() == 0
     for index, value in [((1, 0), np.nan), ((2, 1), np.inf), ((0, 1), -np.inf)]:

@@ -17,7 +17,7 @@ from scipy.optimize import brentq
 import granjax as gj
 from granjax import simulate as sim
 from granjax.integrators import SCHEMES, GearState
-from granjax.scene import random_disks
+from granjax.build import random_disks
 
 from conftest import TOL
 from reference import collision as reference_collision
@@ -37,7 +37,7 @@ def slope(dts, errors):
 
 
 def test_every_scheme_is_offered():
-    assert set(SCHEMES) == set(SCHEME_NAMES) == set(gj.scene.INTEGRATORS)
+    assert set(SCHEMES) == set(SCHEME_NAMES) == set(gj.build.INTEGRATORS)
     assert [SCHEMES[n].order for n in SCHEME_NAMES] == [2, 5, 1]
 
 

@@ -7,7 +7,7 @@ import pytest
 
 import granjax as gj
 from granjax import SceneError, SimulationError
-from granjax.scene import random_disks
+from granjax.build import random_disks
 
 from conftest import TOL
 
@@ -145,8 +145,8 @@ def test_smooth_wall_dt_rule_includes_the_lightest_grain_on_a_flat_wall():
     r = 0.6
     m = DENSITY * math.pi * r**2
 
-    def t_c(m_eff, r_eff, youngs):
-        k = (2.0 / 3.0) * youngs * math.sqrt(r_eff)
+    def t_c(m_eff, r_eff, modulus):
+        k = (2.0 / 3.0) * modulus * math.sqrt(r_eff)
         return 3.218065 * (m_eff**2 / (k**2 * impact)) ** 0.2
 
     pos, vel = [[5.0, 5.0], [15.0, 5.0]], [[v, 0.0], [0.0, 0.0]]

@@ -10,7 +10,7 @@ import granjax as gj
 from granjax import neighbors as nb
 from granjax import simulate as sim
 from granjax.neighbors import jaxmd
-from granjax.scene import random_disks
+from granjax.build import random_disks
 from granjax.walls import wall_positions
 
 from conftest import TOL
@@ -103,7 +103,7 @@ def test_fresh_allocations_repeat_static_fields_so_programs_are_not_traced_again
     a jitted program that carries their states is traced once (jax-md's own allocations differ
     in static functions and capacities: each would retrace). Capacities are rounded up, not
     fixed: an allocation that needs more room still gets its own (larger) shape."""
-    from granjax.scene import paper_scene
+    from granjax.build import paper_scene
     from granjax.simulate import init_state, rollout
 
     states = [init_state(paper_scene(n_grains=100, seed=seed, dtype="float32")) for seed in (0, 2, 4)]
@@ -131,7 +131,7 @@ def test_fresh_allocations_compile_a_chunk_once_and_hold_the_memory_mappings_fla
     """150 fresh allocations of the same capacities in one process: a jitted rollout that
     carries them is traced and compiled once, and the process's memory mappings (each
     compiled program maps some hundreds) do not grow with the allocations."""
-    from granjax.scene import paper_scene
+    from granjax.build import paper_scene
     from granjax.simulate import init_state, rollout
 
     scene = paper_scene(n_grains=100, seed=0, dtype="float32")
@@ -184,7 +184,7 @@ def test_a_reused_larger_capacity_gives_the_same_neighbours_and_steps():
     that its points share one compiled chunk): that capacity, the same neighbours, the same
     trajectory."""
     from granjax import batch as gb
-    from granjax.scene import paper_scene
+    from granjax.build import paper_scene
 
     scenes = [paper_scene(n_grains=100, seed=seed, frequency=40.0, velocity=300.0, dtype="float64") for seed in (0, 1)]
     config = gb.batch_config(scenes)

@@ -13,7 +13,7 @@ import granjax as gj
 from granjax import SceneError, SimulationError
 from granjax import simulate as sim
 from granjax.integrators import STABILITY_LIMIT
-from granjax.scene import expected_impact_speed, hertz_contact_time, time_step_rule
+from granjax.build import expected_impact_speed, hertz_contact_time, time_step_rule
 
 from conftest import TOL
 

@@ -228,7 +228,7 @@ def test_the_time_stepping_of_a_sweep_reaches_every_point_and_is_part_of_its_spe
     fast = sw.grid_spec([40.0], [200.0], integrator="gear", steps_per_contact=20, **base)
     assert fast.steps_per_contact == 20.0 and fast == sw.grid_spec([40.0], [200.0], integrator="gear",
                                                                     steps_per_contact=20.0, **base)
-    a, b = sw._scene(ref, 40.0, 200.0), sw._scene(fast, 40.0, 200.0)
+    a, b = sw.point_scene(ref, 40.0, 200.0), sw.point_scene(fast, 40.0, 200.0)
     assert (a.config.integrator, b.config.integrator) == ("verlet", "gear")
     # dt = t_c / k, then shortened to a whole number of steps a cycle (a multiple of 20)
     assert float(b.params.dt) / float(a.params.dt) == pytest.approx(50 / 20, rel=0.02)
@@ -243,7 +243,7 @@ def test_the_time_stepping_of_a_sweep_reaches_every_point_and_is_part_of_its_spe
                          progress=False)
     assert [r["status"] for r in store.records] == ["ok", "ok"]
     for r in store.records:  # the second rung is a continued scene: the same rule gives its dt
-        assert r["dt"] == pytest.approx(float(sw._scene(slow, 40.0, r["velocity"]).params.dt), rel=1e-12)
+        assert r["dt"] == pytest.approx(float(sw.point_scene(slow, 40.0, r["velocity"]).params.dt), rel=1e-12)
     assert sw.read_store(tmp_path / "slow.h5").spec == slow
     with pytest.raises(gj.SceneError, match="integrator"):
         sw.check_spec(sw.grid_spec([40.0], [200.0], integrator="rk4", **base))

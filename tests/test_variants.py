@@ -1,11 +1,11 @@
-"""The named readings of the paper (granjax.scene.VARIANTS), each checked against what it claims."""
+"""The named readings of the paper (granjax.build.VARIANTS), each checked against what it claims."""
 import math
 
 import numpy as np
 import pytest
 
 import granjax as gj
-from granjax.scene import PAPER_FILL_GRAINS, VARIANTS
+from granjax.build import PAPER_FILL_GRAINS, VARIANTS
 
 from conftest import TOL
 

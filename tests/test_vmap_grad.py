@@ -6,7 +6,7 @@ import pytest
 
 import granjax as gj
 from granjax import simulate as sim
-from granjax.scene import random_disks
+from granjax.build import random_disks
 
 from conftest import TOL
 
@@ -76,11 +76,11 @@ def test_grad_finite_when_contacts_open_and_close():
     cfg = scene.config
     state0 = sim.init_state(scene)
 
-    def final_speed(gamma_n, youngs):
-        p = scene.params.replace(gamma_n=gamma_n, youngs=youngs)
+    def final_speed(gamma_n, modulus):
+        p = scene.params.replace(gamma_n=gamma_n, modulus=modulus)
         s = sim.rollout(cfg, p, state0, 1500)
         return s.velocity[0, 0]
 
-    g = jax.grad(final_speed, argnums=(0, 1))(scene.params.gamma_n, scene.params.youngs)
+    g = jax.grad(final_speed, argnums=(0, 1))(scene.params.gamma_n, scene.params.modulus)
     assert all(np.isfinite(float(x)) for x in g)
     assert float(g[0]) > 0  # more damping: disk 0 bounces back slower (its velocity is negative)
