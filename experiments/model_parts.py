@@ -355,8 +355,8 @@ def fmt(x, spec=".3g"):
     return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
 
 
-def write_md(path, rows, args, cost_names, damp_names, small_ns, dt_ratio, wall, cpu, argv):
-    stiff = args.smooth_stiffness
+def md_cost(rows, args, cost_names, dt_ratio, wall, cpu, argv) -> list:
+    """The report's header and its cost table."""
     full_speed = median_speed(rows, "cost", "full")
     lines = [
         "# Model parts: cost and effect on b",
@@ -383,6 +383,12 @@ def write_md(path, rows, args, cost_names, damp_names, small_ns, dt_ratio, wall,
         r = median_ratio(rows, "cost", nm)
         lines.append(f"| {nm} | {fmt(r)} | {fmt(median_ratio(rows, 'kernel', nm))} | {fmt(dt_ratio[nm])} | "
                      f"{fmt(r * dt_ratio[nm])} |")
+    return lines
+
+
+def md_small_n(rows, small_ns, stiff) -> tuple:
+    """The neighbour list against all pairs at small N: (lines, crossover per wall kind)."""
+    lines = []
     ns = small_ns
     crossings = {}
     lines += [
@@ -407,6 +413,12 @@ def write_md(path, rows, args, cost_names, damp_names, small_ns, dt_ratio, wall,
     for walls, cross in crossings.items():
         lines.append(f"Crossover, {walls} walls: " + (f"all pairs is faster below N ~ {cross:.0f}." if cross else
                                                     "none inside the measured range."))
+    return lines, crossings
+
+
+def md_damping(rows, args, damp_names) -> list:
+    """The effect of each part on b, per point and variant, and the runs that stopped."""
+    lines = []
     lines += [
         "",
         f"## Effect on b (fast cooling, {args.discard:g} + {args.average:g} cycles, seeds "
@@ -439,6 +451,13 @@ def write_md(path, rows, args, cost_names, damp_names, small_ns, dt_ratio, wall,
         for r in failed:
             lines.append(f"- {r['point']} point, {r['variant']}, seed {r['seed']}: {r['error']} "
                          f"(step {r['steps']})")
+    return lines
+
+
+def md_parts(rows, args, dt_ratio, small_ns, crossings) -> list:
+    """Which scene needs which part, in words, from the measured ratios."""
+    stiff = args.smooth_stiffness
+    lines = []
     lines += [
         "",
         "## Which scene needs which part",
@@ -502,14 +521,21 @@ def write_md(path, rows, args, cost_names, damp_names, small_ns, dt_ratio, wall,
         "Data: `model_parts.csv` (one row per benchmark round and per run), figure `model_parts.png`.",
         "",
     ]
+    return lines
+
+
+def write_md(path, rows, args, cost_names, damp_names, small_ns, dt_ratio, wall, cpu, argv):
+    """model_parts.md from the measured rows (written under a temporary name, then renamed)."""
+    small, crossings = md_small_n(rows, small_ns, args.smooth_stiffness)
+    lines = (md_cost(rows, args, cost_names, dt_ratio, wall, cpu, argv) + small + md_damping(rows, args, damp_names)
+             + md_parts(rows, args, dt_ratio, small_ns, crossings))
     tmp = path + ".tmp"
     with open(tmp, "w") as fh:
         fh.write("\n".join(lines))
     os.replace(tmp, path)
 
 
-def main(argv=None):
-    argv = sys.argv[1:] if argv is None else argv
+def build_parser():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="CI-sized run (30 grains, 1 + 1 cycles, one seed)")
     p.add_argument("--grains", type=int, help="grains of the paper scene (full 500, quick 30)")
@@ -529,7 +555,12 @@ def main(argv=None):
     p.add_argument("--out-dir", default=DEFAULT_OUT_DIR)
     p.add_argument("--report-only", action="store_true",
                    help="measure nothing: rewrite model_parts.md and .png from the .csv and .json in --out-dir")
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    args = build_parser().parse_args(argv)
     if args.report_only:
         with open(os.path.join(args.out_dir, "model_parts.json")) as fh:
             info = json.load(fh)
@@ -559,11 +590,25 @@ def main(argv=None):
     n, box = args.grains, box_for(args.grains)
     costs = cost_variants(args.smooth_stiffness)
     damps = damping_variants(args.smooth_stiffness)
-    rows = []
     csv_path = os.path.join(args.out_dir, "model_parts.csv")
     dt_full = point_dt({}, n, box)
     dt_ratio = {nm: point_dt(kw, n, box) / dt_full for nm, kw in costs.items()}
 
+    rows = measure_all(args, costs, damps, n, box, dt_full, dt_ratio, csv_path, log)
+
+    wall, cpu = time.perf_counter() - started, time.process_time() - cpu0
+    small_ns = args.small_n if "small_n" not in args.skip else []
+    run_info = dict(argv=argv, wall=wall, cpu=cpu, date=datetime.date.today().isoformat(), small_ns=small_ns,
+                    dt_ratio=dt_ratio, **{k: getattr(args, k) for k in (*FULL, "mode", "smooth_stiffness", "skip")})
+    with open(os.path.join(args.out_dir, "model_parts.json"), "w") as fh:
+        json.dump(run_info, fh, indent=1)
+    report(args.out_dir, rows, run_info)
+    log(f"done: {csv_path}, model_parts.md, model_parts.png (wall {wall:.0f} s, CPU {cpu:.0f} s)")
+
+
+def measure_all(args, costs, damps, n, box, dt_full, dt_ratio, csv_path, log) -> list:
+    """Every section not skipped, the CSV rewritten after each."""
+    rows = []
     if "cost" not in args.skip:
         log(f"cost: paper scene, {n} grains, {len(costs)} variants x {args.rounds} rounds")
         rows += measure_costs(costs, n=n, box=box, steps=args.steps, rounds=args.rounds,
@@ -605,15 +650,7 @@ def main(argv=None):
             else:
                 log(f"  {pt} {nm} seed {s}: STOPPED: {row['error']}")
             write_csv(csv_path, rows)
-
-    wall, cpu = time.perf_counter() - started, time.process_time() - cpu0
-    small_ns = args.small_n if "small_n" not in args.skip else []
-    run_info = dict(argv=argv, wall=wall, cpu=cpu, date=datetime.date.today().isoformat(), small_ns=small_ns,
-                    dt_ratio=dt_ratio, **{k: getattr(args, k) for k in (*FULL, "mode", "smooth_stiffness", "skip")})
-    with open(os.path.join(args.out_dir, "model_parts.json"), "w") as fh:
-        json.dump(run_info, fh, indent=1)
-    report(args.out_dir, rows, run_info)
-    log(f"done: {csv_path}, model_parts.md, model_parts.png (wall {wall:.0f} s, CPU {cpu:.0f} s)")
+    return rows
 
 
 def report(out_dir, rows, info):

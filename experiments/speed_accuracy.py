@@ -509,6 +509,37 @@ def plot(rows, path, title, points):
 # --- main ------------------------------------------------------------------------------------
 
 
+def kept_results(args, cfg, parts, json_path) -> tuple:
+    """(results, timings) kept from an earlier speed_accuracy.json: everything with --resume,
+    else the parts not asked for (the others are measured again)."""
+    results, timings = {}, {}
+    if args.resume or set(parts) != set(PARTS):
+        if os.path.exists(json_path):
+            with open(json_path) as fh:
+                old = json.load(fh)
+            if old.get("config") != cfg:
+                raise SystemExit(f"{json_path} was written with other options; run all parts")
+            results = {k: v for k, v in old.get("results", {}).items() if args.resume or k not in parts}
+            timings.update({k: v for k, v in old.get("timings", {}).items() if k in results or k == "b+c+d"})
+            drop = set() if args.resume else set(parts) | ({"c", "d"} if {"c", "d"} & set(parts) else set())
+            runs = results.get("paper", {}).get("runs", {})
+            results["paper"] = {"runs": {k: v for k, v in runs.items() if k.split("/")[0] not in drop}}
+    return results, timings
+
+
+def write_report(out_dir, results, timings, rows):
+    """speed_accuracy.md: the table and the runs that stopped."""
+    with open(os.path.join(out_dir, "speed_accuracy.md"), "w") as fh:
+        fh.write(f"# Speed against accuracy\n\nWritten by `python experiments/speed_accuracy.py {' '.join(sys.argv[1:])}` "
+                 f"on {time.strftime('%Y-%m-%d')}; parts' wall times (s): "
+                 f"{json.dumps({k: v for k, v in timings.items() if k != 'total'})}. "
+                 "The measures are defined in the script's docstring; cost in wall s per simulated s; (d) the paired "
+                 "relative difference of b from the reference, +- its standard error over seeds.\n\n"
+                 + results["table"] + "\n\nRuns that stopped:\n\n"
+                 + "".join(f"- {r['integrator']} {r['dtype']} k = {r['steps_per_contact']}: {r['failures']}\n"
+                           for r in rows if r["failures"]) + "\n")
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true", help="CI-sized run (20 grains, all pairs, k = 25, 35, 50)")
@@ -541,18 +572,7 @@ def main(argv=None):
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     import granjax  # noqa: F401  (x64)
 
-    results, timings = {}, {}
-    if args.resume or set(parts) != set(PARTS):
-        if os.path.exists(json_path):
-            with open(json_path) as fh:
-                old = json.load(fh)
-            if old.get("config") != cfg:
-                raise SystemExit(f"{json_path} was written with other options; run all parts")
-            results = {k: v for k, v in old.get("results", {}).items() if args.resume or k not in parts}
-            timings.update({k: v for k, v in old.get("timings", {}).items() if k in results or k == "b+c+d"})
-            drop = set() if args.resume else set(parts) | ({"c", "d"} if {"c", "d"} & set(parts) else set())
-            runs = results.get("paper", {}).get("runs", {})
-            results["paper"] = {"runs": {k: v for k, v in runs.items() if k.split("/")[0] not in drop}}
+    results, timings = kept_results(args, cfg, parts, json_path)
     scene_kw = dict(n_grains=cfg["grains"], box_side=cfg["box"], neighbors=cfg["neighbors"])
     log(f"speed_accuracy ({'quick' if args.quick else 'full'}): k = {cfg['ks']}, (d) at k = {cfg['d_ks']} against "
         f"{REFERENCE[0]} {REFERENCE[1]} k = {cfg['ref_k']}, {cfg['seeds']} seeds, {cfg['grains']} grains; "
@@ -586,15 +606,7 @@ def main(argv=None):
     timings["total"] = time.perf_counter() - t_start
     results["table"] = markdown_table(rows, cfg["points"])
     save()
-    with open(os.path.join(out_dir, "speed_accuracy.md"), "w") as fh:
-        fh.write(f"# Speed against accuracy\n\nWritten by `python experiments/speed_accuracy.py {' '.join(sys.argv[1:])}` "
-                 f"on {time.strftime('%Y-%m-%d')}; parts' wall times (s): "
-                 f"{json.dumps({k: v for k, v in timings.items() if k != 'total'})}. "
-                 "The measures are defined in the script's docstring; cost in wall s per simulated s; (d) the paired "
-                 "relative difference of b from the reference, +- its standard error over seeds.\n\n"
-                 + results["table"] + "\n\nRuns that stopped:\n\n"
-                 + "".join(f"- {r['integrator']} {r['dtype']} k = {r['steps_per_contact']}: {r['failures']}\n"
-                           for r in rows if r["failures"]) + "\n")
+    write_report(out_dir, results, timings, rows)
     log(results["table"])
     log(f"wrote {out_dir}/speed_accuracy.csv, .png, .json; parts {', '.join(f'{k} {v:.0f} s' for k, v in timings.items() if isinstance(v, float))}")
 

@@ -335,10 +335,10 @@ def batches_fast(store: SweepStore, batch_size: int):
 
 
 # A batch shorter than this many steps may take a capacity already compiled, up to a rung
-# larger than it needs (granjax.neighbors.reusable): a compile costs about 7 s, a rung up
-# 12-30 % more per step (about 10-25 us of ~90), and these balance near 3e5 steps (measured
-# 2026-12-16, paper scene, float64, one core: 20 Hz and faster drives reuse, 10 Hz and slower
-# allocate what they need).
+# larger than it needs (granjax.neighbors.reusable): a compile costs seconds, a rung up
+# 12-30 % more per step, and these balance near 3e5 steps for the paper scene on a CPU core
+# (20 Hz and faster drives reuse, 10 Hz and slower allocate what they need; the figures are
+# in docs/benchmarks-log.md).
 REUSE_STEPS = 300_000
 
 

@@ -38,8 +38,15 @@ def test_bad_scene_input_is_refused(kw, match):
 
 
 def test_fill_that_cannot_be_placed():
+    # refused from the expected fill before any placement (or allocation: 10**9 grains is instant)
+    for n in (5000, 10**9):
+        with pytest.raises(SceneError, match="can be placed at random"):
+            gj.paper_scene(n_grains=n)
+    # a fill under the bound that random sequential addition still cannot place in its attempts
+    from granjax.build import random_disks
+
     with pytest.raises(SceneError, match="cannot place"):
-        gj.paper_scene(n_grains=5000)
+        random_disks(1500, (0.6, 1.4), 100.0, 1.05, 0, max_attempts=2000)
 
 
 def test_paper_scene_input_checks():

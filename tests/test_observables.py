@@ -83,9 +83,8 @@ def test_two_dissipation_estimates_agree_at_the_convective_point():
 
     Their difference over a window is the change of the stored energy across it (the ledger
     balances to 5e-4), divided by the work in the window: a fluctuation that falls as
-    1 / window. Measured 2026-12-16 (float64, two builds of the same physics): over 10
-    averaged cycles 0.1-4.0 % on seeds 0-6 (2 of 14 runs above 3 %), over 30 cycles
-    0.5-1.2 % (seeds 0, 1, 5); the first 2 cycles after the fluidized
+    1 / window. Measured (float64): over 10 averaged cycles 0.1-4.0 % on seeds 0-6 (2 of 14
+    runs above 3 %), over 30 cycles 0.5-1.2 % (seeds 0, 1, 5); the first 2 cycles after the fluidized
     start differ by ~130 % (the start's energy draining), hence the discarded cycles."""
     point, result = fast_cooling(20.0, 600.0, discard=10, average=30)
     assert point["power_mismatch"] < TOL["float32"]["power_mismatch"]
