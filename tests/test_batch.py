@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import granjax as gj
+from conftest import HANG_TIMEOUT
 from granjax import batch as gb
 from granjax import neighbors as nb
 
@@ -156,7 +157,7 @@ def test_sharded_batch_equals_one_device(tmp_path):
         print(json.dumps({"dpos": out, "dwork": work, "steps": [r.steps for r in many.results]}))
     """)
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_ENABLE_X64="1")
-    proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=HANG_TIMEOUT)
     assert proc.returncode == 0, proc.stderr[-2000:]
     r = json.loads(proc.stdout.strip().splitlines()[-1])
     assert max(r["dpos"]) < 1e-6 and max(r["dwork"]) < 1e-6

@@ -8,12 +8,13 @@ import h5py
 import numpy as np
 import pytest
 
-from granjax.io import SCHEMA, atomic_h5 as _atomic_h5, read_run
+from conftest import HANG_TIMEOUT
+from granjax.io import SCHEMA, atomic_h5, read_run
 
 
 def granjax(*args, cwd=None):
     return subprocess.run([sys.executable, "-m", "granjax", *args], capture_output=True, text=True,
-                          cwd=cwd, timeout=600)
+                          cwd=cwd, timeout=HANG_TIMEOUT)
 
 
 RUN_KEYS = {"frequency", "amplitude", "velocity", "gamma", "dt", "steps", "kinetic_energy", "wall_power",
@@ -93,7 +94,7 @@ def test_interrupted_write_leaves_no_file(tmp_path):
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        _atomic_h5(target, write)
+        atomic_h5(target, write)
     assert os.listdir(tmp_path) == []
 
 

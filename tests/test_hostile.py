@@ -13,6 +13,7 @@ import h5py
 import numpy as np
 import pytest
 
+from conftest import HANG_TIMEOUT
 from granjax import cli, io
 from granjax import sweep as sw
 
@@ -184,7 +185,7 @@ def test_the_real_entry_point_refuses_the_same_way(tmp_path, argv, code, needle)
     open(tmp_path / "truncated.h5", "wb").write(data[: len(data) // 2])
     before = _files(tmp_path)
     p = subprocess.run([sys.executable, "-m", "granjax", *argv.split()], capture_output=True, text=True,
-                       cwd=tmp_path, timeout=600)
+                       cwd=tmp_path, timeout=HANG_TIMEOUT)
     assert p.returncode == code
     assert needle in p.stderr and "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1
     assert _files(tmp_path) == before
@@ -255,7 +256,7 @@ def test_a_second_writer_of_a_store_is_refused_and_the_first_keeps_all_its_point
     code = cli.main(["sweep", "--frequencies", "40", "--velocities", "150,300,450", "--cycles", "2",
                      "--grains", "30", "--no-progress", "--out", str(out), "--resume"])
     assert code == 2 and f"pid {first.pid}" in capsys.readouterr().err  # resuming is writing too
-    stdout, stderr = first.communicate(timeout=600)
+    stdout, stderr = first.communicate(timeout=HANG_TIMEOUT)
     assert first.returncode == 0, stderr[-2000:]
     assert json.loads(stdout)["ok"] == 3
     store = sw.read_store(out)
@@ -284,6 +285,6 @@ def test_fig3_table_refuses_a_csv_whose_ok_points_are_not_sound(tmp_path, conten
     path.write_text(content)
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     p = subprocess.run([sys.executable, os.path.join(root, "experiments", "fig3_table.py"), str(path)],
-                       capture_output=True, text=True, timeout=600)
+                       capture_output=True, text=True, timeout=HANG_TIMEOUT)
     assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1

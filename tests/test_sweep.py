@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import granjax as gj
+from conftest import HANG_TIMEOUT
 from granjax import sweep as sw
 
 # 20 + 20 cycles: a point takes about a second after the first compile, so the kill below
@@ -21,7 +22,7 @@ TINY = ["--frequencies", "40", "--velocities", "150,300,450,600", "--cycles", "2
 
 def _granjax(*args, **kw):
     return subprocess.run([sys.executable, "-m", "granjax", *args], capture_output=True, text=True,
-                          timeout=900, **kw)
+                          timeout=HANG_TIMEOUT, **kw)
 
 
 def _done(path):
