@@ -385,3 +385,27 @@ def test_the_spare_room_after_an_overflow_grows_with_the_retries_of_that_chunk_o
     assert attempts == [1, 1, 1, 2] and r.reallocations == 4
     np.testing.assert_allclose(np.asarray(r.state.position), np.asarray(ref.state.position),
                                atol=T["regrown_trajectory"])
+
+
+def test_one_update_over_a_batch_axis_equals_the_unbatched_update_per_member():
+    """update() on a batch of one is update_one(); on a batch of two alike members (one of them
+    inactive) every member gets update_one's lists; a move within the skin rebuilds nothing."""
+    scene = settled_pile()
+    cfg, p = scene.config, scene.params
+    allp = particles(cfg, p, scene.position)
+    nbrs = allocate_one(cfg, p, allp)
+    kick = jnp.asarray(np.random.default_rng(3).normal(0, 1.0, (cfg.n_grains, 2)))
+    moved = allp.at[: cfg.n_grains].add(kick)  # far past both skins: both levels rebuild
+    single = jax.jit(nb.update_one, static_argnums=0)(cfg, p, nbrs, moved)
+    batched = jax.jit(nb.update, static_argnums=0)
+    of_one = batched(cfg, one(p), one(nbrs), moved[None], jnp.asarray([True]))
+    two = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), (p, nbrs))
+    of_two = batched(cfg, *two, jnp.stack([moved, moved]), jnp.asarray([True, False]))
+    assert not np.array_equal(np.asarray(single.i), np.asarray(nbrs.i))  # it rebuilt
+    for got in (member0(of_one), member0(of_two), jax.tree_util.tree_map(lambda x: x[1], of_two)):
+        for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(single)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    still = batched(cfg, one(p), one(nbrs), allp[None] + 0.1 * cfg.skin, jnp.asarray([True]))
+    np.testing.assert_array_equal(np.asarray(still.reference[0]), np.asarray(nbrs.reference))
+    frozen = batched(cfg, one(p), one(nbrs), moved[None], jnp.asarray([False]))
+    np.testing.assert_array_equal(np.asarray(frozen.i[0]), np.asarray(nbrs.i))

@@ -181,6 +181,13 @@ def _max_move(config: Config, a, b):
     return jnp.max(dx * dx + dy * dy)
 
 
+def _any_active(active, flags):
+    """Whether any active member's flag is up (one scene, always active: the flag itself)."""
+    if active is True and jnp.ndim(flags) == 0:
+        return flags
+    return jnp.any(active & flags)
+
+
 def _updated(config: Config, params, nbrs: Neighbors, positions, active, lift) -> Neighbors:
     """Both levels kept valid, one decision per level; ``lift`` maps a per-member function
     over the arrays' members (``jax.vmap`` for stacked arrays, the identity for one scene)."""
@@ -191,7 +198,7 @@ def _updated(config: Config, params, nbrs: Neighbors, positions, active, lift) -
         shifted = jaxmd.shift(config, grains)
         coarse_moved = lift(functools.partial(_max_move, config))(shifted, nbrs.coarse.reference)
         coarse = lax.cond(
-            jnp.any(active & (coarse_moved > (0.5 * (config.coarse_skin - config.skin)) ** 2)),
+            _any_active(active, coarse_moved > (0.5 * (config.coarse_skin - config.skin)) ** 2),
             lambda c: lift(functools.partial(jaxmd.rebuilt, config))(c, shifted),  # the check is done
             lambda c: c,
             nbrs.coarse,
@@ -207,7 +214,7 @@ def _updated(config: Config, params, nbrs: Neighbors, positions, active, lift) -
     def keep(_):
         return nbrs.coarse, nbrs.i, nbrs.j, nbrs.reference, nbrs.overflow
 
-    coarse, pi, pj, ref, overflow = lax.cond(jnp.any(active & (moved > (0.5 * config.skin) ** 2)), rebuild, keep,
+    coarse, pi, pj, ref, overflow = lax.cond(_any_active(active, moved > (0.5 * config.skin) ** 2), rebuild, keep,
                                              None)
     return Neighbors(coarse, pi, pj, ref, overflow, nbrs.wall_window)
 

@@ -93,6 +93,11 @@ def jaxmd_box(config: Config, box_side: float) -> float:
     return box_side + 2.0 * list_margin(config)
 
 
+def cell_box(config: Config, box_side: float):
+    """jax-md's box as its cell list sees it: jax-md rounds the box to float32."""
+    return np.array(np.float32(jaxmd_box(config, box_side)))
+
+
 def minimum_cell_size(config: Config) -> float:
     """jax-md's cell size: its cutoff plus its skin (r_cutoff + dr_threshold)."""
     return (config.cutoff + config.skin) + (config.coarse_skin - config.skin)
@@ -100,7 +105,7 @@ def minimum_cell_size(config: Config) -> float:
 
 def has_cell_list(config: Config, box_side: float) -> bool:
     """Whether jax-md keeps a cell list for this box (at least 3 cells a side)."""
-    return minimum_cell_size(config) < jaxmd_box(config, box_side) / 3.0
+    return bool(minimum_cell_size(config) < cell_box(config, box_side) / 3.0)
 
 
 def neighbor_fns(config: Config, box_side: float):
@@ -119,7 +124,7 @@ def neighbor_fns(config: Config, box_side: float):
 
 def cell_list_fns(config: Config, box_side: float):
     partition, _ = jax_md_modules()
-    return partition.cell_list(jaxmd_box(config, box_side), minimum_cell_size(config), config.capacity_multiplier)
+    return partition.cell_list(cell_box(config, box_side), minimum_cell_size(config), config.capacity_multiplier)
 
 
 def empty(config: Config, box_side: float, cell_capacity: Optional[int], slots: int, dtype) -> CoarseList:
@@ -176,9 +181,14 @@ def rebuilt(config: Config, coarse: CoarseList, shifted) -> CoarseList:
     column = nth_set_bit(words[:, None, :], word_counts[:, None, :], rank)
     column = jnp.minimum(column, candidates.shape[1] - 1)  # ranks past the count: masked below
     idx = jnp.where(rank <= occupancy[:, None], jnp.take_along_axis(candidates, column, axis=1), n)
-    error = coarse.error | jnp.where(cl.did_buffer_overflow, CELL_LIST_OVERFLOW, 0).astype(jnp.uint8)
-    error = error | jnp.where(jnp.max(occupancy) > slots, NEIGHBOR_LIST_OVERFLOW, 0).astype(jnp.uint8)
+    error = _raised(coarse.error, CELL_LIST_OVERFLOW, cl.did_buffer_overflow)
+    error = _raised(error, NEIGHBOR_LIST_OVERFLOW, jnp.max(occupancy) > slots)
     return coarse.replace(idx=idx.astype(coarse.idx.dtype), reference=shifted, error=error)
+
+
+def _raised(error, bit: int, pred):
+    """The error bits with ``bit`` raised where ``pred`` (as jax-md's PartitionError.update)."""
+    return error | jnp.where(pred, jnp.array(bit, jnp.uint8), jnp.zeros((), jnp.uint8))
 
 
 def overflow_kinds(coarse: CoarseList):
