@@ -6,6 +6,8 @@
                      (--batch 1,4,16: total throughput of batches against B)
     granjax sweep    a batched, resumable sweep over the (A, omega) plane -> HDF5 store
     granjax plot     phase-diagram | damping | field, from a sweep store
+    granjax sensitivity  d b / d theta at a drive point, with standard errors over seeds
+    granjax calibrate    fit gamma_n and Y* (gamma_s, mu) to a restitution table (CSV)
 
 Arguments are checked before any compute (and before JAX is imported); a user
 mistake prints one line on stderr and exits with status 2; a simulation that
@@ -223,6 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     _collide_and_bench_parsers(sub)
     _sweep_parser(sub, seed, grains, max_hours)
+    _sensitivity_parsers(sub, grains)
 
     pl = sub.add_parser("plot", help="figures from a sweep store")
     pl.add_argument("kind", choices=("phase-diagram", "damping", "field"))
@@ -724,6 +727,88 @@ def _cmd_plot(args):
     return 0
 
 
+# --- sensitivity and calibration (granjax.sensitivity, granjax.calibrate) -------------------
+
+MAX_SEEDS = 1024
+MAX_SENS_CYCLES = 10_000
+
+
+def _param_list(text):
+    from .sensitivity import PARAMETERS
+
+    names = [t.strip() for t in text.split(",")]
+    bad = [n for n in names if n not in PARAMETERS]
+    if bad or not names or len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"expected distinct names among {','.join(PARAMETERS)}, got {text!r}")
+    return names
+
+
+def _sensitivity_parsers(sub, grains):
+    whole = number("a number of cycles", lo=0, hi=MAX_SENS_CYCLES, integer=True)
+    s = sub.add_parser("sensitivity", help="d b / d theta at a drive point, with standard errors over seeds")
+    s.add_argument("--frequency", type=number("a frequency in Hz", lo=0, hi=MAX_FREQUENCY, lo_open=True), default=20.0)
+    s.add_argument("--velocity", type=number("a velocity in cm/s", lo=0, hi=MAX_VELOCITY, lo_open=True), default=600.0)
+    s.add_argument("--params", type=_param_list, default=["gamma_n", "amplitude", "box_side"],
+                   help="comma-separated parameters (default gamma_n,amplitude,box_side)")
+    s.add_argument("--seeds", type=number("a number of seeds", lo=2, hi=MAX_SEEDS, integer=True), default=8)
+    s.add_argument("--spinup", type=whole, default=10, help="cycles at the base parameters, once per seed")
+    s.add_argument("--discard", type=whole, default=2, help="cycles each perturbed copy settles")
+    s.add_argument("--average", type=number("a number of cycles", lo=1, hi=MAX_SENS_CYCLES, integer=True), default=4)
+    s.add_argument("--rel-step", type=number("a relative step", lo=0, hi=0.5, lo_open=True), default=None,
+                   help="h / theta for every parameter (default: per parameter, docs/sensitivity.md)")
+    s.add_argument("--grains", type=grains, default=500)
+    s.add_argument("--dtype", choices=("float32", "float64"), default="float32")
+    s.add_argument("--json", action="store_true")
+    c = sub.add_parser("calibrate", help="fit the material to a restitution table (CSV)")
+    c.add_argument("table", help="CSV with a header: speed,e_n[,contact_time][,angle,e_t]")
+    c.add_argument("--fit", default=None, help="comma-separated among gamma_n,modulus,gamma_s,mu "
+                   "(default gamma_n,modulus with contact times, else gamma_n)")
+    c.add_argument("--radius", type=number("a radius in cm", lo=RADIUS_RANGE[0], hi=RADIUS_RANGE[1]), default=1.0)
+    c.add_argument("--json", action="store_true")
+
+
+def _cmd_sensitivity(args):
+    from . import SimulationError
+    from .sensitivity import sensitivity
+
+    _check_grains("sensitivity", args.grains)
+    try:
+        r = sensitivity(args.frequency, args.velocity, params=tuple(args.params), seeds=args.seeds,
+                        spinup=args.spinup, discard=args.discard, average=args.average, rel_step=args.rel_step,
+                        n_grains=args.grains, dtype=args.dtype)
+    except SimulationError as e:
+        print(f"granjax sensitivity: {cli_terms(e)}", file=sys.stderr)
+        return EXIT_UNSTABLE
+    if args.json:
+        print(json.dumps(r))
+        return 0
+    print(f"b = {r['damping']:.4g} +- {r['damping_stderr']:.2g} 1/s over {len(r['seeds'])} seeds "
+          f"({r['wall_seconds']:.0f} s)")
+    for name, v in r["sensitivity"].items():
+        print(f"  d b / d {name:12s} {v['value']:+.4g} +- {v['stderr']:.2g}   elasticity {v['elasticity']:+.3g}")
+    return 0
+
+
+def _cmd_calibrate(args):
+    from .calibrate import MATERIAL, calibrate, read_table
+
+    table = read_table(args.table)
+    if args.fit is None:
+        fit = ("gamma_n", "modulus") if "contact_time" in table else ("gamma_n",)
+    else:
+        fit = tuple(t.strip() for t in args.fit.split(","))
+        if not fit or any(f not in MATERIAL for f in fit):
+            _refuse("calibrate", f"--fit: names among {','.join(MATERIAL)}, got {args.fit!r}")
+    r = calibrate(table, fit=fit, radius=args.radius)
+    if args.json:
+        print(json.dumps(r))
+        return 0
+    for name in r["fit"]:
+        print(f"{name:10s} {r['values'][name]:.6g} +- {r['stderr'][name]:.2g}")
+    print(f"residual rms {r['residual_rms']:.3g} over {r['n_values']} values")
+    return 0
+
+
 def main(argv=None) -> int:
     import jax
 
@@ -743,7 +828,8 @@ def main(argv=None) -> int:
 
     try:
         return {"run": _cmd_run, "collide": _cmd_collide, "bench": _cmd_bench, "sweep": _cmd_sweep,
-                "plot": _cmd_plot}[args.command](args)
+                "plot": _cmd_plot,
+                "sensitivity": _cmd_sensitivity, "calibrate": _cmd_calibrate}[args.command](args)
     except SceneError as e:  # io.FileError included
         print(f"granjax {args.command}: {cli_terms(e)}", file=sys.stderr)
         return EXIT_USAGE

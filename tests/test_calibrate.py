@@ -1,4 +1,5 @@
 """Material calibration by AD through the two-disk rollout (granjax.calibrate)."""
+import importlib
 import math
 
 import jax
@@ -6,7 +7,7 @@ import numpy as np
 import pytest
 
 import granjax as gj
-from granjax import calibrate as C
+C = importlib.import_module("granjax.calibrate")
 
 import reference
 from conftest import TOL

@@ -1,5 +1,6 @@
 """The damping-sensitivity estimator (granjax.sensitivity): batch composition, the central
 differences and their standard error, bad input refused; the guarded AD path."""
+import importlib
 import math
 
 import jax
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 
 import granjax as gj
-from granjax import sensitivity as S
+S = importlib.import_module("granjax.sensitivity")
 
 from conftest import TOL
 
