@@ -1,0 +1,51 @@
+"""One damper design from the paper scene: maximise the damping b at an operating point over
+the box side and the wall-disk radius (granjax.design), confirm the optimum against the paper's
+design on fresh seeds, write experiments/results/design.json (the path and the confirmation)
+and the resumable path store design.h5 beside it.
+
+    python experiments/design.py                # 20 Hz, 300 cm/s, the paper scene
+    python experiments/design.py --quick        # a 50-grain scene in a 25 cm box, 2 iterations
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(__file__))
+import common  # noqa: E402,F401  (switches on JAX's 64-bit types)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="a small scene, few cycles (for the tests)")
+    p.add_argument("--frequency", type=common.number("a frequency in Hz", lo=0, hi=1e4, lo_open=True), default=20.0)
+    p.add_argument("--velocity", type=common.number("a velocity in cm/s", lo=0, hi=1e5, lo_open=True), default=300.0)
+    p.add_argument("--iterations", type=common.number("iterations", lo=1, hi=1000, integer=True), default=4)
+    p.add_argument("--seeds", type=common.number("seeds", lo=2, hi=256, integer=True), default=4)
+    p.add_argument("--out-dir", default=common.DEFAULT_OUT_DIR)
+    args = p.parse_args(argv)
+    design = importlib.import_module("granjax.design")
+    os.makedirs(args.out_dir, exist_ok=True)
+    store = os.path.join(args.out_dir, "design-quick.h5" if args.quick else "design.h5")
+    if args.quick:
+        kw = dict(n_grains=50, box_side=25.0, dtype="float64", bounds={"box_side": (20.0, 30.0),
+                  "wall_radius": (0.6, 1.5)}, seeds=2, spinup=0, discard=0, average=1, iterations=2,
+                  confirm_seeds=2, frequency=80.0)
+    else:
+        kw = dict(bounds={"box_side": (80.0, 120.0), "wall_radius": (0.6, 1.5)}, seeds=args.seeds, spinup=5,
+                  discard=2, average=4, iterations=args.iterations, confirm_seeds=args.seeds,
+                  frequency=args.frequency)
+    out = design.design(velocity=args.velocity, params=("box_side", "wall_radius"), store=store, **kw)
+    path = os.path.join(args.out_dir, "design-quick.json" if args.quick else "design.json")
+    with open(path, "w") as fh:
+        json.dump(out, fh, indent=1)
+    c = out["confirmation"]
+    print(f"gain {c['gain']:.3f} +- {c['gain_stderr']:.3f} (b {c['baseline_damping']:.4g} -> "
+          f"{c['optimum_damping']:.4g} 1/s); written {path}")
+
+
+if __name__ == "__main__":
+    main()
