@@ -41,3 +41,23 @@ def test_bad_bounds_are_refused():
         D.optimise(quadratic, ("x", "y"), [0.0, 0.0], [6.0, 8.0], [7.0, 1.0])
     with pytest.raises(gj.SceneError, match="bounds"):
         D.design(params=("box_side",), bounds=None)
+
+
+@pytest.mark.slow
+def test_design_script_quick_writes_path_and_confirmation(tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from conftest import HANG_TIMEOUT
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=root)
+    subprocess.run([sys.executable, os.path.join(root, "experiments", "design.py"), "--quick", "--out-dir",
+                    str(tmp_path)], check=True, env=env, timeout=HANG_TIMEOUT, capture_output=True)
+    out = json.loads((tmp_path / "design-quick.json").read_text())
+    c = out["confirmation"]
+    for key in ("baseline_damping", "baseline_stderr", "optimum_damping", "optimum_stderr", "gain", "gain_stderr"):
+        assert key in c and c[key] == c[key]
+    assert len(out["path"]) == 2 and (tmp_path / "design-quick.h5").exists()
