@@ -27,7 +27,6 @@ from typing import Optional
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 from jax import lax
 
 from .build import hertz_contact_time, make_scene
@@ -250,6 +249,8 @@ def _minimise(residuals, n: int, iterations: int):
     """optax L-BFGS on 0.5 |r(z)|^2 from z = 0; returns (z, iterations taken)."""
     if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
         raise SceneError(f"iterations must be a whole number >= 1, got {iterations!r}")
+
+    import optax  # here: importing granjax does not pull in optax
 
     def loss(z):
         r = residuals(z)
