@@ -25,6 +25,10 @@ Why no library (meshio, ASE, OVITO's Python module): the XDMF sidecar is a few d
 XML built with :mod:`xml.etree`, and a library would either copy the arrays into its own HDF5
 (meshio's time-series writer does) or add a large dependency for one text format; writing both
 formats here keeps granjax's dependencies as they are and leaves the run file the only copy.
+
+Both are written under a temporary name and renamed when whole (:mod:`granjax.io`), and both
+name granjax as their generator (an XDMF ``Information`` element, an extended-XYZ header key),
+by which the output policy (:func:`granjax.io.check_output`) knows granjax's own file.
 """
 from __future__ import annotations
 
@@ -36,6 +40,7 @@ from typing import Optional
 import h5py
 import numpy as np
 
+from .io import GENERATOR, atomic_binary, atomic_text
 from .scene import SceneError
 from .walls import scene_walls
 
@@ -220,6 +225,7 @@ def write_xdmf(run_path, out=None) -> str:
     h5name = os.path.relpath(os.path.abspath(run_path), os.path.dirname(os.path.abspath(out)))
     root = ET.Element("Xdmf", Version="2.0")
     domain = ET.SubElement(root, "Domain")
+    ET.SubElement(domain, "Information", Name="generator", Value=GENERATOR)  # the output policy's mark
     series = ET.SubElement(domain, "Grid", Name="grains", GridType="Collection", CollectionType="Temporal")
     for s, (t, x0) in enumerate(zip(snaps.time, snaps.container_x())):
         _grain_grid(series, h5name, shapes, s, t, x0)
@@ -227,10 +233,12 @@ def write_xdmf(run_path, out=None) -> str:
         _wall_grid(domain, h5name, shapes, snaps.wall_radius)
     ET.indent(root)
     tree = ET.ElementTree(root)
-    with open(out, "wb") as fh:
+    def write(fh):
         fh.write(b'<?xml version="1.0" ?>\n<!DOCTYPE Xdmf SYSTEM "Xdmf.dtd" []>\n')
         tree.write(fh, encoding="utf-8", xml_declaration=False)
         fh.write(b"\n")
+
+    atomic_binary(out, write)  # under a temporary name, renamed when whole
     return out
 
 
@@ -252,7 +260,7 @@ def _extxyz_frame(snaps: Snapshots, s: int, frame: str, walls: bool) -> str:
     header = (f'Lattice="{L!r} 0.0 0.0 0.0 {L!r} 0.0 0.0 0.0 {depth!r}" Origin="{dx!r} 0.0 {-depth / 2!r}" '
               f'Properties={EXTXYZ_PROPERTIES} Time={float(snaps.time[s])!r} step={int(snaps.step[s])} '
               f'container_x={dx if frame == "lab" else float(snaps.container_x()[s])!r} frame={frame} '
-              f'pbc="F F F" units=CGS')
+              f'pbc="F F F" units=CGS generator={GENERATOR}')
     lines = [str(len(rows)), header]
     lines += [f"{sp} {x:.9g} {y:.9g} 0 {r:.9g} {vx:.9g} {vy:.9g} 0 {w:.9g} {i}" for sp, x, y, r, vx, vy, w, i in rows]
     return "\n".join(lines) + "\n"
@@ -270,12 +278,24 @@ def write_extxyz(run_path, out=None, *, frame: str = "container", walls: bool = 
         raise SceneError(f"frame must be 'container' or 'lab', got {frame!r}")
     out = output_path(run_path, "extxyz", out)
     snaps = load_snapshots(run_path)
-    tmp = out + ".partial"
-    with open(tmp, "w") as fh:
+
+    def write(fh):
         for s in range(len(snaps)):
             fh.write(_extxyz_frame(snaps, s, frame, walls))
-    os.replace(tmp, out)
+
+    atomic_text(out, write)  # under a temporary name, renamed when whole
     return out
+
+
+def scene_snapshots(scene, time, step, position, velocity, spin, *, path="<memory>",
+                    source="snapshots") -> Snapshots:
+    """S states (``time`` (S,), ``step`` (S,), ``position`` (S, N, 2), ...) of ``scene``'s disks
+    as :class:`Snapshots`: radii, walls and drive from the scene."""
+    p = scene.params
+    return Snapshots(path, np.asarray(time, np.float64).reshape(-1), np.asarray(step).reshape(-1),
+                     np.asarray(position), np.asarray(velocity), np.asarray(spin),
+                     np.asarray(p.radius), np.asarray(scene_walls(scene)), float(p.wall_radius),
+                     float(p.box_side), float(scene.amplitude), float(p.omega), float(scene.frequency), source)
 
 
 def snapshots_of(result) -> Snapshots:
@@ -283,11 +303,7 @@ def snapshots_of(result) -> Snapshots:
     sn, scene = result.snapshots, result.scene
     if not sn or len(sn.get("time", ())) == 0:
         raise SceneError("this run kept no snapshots: run it with snapshot_every_chunk=True")
-    p = scene.params
-    return Snapshots("<memory>", np.asarray(sn["time"], np.float64), np.asarray(sn["step"]),
-                     np.asarray(sn["position"]), np.asarray(sn["velocity"]), np.asarray(sn["spin"]),
-                     np.asarray(p.radius), np.asarray(scene_walls(scene)), float(p.wall_radius),
-                     float(p.box_side), float(scene.amplitude), float(p.omega), float(scene.frequency))
+    return scene_snapshots(scene, sn["time"], sn["step"], sn["position"], sn["velocity"], sn["spin"])
 
 
 def as_snapshots(source, which="snapshots") -> Snapshots:

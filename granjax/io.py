@@ -39,8 +39,12 @@ SCHEMA = RUN_SCHEMA = "granjax.run/1"
 SWEEP_SCHEMA = "granjax.sweep/1"
 EXPERIMENT_SCHEMA = "granjax.experiment/1"
 SCHEMA_NAMES = {RUN_SCHEMA: "a granjax run file", SWEEP_SCHEMA: "a granjax sweep store",
-                EXPERIMENT_SCHEMA: "a granjax experiment file", "png": "a PNG image"}
+                EXPERIMENT_SCHEMA: "a granjax experiment file", "png": "a PNG image", "gif": "a GIF image",
+                "mp4": "an MP4 video", "xdmf": "a granjax XDMF sidecar", "extxyz": "a granjax extended-XYZ file"}
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+# What granjax writes into the text files it makes (granjax.export), so that the output policy
+# replaces its own XDMF sidecar or extended-XYZ file and nothing else of that name.
+GENERATOR = "granjax"
 
 PARAM_SCALARS = ("modulus", "gamma_n", "gamma_s", "mu", "g", "amplitude", "frequency", "omega",
                  "box_side", "wall_radius", "dt")
@@ -55,6 +59,9 @@ _SWEEP_FLOATS = ("frequency", "velocity", "amplitude", "gamma", "scaled_amplitud
 _SWEEP_INTS = ("chain", "rung", "chain_start")
 _SWEEP_TEXT = ("status", "message", "protocol")
 _FIELD_KEYS = ("field_vx", "field_vy", "field_occupancy")
+# Each ok point's end state (container frame, float as run; NaN for points not run or failed):
+# (P, N, 2), (P, N, 2), (P, N), (P,). Stores written before these existed have none.
+FINAL_KEYS = ("final_position", "final_velocity", "final_spin", "final_time")
 # An ok point's damping b (1/s) must lie in [0, MAX_DAMPING]: the paper's b is 0.1-10 1/s;
 # 1e6 1/s would be a bed that loses its energy within a microsecond.
 MAX_DAMPING = 1e6
@@ -117,6 +124,15 @@ def atomic_h5(path, write) -> None:
 _atomic_h5 = atomic_h5  # the name this module used before
 
 
+def atomic_file(path, write) -> None:
+    """Write a file by ``write(name)`` (a writer that opens the name itself: matplotlib's movie
+    writers, ffmpeg) under a temporary name in the same folder, then rename it to ``path``.
+    The temporary name ends in ``.partial``: give the writer its format explicitly."""
+    path = os.fspath(path)
+    fd, tmp = _partial(path)
+    _commit(fd, tmp, path, write)
+
+
 def atomic_text(path, write) -> None:
     """Write a text file by ``write(file object)`` under a temporary name, then rename it."""
     path = os.fspath(path)
@@ -169,13 +185,32 @@ def clean_partials(path) -> list:
 # --- the output policy -------------------------------------------------------------------
 
 
+def _media_kind(head: bytes):
+    """``"png"``, ``"gif"`` or ``"mp4"`` by the file's signature; ``"xdmf"`` or ``"extxyz"`` for
+    the text files granjax writes (they name :data:`GENERATOR`); else None."""
+    if head.startswith(_PNG_SIGNATURE):
+        return "png"
+    if head[:6] in (b"GIF87a", b"GIF89a"):
+        return "gif"
+    if head[4:8] == b"ftyp":
+        return "mp4"
+    if b"<Xdmf" in head and f'Name="generator" Value="{GENERATOR}'.encode() in head:
+        return "xdmf"
+    lines = head.split(b"\n", 2)
+    if len(lines) > 2 and lines[0].strip().isdigit() and f"generator={GENERATOR}".encode() in lines[1]:
+        return "extxyz"
+    return None
+
+
 def file_schema(path):
-    """What a file is: ``"png"`` for a PNG image, else the ``schema`` attribute of an HDF5
+    """What a file is: ``"png"``, ``"gif"``, ``"mp4"`` by its signature, ``"xdmf"`` or
+    ``"extxyz"`` for granjax's own text exports, else the ``schema`` attribute of an HDF5
     file, or None (not HDF5, unreadable, no schema)."""
     try:
         with open(path, "rb") as fh:
-            if fh.read(8) == _PNG_SIGNATURE:
-                return "png"
+            kind = _media_kind(fh.read(4096))
+            if kind is not None:
+                return kind
     except OSError:
         return None
     try:
@@ -212,7 +247,8 @@ def check_target(path) -> str:
 
 
 def check_output(path, *, schema, overwrite=False) -> str:
-    """The output policy for a file of ``schema`` (an HDF5 schema, or ``"png"``) that will be
+    """The output policy for a file of ``schema`` (an HDF5 schema, or a kind of
+    :func:`file_schema`: ``"png"``, ``"gif"``, ``"mp4"``, ``"xdmf"``, ``"extxyz"``) that will be
     written whole at ``path``.
 
     :func:`check_target`; then an existing file is refused unless ``overwrite``, and even
@@ -441,6 +477,7 @@ def write_sweep(path, *, spec_json, records, chain_states, capacities, field_cel
             for k in _FIELD_KEYS:
                 g[k] = np.stack([np.asarray(r.get(k, np.full((field_cells, field_cells), np.nan)), np.float64)
                                  for r in records]) if n else np.zeros((0, field_cells, field_cells))
+        write_final_states(g, records)
         ch = f.create_group("chains")
         for c, st in chain_states.items():
             h = ch.create_group(str(c))
@@ -449,6 +486,20 @@ def write_sweep(path, *, spec_json, records, chain_states, capacities, field_cel
             h.attrs["rung"] = int(st["rung"])
 
     atomic_h5(path, write)
+
+
+def write_final_states(group, records) -> None:
+    """``points/final_*`` (:data:`FINAL_KEYS`) from the records that hold an end state; NaN rows
+    for the others. Nothing is written when no record holds one."""
+    kept = [np.asarray(r["final_position"]) for r in records if np.ndim(r.get("final_position")) == 2]
+    if not kept:
+        return
+    n = kept[0].shape[0]
+    dtype = kept[0].dtype if kept[0].dtype in (np.float32, np.float64) else np.float64
+    for k, shape in (("final_position", (n, 2)), ("final_velocity", (n, 2)), ("final_spin", (n,)), ("final_time", ())):
+        rows = [np.asarray(r[k], dtype) if r.get(k) is not None and np.shape(r[k]) == shape
+                else np.full(shape, np.nan, dtype) for r in records]
+        group[k] = np.stack(rows)
 
 
 def read_sweep(path) -> dict:
@@ -495,6 +546,13 @@ def _check_sweep(path, spec, cols, chains):
     for k, v in cols.items():
         if v.shape[:1] != (n,) or (k in _FIELD_KEYS and v.ndim != 3):
             raise _damaged(path, f"points/{k} has shape {v.shape} for {n} points")
+    if "final_position" in cols:
+        shape = cols["final_position"].shape
+        want = {"final_position": shape, "final_velocity": shape, "final_spin": shape[:2], "final_time": shape[:1]}
+        for k, s in want.items():
+            if len(shape) != 3 or shape[2] != 2 or k not in cols or cols[k].shape != s:
+                raise _damaged(path, f"points/{k} has shape {cols[k].shape if k in cols else None} (expected "
+                                     f"{s}: a state of {shape[1:2]} disks per point)")
     status = np.asarray([s.decode() if isinstance(s, bytes) else str(s) for s in cols["status"]])
     unknown = sorted(set(status) - set(STATUS))
     if unknown:

@@ -9,7 +9,8 @@ stands still. Every frame shows the time, the drive cycle and the drive phase om
 
 A movie is written with matplotlib's writers: MP4 through :class:`~matplotlib.animation.FFMpegWriter`
 where ``ffmpeg`` is on PATH, otherwise GIF through :class:`~matplotlib.animation.PillowWriter`
-(a ``.mp4`` asked for without ffmpeg becomes a ``.gif`` beside it, with a warning). Figures are
+(a ``.mp4`` asked for without ffmpeg becomes a ``.gif`` beside it, with a warning), under a
+temporary name in the same folder and renamed when whole (:func:`granjax.io.atomic_file`). Figures are
 built on ``FigureCanvasAgg``, never pyplot, so a notebook's or GUI's backend is left alone.
 """
 from __future__ import annotations
@@ -152,27 +153,51 @@ def _even(n) -> int:
     return n + (n % 2)  # H.264 wants even sizes
 
 
-def movie_writer(out, fps: float):
-    """(path, writer, name) for ``out``: FFMpegWriter for .mp4 where ffmpeg is on PATH (else a
-    .gif beside it, with a warning), PillowWriter for .gif; any other suffix is refused."""
-    from matplotlib.animation import FFMpegWriter, PillowWriter
+def movie_path(out) -> str:
+    """Where :func:`movie` writes ``out``: ``out`` itself, or for a ``.mp4`` without ``ffmpeg``
+    on PATH the ``.gif`` beside it; any suffix but .mp4 and .gif is refused."""
+    from matplotlib.animation import FFMpegWriter
 
     out = os.fspath(out)
     suffix = os.path.splitext(out)[1].lower()
     if suffix not in MOVIE_FORMATS:
         raise SceneError(f"unknown movie format {suffix or out!r}: the output must end in .mp4 or .gif")
+    if suffix == ".mp4" and not FFMpegWriter.isAvailable():
+        return os.path.splitext(out)[0] + ".gif"
+    return out
+
+
+def _gif_writer(fps):
+    """matplotlib's PillowWriter, saving as GIF whatever the file's name (the movie is written
+    under a temporary name first), with granjax named in the GIF's comment."""
+    from matplotlib.animation import PillowWriter
+
+    class GifWriter(PillowWriter):
+        def finish(self):
+            self._frames[0].save(self.outfile, format="GIF", save_all=True, append_images=self._frames[1:],
+                                 duration=int(1000 / self.fps), loop=0, comment=b"granjax")
+
+    return GifWriter(fps=fps)
+
+
+def movie_writer(out, fps: float):
+    """(path, writer, name) for ``out``: FFMpegWriter for .mp4 where ffmpeg is on PATH (else a
+    .gif beside it, with a warning), PillowWriter for .gif; any other suffix is refused. The
+    writers are told their format, so they may write to any name (:func:`granjax.io.atomic_file`)."""
+    from matplotlib.animation import FFMpegWriter
+
+    path = movie_path(out)
     if not (fps > 0):
         raise SceneError(f"fps must be positive, got {fps!r}")
-    folder = os.path.dirname(os.path.abspath(out))
+    folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
         raise SceneError(f"no such folder for the movie: {folder}")
-    if suffix == ".mp4":
-        if FFMpegWriter.isAvailable():
-            return out, FFMpegWriter(fps=fps, codec="h264", extra_args=["-pix_fmt", "yuv420p"]), "ffmpeg"
-        gif = os.path.splitext(out)[0] + ".gif"
-        warnings.warn(f"ffmpeg is not on PATH: writing a GIF ({gif}) instead of {out}", stacklevel=3)
-        out = gif
-    return out, PillowWriter(fps=fps), "pillow"
+    if path.lower().endswith(".mp4"):
+        return path, FFMpegWriter(fps=fps, codec="h264", metadata={"comment": "granjax"},
+                                  extra_args=["-pix_fmt", "yuv420p", "-f", "mp4"]), "ffmpeg"
+    if os.fspath(out) != path:
+        warnings.warn(f"ffmpeg is not on PATH: writing a GIF ({path}) instead of {os.fspath(out)}", stacklevel=3)
+    return path, _gif_writer(fps), "pillow"
 
 
 def movie(source, out, *, quantity: str = "speed", frame: str = "lab", fps: float = 10.0, stride: int = 1,
@@ -198,10 +223,15 @@ def movie(source, out, *, quantity: str = "speed", frame: str = "lab", fps: floa
     frames = range(0, len(snaps), int(stride))
     from tqdm.auto import tqdm
 
-    with writer.saving(fig, path, dpi):
-        for s in tqdm(frames, desc="granjax movie", unit="frame", disable=not progress):
-            art.show(s)
-            writer.grab_frame()
+    from .io import atomic_file
+
+    def write(name):
+        with writer.saving(fig, name, dpi):
+            for s in tqdm(frames, desc="granjax movie", unit="frame", disable=not progress):
+                art.show(s)
+                writer.grab_frame()
+
+    atomic_file(path, write)  # under a temporary name, renamed when whole
     return Movie(path, len(frames), (width, height), name)
 
 
@@ -228,8 +258,10 @@ def bed(source, out, snapshot=-1, **kwargs):
     out = os.fspath(out)
     if not out.lower().endswith(".png"):
         raise SceneError(f"unknown picture format for {out!r}: the output must end in .png")
+    from .io import atomic_binary, check_target
+
+    check_target(out)  # the folder exists and takes a file
     fig = bed_figure(source, snapshot, **kwargs)
-    folder = os.path.dirname(os.path.abspath(out))
-    os.makedirs(folder, exist_ok=True)
-    fig.savefig(out, dpi=fig.dpi)
+
+    atomic_binary(out, lambda fh: fig.savefig(fh, format="png", dpi=fig.dpi))
     return fig

@@ -311,6 +311,10 @@ def _fill(record, summary, result, spec):
         field = velocity_field(result, discard_cycles=spec.discard, cycles=spec.average, cells=spec.field_cells)
         record["field_vx"], record["field_vy"] = field["vx"], field["vy"]
         record["field_occupancy"] = field["occupancy"]
+    st = result.state  # the end state (points/final_*), so a point's bed can be drawn
+    record["final_position"], record["final_velocity"] = np.asarray(st.position), np.asarray(st.velocity)
+    record["final_spin"] = np.asarray(st.spin)
+    record["final_time"] = float(st.step) * float(result.scene.params.dt)
     record["status"], record["message"] = "ok", ""
 
 
