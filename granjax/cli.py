@@ -5,7 +5,9 @@
     granjax bench    particle-steps per second of the paper scene, float32 and float64
                      (--batch 1,4,16: total throughput of batches against B)
     granjax sweep    a batched, resumable sweep over the (A, omega) plane -> HDF5 store
-    granjax plot     phase-diagram | damping | field, from a sweep store
+    granjax plot     phase-diagram | damping | field, from a sweep store;
+                     movie | bed, of a run file with snapshots (bed: also a sweep point's end state)
+    granjax export   a run file's snapshots for ParaView/VisIt (xdmf) or OVITO (extxyz)
 
 Arguments are checked before any compute (and before JAX is imported); a user
 mistake prints one line on stderr and exits with status 2; a simulation that
@@ -36,6 +38,10 @@ RADIUS_RANGE = (1e-3, 1e3)  # cm, collide
 MAX_SPEED = 1e7  # cm/s, collide (a pass-through long before: exit 3 with the reason)
 MAX_STEPS_PER_CONTACT = 1e6
 MAX_DT = 1.0  # s
+MAX_FPS = 1000.0  # frames a second of a movie
+# The rows of a run's time series a drive cycle with --snapshots-per-cycle K: the least common
+# multiple of these and K, so that any K divides them (granjax.engine.plan_by_cycles).
+RECORDS_PER_CYCLE = 20
 # The ETA guard: a run is refused when even this throughput (particle-steps/s; faster than
 # any measured here: 1.3e7 for one scene on a CPU core, batches on a GPU) would take more than
 # --max-hours. It refuses what is certainly absurd, never a run that is merely long.
@@ -217,21 +223,61 @@ def build_parser() -> argparse.ArgumentParser:
                    help="replace an existing --out (only a granjax run file)")
     r.add_argument("--max-hours", type=max_hours, default=DEFAULT_MAX_HOURS,
                    help="refuse a run that would take longer even at the fastest known speed (default 24)")
-    r.add_argument("--snapshots", action="store_true", help="store positions and velocities after every cycle")
+    r.add_argument("--snapshots", action="store_true",
+                   help="store positions, velocities and spins at the start and after every cycle "
+                        "(or --snapshots-per-cycle times a cycle)")
+    r.add_argument("--snapshots-per-cycle", type=number("a number of snapshots a cycle", lo=1, hi=MAX_STEPS,
+                                                        integer=True), default=None,
+                   help="with --snapshots: snapshots a drive cycle (default 1; e.g. 25 for a movie; at most "
+                        "the steps of a cycle); the time series then has lcm(20, K) rows a cycle")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     _collide_and_bench_parsers(sub)
     _sweep_parser(sub, seed, grains, max_hours)
 
-    pl = sub.add_parser("plot", help="figures from a sweep store")
-    pl.add_argument("kind", choices=("phase-diagram", "damping", "field"))
-    pl.add_argument("store", help="a sweep store written by granjax sweep")
-    pl.add_argument("--out", type=_png_path, required=True, help="PNG file (an existing PNG is replaced)")
+    _plot_parser(sub)
+    _export_parser(sub)
+    return p
+
+
+def _plot_parser(sub):
+    from .movie import QUANTITIES
+
+    pl = sub.add_parser("plot", help="figures from a sweep store; a movie or a picture of the bed", description=(
+        "phase-diagram, damping, field: figures from a sweep store (PNG). movie: a run file's snapshots "
+        "as .mp4 (ffmpeg) or .gif. bed: one state as a PNG, of a run file or of a sweep store's point."))
+    pl.add_argument("kind", choices=("phase-diagram", "damping", "field", "movie", "bed"))
+    pl.add_argument("store", help="a sweep store written by granjax sweep (movie: a run file; bed: either)")
+    pl.add_argument("--out", required=True,
+                    help="PNG file (an existing PNG is replaced); movie: .mp4 (a .gif without ffmpeg) or .gif")
     pl.add_argument("--x", choices=("velocity", "gamma"), default=None, help="damping: the abscissa (default velocity)")
     pl.add_argument("--point", type=number("a point index", lo=0, integer=True), default=None,
-                    help="field: which point (default: the one with the largest collective velocity)")
-    return p
+                    help="field: which point (default: the one with the largest collective velocity); "
+                         "bed of a sweep store: the point whose end state is drawn")
+    pl.add_argument("--quantity", choices=tuple(QUANTITIES), default=None,
+                    help="movie, bed: the grains' colour (default speed, container frame)")
+    pl.add_argument("--frame", choices=("lab", "container"), default=None,
+                    help="movie, bed: lab frame, where the container moves (default), or container frame")
+    pl.add_argument("--fps", type=number("frames a second", lo=0, hi=MAX_FPS, lo_open=True), default=None,
+                    help="movie: frames a second (default 10)")
+    pl.add_argument("--stride", type=number("a stride", lo=1, hi=MAX_STEPS, integer=True), default=None,
+                    help="movie: every n-th snapshot (default 1)")
+    pl.add_argument("--snapshot", type=number("a snapshot index", lo=-MAX_STEPS, hi=MAX_STEPS, integer=True),
+                    default=None, help="bed of a run file: which snapshot (-1 the last; default: the final state)")
+    pl.add_argument("--no-progress", action="store_true", help="movie: no progress bar")
+
+
+def _export_parser(sub):
+    ex = sub.add_parser("export", help="a run file's snapshots for ParaView/VisIt (xdmf) or OVITO (extxyz)")
+    ex.add_argument("run_file", help="a run file written by granjax run --snapshots")
+    ex.add_argument("--format", choices=("xdmf", "extxyz"), required=True,
+                    help="xdmf: a sidecar naming the run file's datasets (no copy); extxyz: text frames")
+    ex.add_argument("--out", default=None, help="output (default: the run file with .xdmf or .xyz); an "
+                                                "existing file is replaced only if granjax wrote it")
+    ex.add_argument("--frame", choices=("container", "lab"), default=None,
+                    help="extxyz: the frame of positions and velocities (default container)")
+    ex.add_argument("--no-walls", action="store_true", help="extxyz: leave the wall disks out")
 
 
 def _collide_and_bench_parsers(sub):
@@ -366,6 +412,8 @@ _CLI_TERMS = (
     (r"; make_scene\(fault_overlap=\.\.\.\) relaxes the limit", ""),
     (r"dt=None", "no --dt"),
     (r"n_grains", "--grains"),
+    (r"run with snapshots \(granjax\.run\(\.\.\., snapshot_every_chunk=True\) or granjax run --snapshots\)",
+     "run it with granjax run --snapshots"),
 )
 
 
@@ -383,13 +431,14 @@ def _resolve_run(args):
     if args.protocol is None:
         _given_without("run", args, ("discard", "average", "start_velocity"), "--protocol")
         args.cycles = 5.0 if args.cycles is None else args.cycles
+        _check_snapshot_rate(args)
     else:
         if args.cycles is not None:
             _refuse("run", "--cycles does nothing with --protocol (it runs --discard + --average cycles)")
         if args.dt is not None:
             _refuse("run", "--protocol needs the automatic time step (whole cycles); drop --dt")
-        if args.snapshots:
-            _refuse("run", "--snapshots does nothing with --protocol")
+        if args.snapshots or args.snapshots_per_cycle is not None:
+            _refuse("run", f"--snapshots{'' if args.snapshots else '-per-cycle'} does nothing with --protocol")
         if args.protocol == "fast":
             _given_without("run", args, ("start_velocity",), "--protocol slow")
         args.discard = 30.0 if args.discard is None else args.discard
@@ -406,6 +455,39 @@ def _resolve_run(args):
                   hint="pass --overwrite to replace it (a granjax run file only), or choose another --out")
 
 
+def _check_snapshot_rate(args):
+    """--snapshots-per-cycle K: with --snapshots, K > 1 by whole drive cycles at the automatic dt."""
+    k = args.snapshots_per_cycle
+    if k is None:
+        args.snapshots_per_cycle = 1
+        return
+    if not args.snapshots:
+        _refuse("run", "--snapshots-per-cycle does nothing without --snapshots")
+    if k > 1 and args.dt is not None:
+        _refuse("run", "--snapshots-per-cycle above 1 needs the automatic time step (whole drive cycles); drop --dt")
+    if k > 1 and args.cycles != int(args.cycles):
+        _refuse("run", f"--snapshots-per-cycle above 1 needs whole --cycles, got {args.cycles:g}")
+
+
+def _run_scene(args, velocity):
+    """The run's scene; with --snapshots-per-cycle K > 1 its time series has lcm(20, K) rows a
+    cycle, and K may be at most the steps of a cycle at 20 rows (the default scene's)."""
+    from . import paper_scene
+
+    kw = dict(frequency=args.frequency, velocity=velocity, amplitude=args.amplitude, seed=args.seed,
+              dtype=args.dtype, n_grains=args.grains, dt=args.dt, integrator=args.integrator)
+    scene = paper_scene(**kw)
+    k = args.snapshots_per_cycle
+    if k > 1:
+        if k > scene.steps_per_cycle:
+            _refuse("run", f"--snapshots-per-cycle {k} exceeds the {scene.steps_per_cycle} steps of a drive cycle "
+                           f"of this run")
+        rows = math.lcm(RECORDS_PER_CYCLE, k)
+        if rows != RECORDS_PER_CYCLE:
+            scene = paper_scene(records_per_cycle=rows, **kw)
+    return scene
+
+
 # --- the commands ------------------------------------------------------------------------------
 
 
@@ -413,24 +495,23 @@ def _cmd_run(args):
     _resolve_run(args)
     if args.protocol:
         return _cmd_protocol(args)
-    from . import SimulationError, paper_scene, run, run_summary
+    from . import SimulationError, run, run_summary
     from .io import write_run
 
     velocity = args.velocity if args.velocity is not None else (None if args.amplitude is not None else 600.0)
-    scene = paper_scene(frequency=args.frequency, velocity=velocity, amplitude=args.amplitude,
-                        seed=args.seed, dtype=args.dtype, n_grains=args.grains, dt=args.dt,
-                        integrator=args.integrator)
+    scene = _run_scene(args, velocity)
     if args.dt is not None and not scene.steps_per_cycle:
         steps = round(args.cycles * 2 * math.pi / float(scene.params.omega) / args.dt)
         kw = dict(steps=steps)
     else:
         steps = round(args.cycles * scene.steps_per_cycle)
-        kw = dict(cycles=args.cycles)
+        kw = dict(cycles=int(args.cycles) if args.snapshots_per_cycle > 1 else args.cycles)
     if steps < 1:
         _refuse("run", f"--cycles {args.cycles:g} is less than one time step")
     _guard_steps("run", [steps], scene.config.n_total, args.max_hours)
     try:
-        result = run(scene, progress=not args.no_progress, snapshot_every_chunk=args.snapshots, **kw)
+        result = run(scene, progress=not args.no_progress, snapshot_every_chunk=args.snapshots,
+                     snapshots_per_cycle=args.snapshots_per_cycle, **kw)
     except SimulationError as e:
         print(f"granjax run: {cli_terms(e)}", file=sys.stderr)
         return EXIT_UNSTABLE
@@ -683,16 +764,131 @@ def _cmd_sweep(args):
     return 0
 
 
+def _given_for(args, kinds):
+    """Refuse the movie and bed options given to a plot kind they do nothing for."""
+    for name, used in (("quantity", ("movie", "bed")), ("frame", ("movie", "bed")), ("fps", ("movie",)),
+                       ("stride", ("movie",)), ("snapshot", ("bed",))):
+        if getattr(args, name) is not None and args.kind not in used:
+            _refuse("plot", f"--{name} is for the {' and '.join(used)} plot{'s' if len(used) > 1 else ''}")
+    if args.no_progress and args.kind != "movie":
+        _refuse("plot", "--no-progress is for the movie")
+    if args.x is not None and args.kind != "damping":
+        _refuse("plot", "--x is for the damping plot")
+    if args.point is not None and args.kind not in kinds:
+        _refuse("plot", "--point is for the field plot and the bed of a sweep store")
+
+
+def _input_kind(cmd, path, allowed):
+    """The schema of an input file (one of ``allowed``), or one line saying what it is instead."""
+    from .io import SCHEMA_NAMES, file_schema
+
+    if os.path.isdir(path):
+        _refuse(cmd, f"{path} is a folder, not {' or '.join(SCHEMA_NAMES[a] for a in allowed)}")
+    if not os.path.exists(path):
+        _refuse(cmd, f"no such file {path}")
+    found = file_schema(path)
+    if found not in allowed:
+        what = SCHEMA_NAMES.get(found, "not a granjax file" if found is None else f"of schema {found}")
+        _refuse(cmd, f"{path} is {what}, not {' or '.join(SCHEMA_NAMES[a] for a in allowed)}")
+    return found
+
+
+def _cmd_movie(args):
+    import warnings
+
+    from .export import load_snapshots
+    from .io import RUN_SCHEMA
+    from .movie import movie, movie_path
+
+    if not args.out.lower().endswith((".mp4", ".gif")):
+        _refuse("plot", f"--out: a movie must end in .mp4 or .gif, got {args.out!r}")
+    _input_kind("plot", args.store, (RUN_SCHEMA,))
+    snaps = load_snapshots(args.store)  # one line if the run file holds none
+    path = movie_path(args.out)
+    _check_output("plot", path, schema=os.path.splitext(path)[1][1:].lower(), overwrite=True, hint="")
+    if path != args.out:
+        print(f"granjax plot: ffmpeg is not on PATH: writing the GIF {path} instead of {args.out}", file=sys.stderr)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # the fallback to GIF, said above in the CLI's words
+        m = movie(snaps, args.out, quantity=args.quantity or "speed", frame=args.frame or "lab",
+                  fps=args.fps or 10.0, stride=args.stride or 1, progress=not args.no_progress)
+    print(f"written {m.path} ({m.frames} frames of {m.size[0]} x {m.size[1]} pixels, {m.writer})")
+    return 0
+
+
+def _sweep_point_snapshots(args):
+    """The end state of sweep point --point as a Snapshots (radii, walls and drive from its scene)."""
+    import numpy as np
+
+    from .export import scene_snapshots
+    from .sweep import columns, point_scene, read_store
+
+    store = read_store(args.store)
+    if args.point is None:
+        _refuse("plot", "the bed of a sweep store needs --point K (the point whose end state is drawn)")
+    cols, k = columns(store), args.point
+    if k >= len(store.records):
+        _refuse("plot", f"point {k} is not in {args.store} (it has {len(store.records)} points, 0 to "
+                        f"{len(store.records) - 1})")
+    if cols["status"][k] != "ok":
+        _refuse("plot", f"point {k} of {args.store} was not run to the end (status {cols['status'][k]})")
+    if "final_position" not in cols or not np.all(np.isfinite(cols["final_position"][k])):
+        _refuse("plot", f"{args.store} keeps no end state of point {k} (written before sweep stores kept them)")
+    rec = store.records[k]
+    scene = point_scene(store.spec, rec["frequency"], rec["velocity"])
+    if scene.n_grains != cols["final_position"].shape[1]:
+        _refuse("plot", f"point {k}'s end state has {cols['final_position'].shape[1]} disks, its scene "
+                        f"{scene.n_grains}")
+    t = float(cols["final_time"][k])
+    step = int(round(t / float(scene.params.dt)))
+    return scene_snapshots(scene, [t], [step], cols["final_position"][k][None], cols["final_velocity"][k][None],
+                           cols["final_spin"][k][None], path=args.store, source="final")
+
+
+def _cmd_bed(args):
+    from .export import load_snapshots
+    from .io import RUN_SCHEMA, SWEEP_SCHEMA
+    from .movie import bed
+
+    _png_out(args.out)
+    kind = _input_kind("plot", args.store, (RUN_SCHEMA, SWEEP_SCHEMA))
+    if kind == SWEEP_SCHEMA:
+        if args.snapshot is not None:
+            _refuse("plot", "--snapshot is for a run file; a sweep store keeps each point's end state (--point)")
+        snaps, index = _sweep_point_snapshots(args), 0
+    else:
+        if args.point is not None:
+            _refuse("plot", "--point is for a sweep store; for a run file's snapshots use --snapshot")
+        which = "final" if args.snapshot is None else "snapshots"
+        snaps, index = load_snapshots(args.store, which=which), args.snapshot or 0
+        if not -len(snaps) <= index < len(snaps):
+            _refuse("plot", f"--snapshot {index} is out of range: {args.store} holds {len(snaps)} snapshots "
+                            f"(0 to {len(snaps) - 1}, or -1 for the last)")
+    _check_output("plot", args.out, schema="png", overwrite=True, hint="")
+    bed(snaps, args.out, index, quantity=args.quantity or "speed", frame=args.frame or "lab")
+    print(f"written {args.out}")
+    return 0
+
+
+def _png_out(path):
+    try:
+        _png_path(path)
+    except argparse.ArgumentTypeError as e:
+        _refuse("plot", f"--out: {e}")
+
+
 def _cmd_plot(args):
     import numpy as np
 
     from . import plot
     from .sweep import columns, read_store
 
-    if args.kind != "damping" and args.x is not None:
-        _refuse("plot", "--x is for the damping plot")
-    if args.kind != "field" and args.point is not None:
-        _refuse("plot", "--point is for the field plot")
+    _given_for(args, ("field", "bed"))
+    if args.kind == "movie":
+        return _cmd_movie(args)
+    if args.kind == "bed":
+        return _cmd_bed(args)
+    _png_out(args.out)
     store = read_store(args.store)  # checked on open: one line if it is not a sound sweep store
     _check_output("plot", args.out, schema="png", overwrite=True, hint="")
     cols = columns(store)
@@ -724,6 +920,31 @@ def _cmd_plot(args):
     return 0
 
 
+def _cmd_export(args):
+    from .export import load_snapshots, output_path, write_extxyz, write_xdmf
+    from .io import RUN_SCHEMA
+
+    if args.format == "xdmf":
+        if args.frame is not None or args.no_walls:
+            _refuse("export", f"--{'frame' if args.frame is not None else 'no-walls'} is for --format extxyz "
+                              "(the XDMF sidecar names the stored container-frame arrays)")
+        suffixes = (".xdmf", ".xmf")
+    else:
+        suffixes = (".xyz", ".extxyz")
+    if args.out is not None and not args.out.lower().endswith(suffixes):
+        _refuse("export", f"--out: --format {args.format} must end in {' or '.join(suffixes)}, got {args.out!r}")
+    _input_kind("export", args.run_file, (RUN_SCHEMA,))
+    load_snapshots(args.run_file)  # one line if the run file holds none
+    out = output_path(args.run_file, args.format, args.out)
+    _check_output("export", out, schema=args.format, overwrite=True, hint="")
+    if args.format == "xdmf":
+        write_xdmf(args.run_file, out)
+    else:
+        write_extxyz(args.run_file, out, frame=args.frame or "container", walls=not args.no_walls)
+    print(f"written {out}")
+    return 0
+
+
 def main(argv=None) -> int:
     import jax
 
@@ -743,7 +964,7 @@ def main(argv=None) -> int:
 
     try:
         return {"run": _cmd_run, "collide": _cmd_collide, "bench": _cmd_bench, "sweep": _cmd_sweep,
-                "plot": _cmd_plot}[args.command](args)
+                "plot": _cmd_plot, "export": _cmd_export}[args.command](args)
     except SceneError as e:  # io.FileError included
         print(f"granjax {args.command}: {cli_terms(e)}", file=sys.stderr)
         return EXIT_USAGE
