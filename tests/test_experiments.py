@@ -5,6 +5,7 @@ together, as subprocesses, by the first test that asks for them (the notebook te
 they run while the notebook executes); the script tests then wait for their own. Every test
 that runs a script or the notebook is marked slow; the fits and the plots are the fast lane.
 """
+import base64
 import csv
 import json
 import math
@@ -113,8 +114,8 @@ def assert_ok(rows):
 
 @slow
 def test_notebook_runs_on_a_small_scene(runs, tmp_path):
-    """explore.ipynb executes top to bottom with 60 grains and 1 + 1 cycles, prints b and
-    draws the velocity field; the committed file carries no outputs."""
+    """explore.ipynb executes top to bottom with 60 grains and 1 + 1 cycles, prints b, draws
+    the velocity field and shows a GIF of the bed inline; the committed file carries no outputs."""
     import nbclient
     import nbformat
 
@@ -132,6 +133,9 @@ def test_notebook_runs_on_a_small_scene(runs, tmp_path):
     assert b > 0
     images = [o for c in code for o in c.outputs if o.output_type == "display_data" and "image/png" in o.data]
     assert len(images) == 1
+    gifs = [o for c in code for o in c.outputs if o.output_type == "display_data" and "image/gif" in o.data]
+    assert len(gifs) == 1 and "21 frames" in text
+    assert base64.b64decode(gifs[0].data["image/gif"])[:6] == b"GIF89a"
 
 
 @slow
