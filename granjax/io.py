@@ -435,6 +435,8 @@ def write_sweep(path, *, spec_json, records, chain_states, capacities, field_cel
         g["chain"] = np.asarray([r["chain"] for r in records], np.int32)
         g["rung"] = np.asarray([r["rung"] for r in records], np.int32)
         g["chain_start"] = np.asarray([int(r.get("chain_start", 0)) for r in records], np.int32)
+        # the seed of each record (a seed ensemble); stores written before it hold the spec's one seed
+        g["seed"] = np.asarray([int(r.get("seed", 0)) for r in records], np.int64)
         for k in _SWEEP_TEXT:
             g[k] = np.asarray([r[k] for r in records], dtype=h5py.string_dtype())
         if field_cells:
@@ -490,6 +492,7 @@ def _check_sweep(path, spec, cols, chains):
         raise _damaged(path, f"no dataset points/{missing[0]}")
     n = cols["frequency"].shape[0] if cols["frequency"].ndim == 1 else -1
     expected = len(spec["frequencies"]) * (len(spec.get("velocities", [])) if spec.get("protocol") == "slow" else 1)
+    expected *= max(1, len(spec.get("seeds") or ()))  # a record per point and seed
     if n != expected:
         raise _damaged(path, f"{n} points where its spec has {expected}")
     for k, v in cols.items():

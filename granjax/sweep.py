@@ -1,25 +1,25 @@
 """Sweeps over the (A, omega) plane on the batch engine, with a resumable HDF5 store.
 
-A sweep is a :class:`SweepSpec` (the points, the protocol and everything that
-decides the numbers). Fast cooling batches every point: points are sorted by
-steps per cycle (similar drives together: a batch runs in lockstep by cycles)
-and cut into batches of ``batch_size``. Slow cooling batches across
-frequencies: one chain per frequency, run down the velocities in step, each
-point starting from the end of the previous one in its chain (after a failed
-point the chain starts afresh from the fluidized start, marked ``chain_start``).
+A sweep is a :class:`SweepSpec` (the points, the protocol, the seeds and everything that
+decides the numbers). Its pending points become tasks (:mod:`granjax.schedule`), run
+longest first in this process, on worker processes (one per core by default from the
+command line) or on a Dask cluster. Fast cooling: points are sorted by steps per cycle
+(similar drives together: a batch runs in lockstep by cycles) and cut into batches of
+``batch_size``, a task each. Slow cooling: one chain per frequency and seed, a task each,
+run down the velocities, each point starting from the end of the previous one in its chain
+(after a failed point the chain starts afresh from the fluidized start, marked
+``chain_start``). A task takes nothing from another (no neighbour capacity compiled for
+another point), so a point's numbers depend only on its seed and its batch: the same on
+one worker, on two, or on a cluster.
 
-The store (:class:`SweepStore`, schema ``granjax.sweep/1``) holds one record
-per point (its parameters, the observables of :func:`granjax.protocols.point_summary`,
-a status and a message) and, for slow cooling, each chain's last end state.
-It is rewritten whole under a temporary name and renamed after every batch,
-so a killed sweep leaves either the previous or the new store, never a torn
-one; ``resume`` skips points already done. The store also keeps the neighbour
-capacities its batches ended with: a short batch (a point at 20 Hz or faster)
-takes one of those when it is at most a ladder rung larger than it needs, so
-such a sweep compiles its chunk a few times, not at nearly every point (a
-compile costs about as much as a whole point at 40-80 Hz on a CPU), and a
-resumed sweep allocates exactly as the uninterrupted one would have. A store written for another
-spec is refused.
+The store (:class:`SweepStore`, schema ``granjax.sweep/1``) holds one record per point and
+seed (its parameters, the observables of :func:`granjax.protocols.point_summary`, a status
+and a message) and, for slow cooling, each chain's last end state. This process is its
+only writer: it is rewritten whole under a temporary name and renamed after every finished
+task (and every finished rung of a chain), so a killed sweep leaves either the previous or
+the new store, never a torn one; ``resume`` skips points already done. The store also keeps
+the neighbour capacities its tasks ended with (for the record). A store written for
+another spec is refused.
 """
 from __future__ import annotations
 
@@ -57,11 +57,27 @@ class SweepSpec:
     # "Speed against accuracy", names gear at 20 steps a contact as the fast setting for b
     integrator: str = "verlet"
     steps_per_contact: float = 50.0
+    # a seed ensemble: every point once per seed (empty: the one ``seed``); a store keeps a
+    # record per point and seed, granjax.sweep.columns gives their mean and standard error
+    seeds: tuple = ()
 
     def __post_init__(self):
         k = self.steps_per_contact
         if isinstance(k, (int, np.integer)) and not isinstance(k, bool):  # 20 and 20.0: one spec
             object.__setattr__(self, "steps_per_contact", float(k))
+        object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
+
+    def seed_list(self) -> tuple:
+        """The seeds every point runs with (``seeds``, else the one ``seed``)."""
+        return self.seeds or (int(self.seed),)
+
+    def members(self):
+        """(frequency, velocity, chain, rung, seed) per record, in store order: every point of
+        the first seed, then of the next; a slow chain per frequency and seed."""
+        base = self.points()
+        n_chains = len(self.frequencies) if self.protocol == "slow" else 0
+        return [(f, v, c + j * n_chains if c >= 0 else -1, k, s)
+                for j, s in enumerate(self.seed_list()) for f, v, c, k in base]
 
     def points(self):
         """(frequency, velocity, chain index, rung) per point, in store order."""
@@ -77,6 +93,8 @@ class SweepSpec:
         for k in _STEPPING_DEFAULTS:
             if d[k] == _STEPPING_DEFAULTS[k]:
                 del d[k]
+        if not d["seeds"]:  # likewise the stores written before seed ensembles
+            del d["seeds"]
         return json.dumps(d, sort_keys=True)
 
     def scene_options(self) -> dict:
@@ -135,6 +153,8 @@ def check_spec(spec: SweepSpec):
         raise SceneError("need --discard >= 0 and --average >= 1 whole cycles")
     if spec.n_grains < 1:
         raise SceneError("need at least one grain")
+    if any(not 0 <= s < 2**32 for s in spec.seeds) or len(set(spec.seeds)) != len(spec.seeds):
+        raise SceneError(f"seeds must be distinct whole numbers in 0..{2**32 - 1}, got {list(spec.seeds)}")
     from .build import VARIANTS
 
     if spec.variant not in VARIANTS:
@@ -167,6 +187,7 @@ class SweepStore:
         # allocates as the uninterrupted one did (the same numbers)
         self.capacities = list(capacities)
         self.resumed = False  # open(): True when the points came from an existing store
+        self.schedule = None  # run_sweep(): counts of the tasks done, resubmitted and lost
         self._lock = None
 
     @classmethod
@@ -205,8 +226,8 @@ class SweepStore:
         if os.path.exists(path):
             check_output(path, schema=SCHEMA, overwrite=True)  # only a sweep store is replaced
         records = [dict(frequency=f, velocity=v, amplitude=v / (2 * math.pi * f), chain=c, rung=k, chain_start=0,
-                        protocol=spec.protocol, status="pending", message="")
-                   for f, v, c, k in spec.points()]
+                        seed=s, protocol=spec.protocol, status="pending", message="")
+                   for f, v, c, k, s in spec.members()]
         return cls(path, spec, records, {})
 
     def pending(self):
@@ -257,19 +278,54 @@ def read_store(path) -> SweepStore:
         for k, v in cols.items():
             x = v[i]
             r[k] = x.decode() if isinstance(x, bytes) else (x if np.ndim(x) else x.item())
+        r.setdefault("seed", int(spec.seed))  # a store written before seed ensembles
         records.append(r)
     return SweepStore(path, spec, records, d["chains"], capacities)
 
 
-def columns(store: SweepStore) -> dict:
-    """The store's points as numpy columns (what :mod:`granjax.plot` draws).
+def columns(store: SweepStore, *, per_seed: bool = False) -> dict:
+    """The store's points as numpy columns (what :mod:`granjax.plot` draws and fits).
 
-    Values a point does not have (a failed point's observables and field) are NaN.
+    One row per point: over a seed ensembles's records, every number is the mean over the
+    seeds whose run succeeded (``n_seeds`` of them; the status is ok when one did), and
+    ``damping_stderr`` is the standard error of that mean b (NaN below two seeds). Text
+    columns and the chain indices are the first seed's. ``per_seed``: one row per record
+    instead. Values a point does not have (a failed point's observables and field) are NaN.
     """
-    keys = list(dict.fromkeys(k for r in store.records for k in r))
+    records = store.records if per_seed else mean_over_seeds(store.records)
+    return record_columns(records)
+
+
+def mean_over_seeds(records) -> list:
+    """One record per (protocol, frequency, velocity): the mean of the ok seeds' numbers."""
+    groups = {}
+    one_seed = len({r.get("seed") for r in records}) <= 1
+    for i, r in enumerate(records):  # one seed: every record its own point (a grid may repeat one)
+        key = i if one_seed else (r.get("protocol"), float(r["frequency"]), float(r["velocity"]), r.get("rung"))
+        groups.setdefault(key, []).append(r)
+    out = []
+    for members in groups.values():
+        ok = [r for r in members if r.get("status") == "ok"]
+        row = dict(ok[0] if ok else members[0])
+        row.update({k: members[0][k] for k in ("chain", "rung", "seed", "chain_start") if k in members[0]})
+        for k, v in list(row.items()):
+            if k in ("frequency", "velocity", "amplitude", "chain", "rung", "seed", "chain_start"):
+                continue
+            if isinstance(v, (int, float, np.number, np.ndarray)) and not isinstance(v, bool) and len(ok) > 1:
+                row[k] = np.mean([np.asarray(r.get(k, np.nan), np.float64) for r in ok], axis=0)
+        b = np.asarray([float(r.get("damping", np.nan)) for r in ok])
+        row["n_seeds"] = len(ok)
+        row["damping_stderr"] = float(np.std(b, ddof=1) / np.sqrt(b.size)) if b.size > 1 else np.nan
+        out.append(row)
+    return out
+
+
+def record_columns(records) -> dict:
+    """Records (dicts) as numpy columns, NaN where a record lacks a number."""
+    keys = list(dict.fromkeys(k for r in records for k in r))
     out = {}
     for k in keys:
-        values = [r.get(k) for r in store.records]
+        values = [r.get(k) for r in records]
         shapes = [np.shape(v) for v in values if v is not None and np.ndim(v) > 0]
         if shapes:  # per-point arrays (velocity fields)
             values = [np.asarray(v, np.float64) if v is not None and np.shape(v) == shapes[0]
@@ -285,11 +341,11 @@ def columns(store: SweepStore) -> dict:
 # --- running -----------------------------------------------------------------------
 
 
-def point_scene(spec: SweepSpec, frequency, velocity):
+def point_scene(spec: SweepSpec, frequency, velocity, seed=None):
     from .build import paper_scene
 
-    return paper_scene(frequency=frequency, velocity=velocity, seed=spec.seed, n_grains=spec.n_grains,
-                       dtype=spec.dtype, **spec.scene_options())
+    return paper_scene(frequency=frequency, velocity=velocity, seed=spec.seed if seed is None else int(seed),
+                       n_grains=spec.n_grains, dtype=spec.dtype, **spec.scene_options())
 
 
 def check_scene(spec: SweepSpec, frequency, velocity):
@@ -320,6 +376,19 @@ def _failed(record, failure):
     record["message"] = f"unstable at step {failure.step} (t = {failure.time:.4g} s): {failure.message}"
 
 
+def _outcome(spec, res, fail, br) -> dict:
+    """A finished member's record fields (what the store's record is updated with)."""
+    rec = {}
+    if fail is not None:
+        _failed(rec, fail)
+        # what the point cost, as for the ok ones: the batch's wall time, and the steps it ran
+        rec["wall_seconds"], rec["steps"] = float(br.wall_seconds), float(fail.step)
+    else:
+        summary = point_summary(res, discard=spec.discard, average=spec.average, field_cells=spec.field_cells)
+        _fill(rec, summary, res, spec)
+    return rec
+
+
 def batches_fast(store: SweepStore, batch_size: int):
     """Pending points as (indices, scenes) batches, similar steps per cycle together.
 
@@ -328,120 +397,168 @@ def batches_fast(store: SweepStore, batch_size: int):
     uninterrupted one would have (and gets the same numbers).
     """
     pend = store.pending()
-    scenes = {i: point_scene(store.spec, store.records[i]["frequency"], store.records[i]["velocity"]) for i in pend}
+    recs = store.records
+    scenes = {i: point_scene(store.spec, recs[i]["frequency"], recs[i]["velocity"], recs[i].get("seed"))
+              for i in pend}
     order = sorted(pend, key=lambda i: (scenes[i].steps_per_cycle, i))
     groups = [order[k:k + batch_size] for k in range(0, len(order), batch_size)]
     return [(g, [scenes[i] for i in g]) for g in groups]
 
 
-# A batch shorter than this many steps may take a capacity already compiled, up to a rung
-# larger than it needs (granjax.neighbors.reusable): a compile costs about 7 s, a rung up
-# 12-30 % more per step (about 10-25 us of ~90), and these balance near 3e5 steps (measured
-# 2026-12-16, paper scene, float64, one core: 20 Hz and faster drives reuse, 10 Hz and slower
-# allocate what they need).
-REUSE_STEPS = 300_000
+def task_devices(devices):
+    import jax
+
+    return list(devices) if devices is not None else jax.local_devices()[:1]
 
 
-def _known(store: SweepStore, scenes):
-    steps = (store.spec.discard + store.spec.average) * max(s.steps_per_cycle for s in scenes)
-    return tuple(store.capacities) if steps < REUSE_STEPS else ()
+def fast_task(payload, emit):
+    """A batch of fast-cooling points (a worker's task): returns the capacity the batch ended
+    with and one ``(record index, record fields)`` per point. Single-device unless the caller
+    gave ``devices``; no neighbour capacity is taken from another task."""
+    spec = payload["spec"]
+    scenes = [point_scene(spec, f, v, s) for _, f, v, s in payload["points"]]
+    br = run_scenes(scenes, cycles=spec.discard + spec.average, snapshot_every_chunk=True,
+                    devices=task_devices(payload.get("devices")), progress=False)
+    points = [(i, _outcome(spec, res, fail, br)) for (i, *_), res, fail in zip(payload["points"], br.results,
+                                                                            br.failures)]
+    return {"capacity": br.capacity, "points": points}
 
 
-def run_sweep(store: SweepStore, *, batch_size: int = 16, progress: bool = True, devices=None,
-              on_batch=None) -> SweepStore:
-    """Run every pending point of ``store``, flushing it after each batch."""
+def chain_task(payload, emit):
+    """One slow-cooling chain from its ``rung`` on (a worker's task): ``emit`` hands over each
+    rung as it ends: its record index and fields, whether it started afresh, the end state."""
+    spec = payload["spec"]
+    seed, indices = payload["seed"], payload["indices"]
+    chain = Chain(payload["frequency"], payload["velocities"], rung=payload["rung"], state=payload["state"])
+
+    def on_batch(items, br):
+        for _, rung, _, res, fail, fresh in items:
+            st = None if res is None else HostState.of(res.state)
+            emit({"index": indices[rung], "record": _outcome(spec, res, fail, br), "fresh": fresh, "rung": rung,
+                  "state": None if st is None else dict(position=st.position, velocity=st.velocity,
+                                                        spin=st.spin, rung=rung),
+                  "capacity": br.capacity})
+
+    run_chains([chain], lambda f, v: point_scene(spec, f, v, seed), cycles=spec.discard + spec.average,
+               batch_size=1, on_batch=on_batch, scene_kwargs=spec.scene_options(),
+               progress=False, devices=task_devices(payload.get("devices")))
+    return {}
+
+
+def fast_tasks(store: SweepStore, batch_size: int, devices=None) -> list:
+    """The pending fast-cooling batches as tasks; cost: steps per cycle x cycles x grains."""
+    from .schedule import Task
+
     spec = store.spec
     cycles = spec.discard + spec.average
+    tasks = []
+    for indices, scenes in batches_fast(store, batch_size):
+        points = [(i, store.records[i]["frequency"], store.records[i]["velocity"], store.records[i].get("seed"))
+                  for i in indices]
+        cost = sum(s.steps_per_cycle for s in scenes) * cycles * spec.n_grains
+        tasks.append(Task(("fast", indices[0]), fast_task, dict(spec=spec, points=points, devices=devices), cost))
+    return tasks
+
+
+def chain_tasks(store: SweepStore, devices=None, only=None) -> list:
+    """The pending slow-cooling chains as tasks, each resumed at its first pending rung from
+    the stored end state of the rung before (which must have ended ok); cost: the pending
+    rungs' steps per cycle x cycles x grains. ``only``: the chain index to make (a rebuild)."""
+    from .schedule import Task
+
+    spec = store.spec
+    cycles = spec.discard + spec.average
+    by_chain = {}
+    for i, rec in enumerate(store.records):
+        by_chain.setdefault(rec["chain"], []).append(i)
+    tasks = []
+    for name, idx in by_chain.items():
+        if only is not None and name != only:
+            continue
+        idx.sort(key=lambda i: store.records[i]["rung"])
+        recs = [store.records[i] for i in idx]
+        pending = [r["rung"] for r in recs if r["status"] == "pending"]
+        if not pending:
+            continue
+        rung = min(pending)
+        state = None
+        if rung > 0 and recs[rung - 1]["status"] == "ok" and name in store.chain_states:
+            st = store.chain_states[name]
+            state = HostState(st["position"], st["velocity"], st["spin"])
+        seed = recs[0].get("seed", spec.seed)
+        # every scene of the ladder is built (and so checked) before any compute: a point the
+        # scene rules refuse (e.g. float32 at a slow drive) stops the sweep here, not midway
+        steps = sum(point_scene(spec, recs[k]["frequency"], recs[k]["velocity"], seed).steps_per_cycle
+                    for k in range(rung, len(recs)))
+        payload = dict(spec=spec, chain=name, indices=idx, frequency=recs[0]["frequency"],
+                       velocities=[r["velocity"] for r in recs], rung=rung, state=state, seed=seed, devices=devices)
+        tasks.append(Task(("slow", name), chain_task, payload, steps * cycles * spec.n_grains))
+    return tasks
+
+
+def run_sweep(store: SweepStore, *, batch_size: int = 1, progress: bool = True, devices=None,
+              on_batch=None, workers: int = 1, dask: Optional[str] = None) -> SweepStore:
+    """Run every pending point of ``store`` as tasks (:mod:`granjax.schedule`): fast-cooling
+    batches of ``batch_size`` points, one task per slow-cooling chain (per seed), longest
+    first. ``workers``: processes (1: in this process, ``devices`` sharding its batches);
+    ``dask``: a Dask scheduler address or ``local:N``. This process is the one writer: a
+    finished point is stored (the store flushed) as soon as it is back; ``on_batch(store)``
+    after every task. ``store.schedule`` then holds the counts of done, resubmitted and lost
+    tasks."""
+    from .schedule import Handlers, run_tasks
+
+    spec = store.spec
+    local = dask is None and workers <= 1
+    devs = devices if local else None
+    tasks = fast_tasks(store, batch_size, devs) if spec.protocol == "fast" else chain_tasks(store, devs)
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=len(store.records), initial=len(store.records) - len(store.pending()),
-                   unit="point", desc="sweep")
+                   unit="point", desc="sweep", smoothing=0.1)
 
-    def finish(indices, br):
-        _finish(store, indices, br, bar)
+    def store_point(i, rec, capacity):
+        store.records[i].update(rec)
+        if capacity is not None and capacity not in store.capacities:
+            store.capacities.append(capacity)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix_str(f"{store.counts()['failed']} failed")
+
+    def on_emit(task, m):  # a chain's rung
+        i = m["index"]
+        if m["fresh"]:
+            store.records[i]["chain_start"] = 1
+        if m["state"] is not None:
+            store.chain_states[task.payload["chain"]] = m["state"]
+        store_point(i, m["record"], m["capacity"])
+        store.flush()
+
+    def on_done(task, result):
+        for i, rec in result.get("points", ()):
+            store_point(i, rec, result["capacity"])
         store.flush()
         if on_batch is not None:
             on_batch(store)
 
-    try:
+    def rebuild(task):
         if spec.protocol == "fast":
-            for indices, scenes in batches_fast(store, batch_size):
-                br = run_scenes(scenes, cycles=cycles, snapshot_every_chunk=True, devices=devices,
-                                progress=progress, desc=f"batch of {len(indices)}",
-                                known_capacities=_known(store, scenes))
-                finish(indices, br)
-        else:
-            _run_slow(store, batch_size, progress, devices, finish)
+            return task  # nothing of a batch is stored before all of it is
+        again = chain_tasks(store, devs, only=task.payload["chain"])
+        return again[0] if again else None
+
+    def on_lost(task, reason):
+        indices = [p[0] for p in task.payload["points"]] if spec.protocol == "fast" else task.payload["indices"]
+        for i in indices:
+            if store.records[i]["status"] == "pending":
+                store_point(i, {"status": "failed", "message": f"not run: {reason}"}, None)
+        store.flush()
+
+    try:
+        store.schedule = run_tasks(tasks, Handlers(on_emit, on_done, rebuild, on_lost),
+                                   workers=workers, dask=dask)
     finally:
         if bar is not None:
             bar.close()
     return store
-
-
-def _finish(store: SweepStore, indices, br, bar):
-    """Fill the records of one finished batch."""
-    spec = store.spec
-    if br.capacity is not None and br.capacity not in store.capacities:
-        store.capacities.append(br.capacity)
-    for i, res, fail in zip(indices, br.results, br.failures):
-        rec = store.records[i]
-        if fail is not None:
-            _failed(rec, fail)
-            # what the point cost, as for the ok ones: the batch's wall time, and the
-            # steps it ran before it stopped
-            rec["wall_seconds"], rec["steps"] = float(br.wall_seconds), float(fail.step)
-        else:
-            summary = point_summary(res, discard=spec.discard, average=spec.average, field_cells=spec.field_cells)
-            _fill(rec, summary, res, spec)
-    if bar is not None:
-        bar.update(len(indices))
-        sim = sum(float(r.time[-1]) for r in br.results if r is not None)
-        bar.set_postfix_str(f"{store.counts()['failed']} failed, last batch {sim:.3g} s simulated "
-                            f"in {br.wall_seconds:.0f} s")
-
-
-def _run_slow(store, batch_size, progress, devices, finish):
-    """The slow protocol's chains (one per frequency) through :func:`granjax.protocols.run_chains`,
-    each resumed at its first pending rung from the stored end state of the rung before."""
-    spec = store.spec
-    # every scene of the ladder is built (and so checked) before any compute: a point the
-    # scene rules refuse (e.g. float32 at a slow drive) stops the sweep here, not midway
-    for i in store.pending():
-        point_scene(spec, store.records[i]["frequency"], store.records[i]["velocity"])
-    by_chain = {}
-    for i, rec in enumerate(store.records):
-        by_chain.setdefault(rec["chain"], []).append(i)
-    names, chains = [], []
-    for name, idx in by_chain.items():
-        idx.sort(key=lambda i: store.records[i]["rung"])
-        pending = [store.records[i]["rung"] for i in idx if store.records[i]["status"] == "pending"]
-        if not pending:
-            continue
-        rung = min(pending)
-        state = None
-        if rung > 0 and store.records[idx[rung - 1]]["status"] == "ok" and name in store.chain_states:
-            st = store.chain_states[name]
-            state = HostState(st["position"], st["velocity"], st["spin"])
-        names.append(name)
-        chains.append(Chain(store.records[idx[0]]["frequency"], [store.records[i]["velocity"] for i in idx],
-                            rung=rung, state=state))
-        by_chain[name] = idx
-
-    def on_batch(items, br):
-        indices = []
-        for k, rung, _, res, _, fresh in items:
-            i = by_chain[names[k]][rung]
-            if fresh:
-                store.records[i]["chain_start"] = 1
-            if res is not None:
-                st = HostState.of(res.state)
-                store.chain_states[names[k]] = dict(position=st.position, velocity=st.velocity, spin=st.spin,
-                                                    rung=rung)
-            indices.append(i)
-        finish(indices, br)
-
-    run_chains(chains, lambda f, v: point_scene(spec, f, v), cycles=spec.discard + spec.average, batch_size=batch_size,
-               on_batch=on_batch, known=lambda scenes: _known(store, scenes), scene_kwargs=spec.scene_options(),
-               progress=progress, devices=devices)
