@@ -17,6 +17,7 @@ import argparse
 import json
 import math
 import os
+import re
 import sys
 
 EXIT_USAGE = 2
@@ -24,6 +25,7 @@ EXIT_UNSTABLE = 3
 
 # Bounds on what the command line accepts, checked before any compute (docs/output-safety.md).
 MAX_SEED = 2**32 - 1  # numpy's seed words; the HDF5 attribute then always fits
+MAX_SEED_COUNT = 1000  # --seeds N
 MAX_STEPS = 2**31 - 1  # the step counter of one run is an int32
 MAX_FREQUENCY = 1e4  # Hz (the paper: 2.5-80 Hz)
 MAX_VELOCITY = 1e5  # cm/s, A omega (the paper: up to 2000; grains crush through each other long before)
@@ -132,10 +134,45 @@ def _grid(text):
 
 def usable_cores() -> int:
     """The cores this process may run on (``taskset`` and cgroup CPU sets count), at least 1."""
+    from .schedule import usable_cores as cores
+
+    return cores()
+
+
+def worker_count(text):
+    """argparse type: worker processes, at most the usable cores."""
+    n = number("a number of workers", lo=1, integer=True)(text)
+    if n > usable_cores():
+        raise argparse.ArgumentTypeError(f"at most the {usable_cores()} usable cores, got {n}")
+    return n
+
+
+def seed_set(text):
+    """argparse type: ``8`` (seeds 0..7) or ``3,5,9`` (those seeds) -> a tuple of seeds."""
+    items = [t.strip() for t in text.split(",")]
     try:
-        return max(len(os.sched_getaffinity(0)), 1)
-    except (AttributeError, OSError):  # no affinity interface (macOS, Windows)
-        return os.cpu_count() or 1
+        values = [int(t) for t in items]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a count (8: seeds 0-7) or seeds 3,5,9, got {text!r}") from None
+    if len(values) == 1:
+        if not 1 <= values[0] <= MAX_SEED_COUNT:
+            raise argparse.ArgumentTypeError(f"a count of seeds is 1 to {MAX_SEED_COUNT}, got {values[0]}")
+        return tuple(range(values[0]))
+    if any(not 0 <= v <= MAX_SEED for v in values) or len(set(values)) != len(values):
+        raise argparse.ArgumentTypeError(f"seeds must be distinct, 0 to {MAX_SEED}, got {text!r}")
+    return tuple(values)
+
+
+def dask_address(text):
+    """argparse type: ``tcp://HOST:PORT`` (a running Dask scheduler) or ``local:N``."""
+    if text.startswith("local:"):
+        n = text.split(":", 1)[1]
+        if not n.isdigit() or not 1 <= int(n) <= 1024:
+            raise argparse.ArgumentTypeError(f"local:N takes 1 to 1024 workers, got {text!r}")
+        return text
+    if not re.fullmatch(r"(tcp|tls|ucx|inproc)://[^\s]+", text):
+        raise argparse.ArgumentTypeError(f"expected tcp://HOST:PORT or local:N, got {text!r}")
+    return text
 
 
 def host_devices(n):
@@ -291,7 +328,15 @@ def _sweep_parser(sub, seed, grains, max_hours):
                    help="points per batch (default: on a CPU one per host device, i.e. per core; 16 on an "
                         "accelerator)")
     w.add_argument("--devices", type=device_count, default=None,
-                   help="on a CPU: host devices to shard each batch over (default: one per usable core)")
+                   help="on a CPU with --workers 1: host devices to shard each batch over in one process")
+    w.add_argument("--workers", type=worker_count, default=None,
+                   help="worker processes, one point or chain each at a time, longest first (default: one "
+                        "per usable core on a CPU, 1 on an accelerator; 1: in this process)")
+    w.add_argument("--seeds", type=seed_set, default=None, metavar="N|S1,S2,...",
+                   help="a seed ensemble: 8 runs every point with seeds 0-7, 3,5,9 with those; the store "
+                        "keeps every record, plots use the mean and its standard error")
+    w.add_argument("--dask", type=dask_address, default=None, metavar="tcp://HOST:8786|local:N",
+                   help="run the points on a Dask cluster (pip install 'granjax[dask]'; docs/sweeps.md)")
     w.add_argument("--out", type=_out_path, default="sweep.h5")
     w.add_argument("--resume", action="store_true",
                    help="continue the sweep stored in --out (none there yet: a fresh sweep, and it says so)")
@@ -585,6 +630,19 @@ def _sweep_spec(args):
     common = dict(protocol=args.protocol, discard=discard, average=average, seed=args.seed,
                   n_grains=args.grains, dtype=args.dtype, variant=args.variant,
                   integrator=args.integrator, steps_per_contact=float(args.steps_per_contact))
+    if args.seeds is not None:
+        if args.seed != 0:
+            _refuse("sweep", "give either --seed or --seeds")
+        if len(args.seeds) > 1:
+            common["seeds"] = args.seeds
+        else:
+            common["seed"] = args.seeds[0]
+    if args.workers is not None and args.workers > 1 and args.devices is not None:
+        _refuse("sweep", "--devices shards the batches of one process: it goes with --workers 1")
+    if args.dask is not None and (args.workers is not None or args.devices is not None):
+        _refuse("sweep", "--dask runs on the cluster's workers: leave out --workers and --devices")
+    if args.dask is not None:
+        _check_dask()
     _check_grains("sweep", args.grains)
     if args.grid is not None:
         if args.frequencies or args.velocities:
@@ -628,7 +686,7 @@ def _sweep_plan(args, spec):
         dt[v] = float(scene.params.dt)
     shortest = min(dt.values())
     cycles = spec.discard + spec.average
-    steps = [cycles * math.ceil(1.0 / (f * dt.get(v, shortest))) for f, v, _, _ in spec.points()]
+    steps = [cycles * math.ceil(1.0 / (f * dt.get(v, shortest))) for f, v, _, _, _ in spec.members()]
     _guard_steps("sweep", steps, scene.config.n_total, args.max_hours)
 
 
@@ -649,20 +707,40 @@ def _open_store(args, spec):
     return store
 
 
+def _default_workers(args) -> int:
+    """--workers, else one per usable core on a CPU and 1 on an accelerator (whose one device
+    takes whole batches: --batch-size)."""
+    if args.workers is not None or args.devices is not None or args.dask is not None:
+        return args.workers or 1
+    import jax
+
+    return usable_cores() if jax.default_backend() == "cpu" else 1
+
+
+def _check_dask():
+    try:
+        import dask.distributed  # noqa: F401
+    except ImportError:
+        _refuse("sweep", "--dask needs dask.distributed: pip install 'granjax[dask]' (or 'dask[distributed]')")
+
+
 def _cmd_sweep(args):
     spec = _sweep_spec(args)
     store = _open_store(args, spec)  # the writer lock, held from here to the end
     try:
         _sweep_plan(args, spec)
-        host_devices(args.devices)
+        if args.devices is not None:
+            host_devices(args.devices)
         from .sweep import run_sweep
 
+        workers = _default_workers(args)
         if args.batch_size is None:
             from .batch import default_batch_size
 
             args.batch_size = default_batch_size()
         try:
-            run_sweep(store, batch_size=args.batch_size, progress=not args.no_progress)
+            run_sweep(store, batch_size=args.batch_size, progress=not args.no_progress, workers=workers,
+                      dask=args.dask)
         except KeyboardInterrupt:
             done = store.counts()["ok"] + store.counts()["failed"]
             where = (f"{done} points are stored in {args.out}; rerun with --resume to continue"
