@@ -2,8 +2,8 @@
 recording every point (failed ones too) to HDF5 and CSV as the run goes.
 
 The scripts run no simulation loop of their own: every point goes through the library's
-batched sweep engine (:mod:`granjax.sweep`: fast cooling batches every point, slow cooling
-batches the frequencies' chains), whose store ``<out-dir>/<script>-<protocol>-sweep.h5`` makes
+sweep engine (:mod:`granjax.sweep`: fast-cooling batches and slow-cooling chains as tasks on
+one worker process per core by default, ``--workers``, or a Dask cluster, ``--dask``), whose store ``<out-dir>/<script>-<protocol>-sweep.h5`` makes
 an interrupted script resumable (``--resume``).
 Units are CGS (cm, g, s).
 """
@@ -111,7 +111,8 @@ def parser(description, *, quick, full):
                    help="points per batch of the sweep engine (default: on a CPU one per host device, "
                         "i.e. one scene per core; on an accelerator 16)")
     p.add_argument("--devices", type=devices, default=None,
-                   help="on a CPU: host devices to shard each batch over (default: one per core)")
+                   help="on a CPU with --workers 1: host devices to shard each batch over in one process")
+    add_workers(p)
     p.add_argument("--variant", default="literal",
                    choices=("literal", "shear_without_meff", "smooth_walls", "fill_20"),
                    help="a reading of the paper where it is ambiguous (granjax.build.VARIANTS; default literal)")
@@ -129,6 +130,36 @@ def parser(description, *, quick, full):
                         "velocity of it with this run's protocol, grains, seed, dtype, cycles, variant and time "
                         "stepping")
     return p
+
+
+def add_workers(p):
+    """--workers and --dask, as the granjax sweep command's (:func:`granjax.cli.worker_count`)."""
+    from granjax.cli import dask_address, worker_count
+
+    p.add_argument("--workers", type=worker_count, default=None,
+                   help="worker processes of the sweep engine, a point or chain each at a time, longest first "
+                        "(default: one per usable core on a CPU, 1 on an accelerator; 1: in this process)")
+    p.add_argument("--dask", type=dask_address, default=None, metavar="tcp://HOST:8786|local:N",
+                   help="run the points on a Dask cluster instead (docs/sweeps.md)")
+
+
+def default_workers(args) -> int:
+    """--workers, else one per usable core on a CPU and 1 on an accelerator. Starts JAX: call
+    it after :func:`default_batch_size`."""
+    if args.dask is not None and (args.workers is not None or args.devices is not None):
+        usage_error("--dask runs on the cluster's workers: leave out --workers and --devices")
+    if args.workers is not None and args.workers > 1 and args.devices is not None:
+        usage_error("--devices shards the batches of one process: it goes with --workers 1")
+    if args.dask is not None:
+        try:
+            import dask.distributed  # noqa: F401
+        except ImportError:
+            usage_error("--dask needs dask.distributed: pip install 'granjax[dask]'")
+    if args.workers is not None or args.devices is not None or args.dask is not None:
+        return args.workers or 1
+    from granjax.cli import usable_cores
+
+    return usable_cores() if jax.default_backend() == "cpu" else 1
 
 
 def _fmt(value):
@@ -171,17 +202,19 @@ def resolve(args, *, quick, full):
     batch = default_batch_size(args.devices)
     if args.batch_size is None:
         args.batch_size = batch
+    args.workers = default_workers(args)
     return args
 
 
 def default_batch_size(devices=None):
-    """Split a CPU into host devices (one per usable core, or ``devices``; an ``XLA_FLAGS``
-    setting of the user's wins), as ``granjax sweep`` does, and return the default batch: one
-    scene per device on a CPU, 16 on an accelerator (:func:`granjax.batch.default_batch_size`).
-    Must run before JAX starts its backend."""
+    """With ``devices``, split a CPU into that many host devices (an ``XLA_FLAGS`` setting of
+    the user's wins), as ``granjax sweep --devices`` does; return the default batch: one scene
+    per device on a CPU (one: a worker's batch), 16 on an accelerator
+    (:func:`granjax.batch.default_batch_size`). Must run before JAX starts its backend."""
     from granjax.cli import host_devices
 
-    host_devices(devices)
+    if devices is not None:
+        host_devices(devices)
     from granjax.batch import default_batch_size as per_device
 
     return per_device()
@@ -421,7 +454,8 @@ def _run_sweep_points(name, args, frequencies, velocities, protocol, keep_field,
     except SceneError as e:  # a store of other options or another writer: say so, do not mix
         usage_error(f"{e}".replace("choose another path", "choose another --out-dir"))
     with store:
-        sw.run_sweep(store, batch_size=args.batch_size, progress=progress)
+        sw.run_sweep(store, batch_size=args.batch_size, progress=progress, workers=getattr(args, "workers", 1),
+                     dask=getattr(args, "dask", None))
     out = []
     L, g = 100.0, 981.0
     for r in store.records:

@@ -60,7 +60,9 @@ def main(argv=None):
     p.add_argument("--dtype", choices=("float32", "float64"), default="float64")
     p.add_argument("--batch-size", type=int, default=None,
                    help="points per batch (default: on a CPU one per host device, i.e. per core; else 16)")
-    p.add_argument("--devices", type=int, default=None, help="on a CPU: host devices (default: one per core)")
+    p.add_argument("--devices", type=int, default=None,
+                   help="on a CPU with --workers 1: host devices to shard each batch over in one process")
+    common.add_workers(p)
     p.add_argument("--resume", action="store_true", help="continue the store of an interrupted run")
     p.add_argument("--out-dir", default=common.DEFAULT_OUT_DIR)
     args = p.parse_args(argv)
@@ -74,6 +76,7 @@ def main(argv=None):
     batch = common.default_batch_size(args.devices)  # host devices first, before JAX starts
     if args.batch_size is None:
         args.batch_size = batch
+    args.workers = common.default_workers(args)
 
     from granjax import SceneError, plot
     from granjax import sweep as sw
@@ -98,7 +101,7 @@ def main(argv=None):
           f"{args.max_velocity:g} cm/s), {args.grains} grains, "
           f"{args.discard} + {args.average} cycles, {len(store.pending())} to run", flush=True)
     t0 = time.perf_counter()
-    sw.run_sweep(store, batch_size=args.batch_size, progress=True)
+    sw.run_sweep(store, batch_size=args.batch_size, progress=True, workers=args.workers, dask=args.dask)
     wall = time.perf_counter() - t0
 
     cols = sw.columns(store)

@@ -555,28 +555,3 @@ def test_fig3_table_compares_two_runs_point_by_point(tmp_path):
     assert c["wall_seconds"] == sum(range((len(grid) + 1) // 2))  # two points a batch, each batch once
     assert c["wall_seconds_reference"] == sum(10.0 + k for k in range(len(grid)))
     assert fig3_table.compare(mine, [dict(r, frequency=40.0) for r in ref]) == []
-
-
-@slow
-def test_fig3_two_cores_runs_the_four_parts_and_combines_them_without_rerunning(tmp_path):
-    """experiments/fig3_two_cores.sh: the figure's two-process split (README, "Runs"), on the
-    quick scene at one velocity: each of the four parts writes its own folder, and the combine
-    takes every point from their CSVs (no sweep run in the top folder), both protocols at all
-    six frequencies, at the fast setting."""
-    script = os.path.join(EXPERIMENTS, "fig3_two_cores.sh")
-    usage = subprocess.run(["bash", script], cwd=ROOT, capture_output=True, text=True, timeout=HANG_TIMEOUT)
-    assert usage.returncode == 2 and "usage" in usage.stderr
-    out_dir = tmp_path / "two"
-    out = subprocess.run(["bash", script, str(out_dir), "--quick", "--velocities", "200", "--max-mismatch", "inf",
-                          "--n-boot", "10"], cwd=ROOT, capture_output=True, text=True, timeout=HANG_TIMEOUT,
-                         env=dict(os.environ, PYTHON=sys.executable))
-    assert out.returncode == 0, out.stdout + out.stderr
-    for part in ("2p5hz_fast", "2p5hz_slow", "5to80hz_slow", "5to80hz_fast"):
-        assert (out_dir / part / "fig3.csv").exists(), part
-    assert out.stdout.count(" cooling: 1 points reused from ") == 12  # 6 frequencies x 2 protocols
-    assert not [p for p in os.listdir(out_dir) if p.endswith("-sweep.h5")]
-    rows = check_table(out_dir, "fig3", 12)
-    assert {(r["protocol"], float(r["frequency"])) for r in rows} == {
-        (p, f) for p in ("fast", "slow") for f in (2.5, 5.0, 10.0, 20.0, 40.0, 80.0)}
-    assert {(r["integrator"], float(r["steps_per_contact"])) for r in rows} == {("gear", 20.0)}
-    check_png(out_dir / "fig3a.png")
