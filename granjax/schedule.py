@@ -81,7 +81,7 @@ def run_tasks(tasks: Sequence[Task], handlers: Handlers, *, workers: int = 1, da
     tasks = order(tasks)
     if dask:
         return run_dask(tasks, handlers, dask)
-    if workers <= 1 or len(tasks) <= 1 and workers <= 1:
+    if workers <= 1:
         for t in tasks:
             handlers.on_done(t, t.fn(t.payload, lambda m, t=t: handlers.on_emit(t, m)))
         return {"done": len(tasks), "resubmitted": 0, "lost": 0}
@@ -166,7 +166,10 @@ class Pool:
             for s in self.slots:
                 if s.task is None and queue:
                     s.task = queue.pop(0)
-                    s.conn.send((id(s.task), s.task.fn, s.task.payload))
+                    try:
+                        s.conn.send((id(s.task), s.task.fn, s.task.payload))
+                    except OSError:  # it died idle: its sentinel says so next, and the task goes again
+                        pass
             ready = set(wait([s.conn for s in self.slots] + [s.proc.sentinel for s in self.slots]))
             for s in self.slots:
                 if s.conn in ready:

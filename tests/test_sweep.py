@@ -91,16 +91,16 @@ def test_slow_cooling_chains_continue_from_the_previous_point(tmp_path):
         assert x["damping"] == pytest.approx(y["damping"], rel=1e-4)
 
 
-def test_short_batches_of_a_sweep_reuse_the_capacities_it_has_compiled(tmp_path, monkeypatch):
-    """The store keeps the neighbour capacities its batches ended with; a short batch is offered
-    them (and takes one only when at most a rung above its need, test_neighbors), a long batch
-    is not; the store keeps them for a resumed sweep."""
+def test_a_sweep_task_takes_no_neighbour_capacity_from_another(tmp_path, monkeypatch):
+    """A point's numbers must not depend on what ran before it in the same process (a list one
+    rung larger sums in another order): no batch is offered capacities compiled for other
+    points; the store still keeps the capacities its tasks ended with, for the record."""
     from granjax import protocols
 
     real, offered = protocols.run_scenes, []
 
     def spy(scenes, **kw):
-        offered.append(kw.get("known_capacities"))
+        offered.append(kw.get("known_capacities", ()))
         return real(scenes, **kw)
 
     monkeypatch.setattr(protocols, "run_scenes", spy)
@@ -109,13 +109,9 @@ def test_short_batches_of_a_sweep_reuse_the_capacities_it_has_compiled(tmp_path,
     path = tmp_path / "slow.h5"
     store = sw.run_sweep(sw.SweepStore.open(path, spec, resume=False), batch_size=1, progress=False)
     assert [r["status"] for r in store.records] == ["ok"] * 3
-    assert offered[0] == () and len(offered[1]) >= 1 and set(offered[1]) <= set(offered[2])
+    assert offered == [(), (), ()]
     assert 1 <= len(store.capacities) <= 3
     assert sw.read_store(path).capacities == store.capacities
-    monkeypatch.setattr(sw, "REUSE_STEPS", 10)  # every batch is now long: nothing offered
-    offered.clear()
-    sw.run_sweep(sw.SweepStore.open(tmp_path / "long.h5", spec, resume=False), batch_size=1, progress=False)
-    assert offered == [(), (), ()]
 
 
 @pytest.mark.parametrize("args, needle", [
