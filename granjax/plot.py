@@ -192,6 +192,7 @@ def damping(points, path, *, x="velocity", fit=None, L=100.0, g=981.0):
             if len(sel):
                 ax.plot(cols[x][sel].astype(float), cols["damping"][sel].astype(float), ls="none",
                         marker=marker, color=colour, mfc=fill, label=f"{f:g} Hz, {protocol}")
+                _stderr_bars(ax, cols, x, sel, colour)
         if fit is not None and x == "gamma" and np.isfinite(fit.get("C_g", np.nan)) and np.isfinite(fit.get("C_l", np.nan)):
             gam = cols["gamma"][idx].astype(float)
             gs = np.geomspace(gam.min(), gam.max(), 100)
@@ -215,6 +216,17 @@ def damping(points, path, *, x="velocity", fit=None, L=100.0, g=981.0):
     ax.set_ylabel("b (1/s)")
     add_legend(ax, fontsize=7, ncol=2)
     return save_figure(fig, path)
+
+
+def _stderr_bars(ax, cols, x, sel, colour):
+    """The standard error of a seed ensemble's mean b (``damping_stderr``), where there is one."""
+    if "damping_stderr" not in cols:
+        return
+    err = cols["damping_stderr"][sel].astype(float)
+    has = np.isfinite(err)
+    if has.any():
+        ax.errorbar(cols[x][sel][has].astype(float), cols["damping"][sel][has].astype(float), yerr=err[has],
+                    ls="none", color=colour, lw=0.8, capsize=2)
 
 
 def phase_diagram(points, path, *, L=100.0, g=981.0, grain_radius=1.0, max_mismatch=0.1):

@@ -121,6 +121,10 @@ def test_seed_ensembles_keep_every_record_and_columns_give_mean_and_stderr(tmp_p
     assert cols["damping_stderr"][0] == pytest.approx(1.0 / np.sqrt(3))  # sd 1 over sqrt(3)
     assert cols["damping"][1] == pytest.approx(3.0) and cols["damping_stderr"][1] == 0.0
     assert list(cols["status"]) == ["ok", "ok"]
+    from granjax import plot
+
+    fig = plot.damping(cols, tmp_path / "b.png")  # the mean with its standard error as a bar
+    assert len(fig.axes[0].containers) == 1 and (tmp_path / "b.png").stat().st_size > 0
     # a store written before seeds existed (no points/seed) reads with the spec's one seed
     one = sw.grid_spec([40.0], [100.0], discard=0, average=1, n_grains=20, field_cells=0, seed=7)
     assert "seeds" not in one.to_json()
