@@ -113,7 +113,8 @@ def parser(description, *, quick, full):
     p.add_argument("--devices", type=devices, default=None,
                    help="on a CPU: host devices to shard each batch over (default: one per core)")
     p.add_argument("--variant", default="literal",
-                   choices=("literal", "shear_without_meff", "smooth_walls", "fill_20"),
+                   choices=("literal", "shear_without_meff", "smooth_walls", "fill_20", "stiff_10",
+                            "stiff_10_gamma_kept", "stiff_100"),
                    help="a reading of the paper where it is ambiguous (granjax.build.VARIANTS; default literal)")
     p.add_argument("--integrator", default=COLUMN_DEFAULTS["integrator"], choices=("verlet", "gear", "euler"),
                    help="time-stepping scheme (default verlet; README, 'Speed against accuracy': "

@@ -529,6 +529,11 @@ VARIANTS = {
     "shear_without_meff": {"shear_mass": False},  # F_S = gamma_S v_rel, gamma_S = 30 g/s
     "smooth_walls": {"walls": "smooth", "wall_stiffness": 10.0},  # flat walls, no wall disks
     "fill_20": {"n_grains": PAPER_FILL_GRAINS},  # the 20 % filling the paper quotes
+    # a stiffer material: Y* = Y/(1 - nu^2) times 10 or 100, with gamma_n scaled alike (the
+    # paper's a = gamma_n (1 - nu^2) / Y kept) or kept; dt follows the automatic rule
+    "stiff_10": {"modulus": 10 * PAPER_MODULUS, "gamma_n": 10 * PAPER_GAMMA_N},
+    "stiff_10_gamma_kept": {"modulus": 10 * PAPER_MODULUS},
+    "stiff_100": {"modulus": 100 * PAPER_MODULUS, "gamma_n": 100 * PAPER_GAMMA_N},
 }
 
 
@@ -548,7 +553,8 @@ def paper_scene(
     """The scene of Saluena, Poeschel and Esipov (1999), in its "random fluidized" start.
 
     ``variant`` names a reading of the paper where it is ambiguous (:data:`VARIANTS`):
-    "literal" (default), "shear_without_meff", "smooth_walls", "fill_20". A variant's
+    "literal" (default), "shear_without_meff", "smooth_walls", "fill_20", "stiff_10",
+    "stiff_10_gamma_kept", "stiff_100". A variant's
     options are defaults; keyword arguments given explicitly win.
 
     Give the drive by its velocity amplitude A omega (``velocity``, cm/s) or by

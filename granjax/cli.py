@@ -279,7 +279,8 @@ def _sweep_parser(sub, seed, grains, max_hours):
     w.add_argument("--seed", type=seed, default=0, help=f"0 to {MAX_SEED} (default 0)")
     w.add_argument("--grains", type=grains, default=500)
     w.add_argument("--dtype", choices=("float32", "float64"), default="float32")
-    w.add_argument("--variant", choices=("literal", "shear_without_meff", "smooth_walls", "fill_20"),
+    w.add_argument("--variant", choices=("literal", "shear_without_meff", "smooth_walls", "fill_20", "stiff_10",
+                            "stiff_10_gamma_kept", "stiff_100"),
                    default="literal", help="a reading of the paper where it is ambiguous (README, 'Variants')")
     w.add_argument("--integrator", choices=("verlet", "gear", "euler"), default="verlet",
                    help="time-stepping scheme (default verlet; 'gear' with --steps-per-contact 20 is the "

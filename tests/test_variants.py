@@ -45,4 +45,15 @@ def test_variants_change_only_what_they_name():
     assert shear.config == base.config.__class__(**{**base.config.__dict__, "shear_mass": False})
     with pytest.raises(gj.SceneError, match="variant"):
         gj.paper_scene(variant="tuned")
-    assert set(VARIANTS) == {"literal", "shear_without_meff", "smooth_walls", "fill_20"}
+    assert set(VARIANTS) == {"literal", "shear_without_meff", "smooth_walls", "fill_20", "stiff_10",
+                             "stiff_10_gamma_kept", "stiff_100"}
+
+
+def test_stiff_variants_scale_the_modulus_and_keep_or_scale_gamma_n():
+    base = gj.paper_scene(dtype="float64")
+    for name, k_y, k_g in (("stiff_10", 10, 10), ("stiff_10_gamma_kept", 10, 1), ("stiff_100", 100, 100)):
+        s = gj.paper_scene(variant=name, dtype="float64")
+        assert float(s.params.modulus) == pytest.approx(k_y * float(base.params.modulus), rel=TOL["float64"]["same_route"])
+        assert float(s.params.gamma_n) == pytest.approx(k_g * float(base.params.gamma_n), rel=TOL["float64"]["same_route"])
+        # the automatic time step follows the Hertz contact time, t_c ~ Y*^(-2/5)
+        assert float(s.params.dt) < float(base.params.dt)
