@@ -52,6 +52,7 @@ TOL = {
         "record_times": 1e-9,  # spacing of the records against dt x steps between records (relative)
         "autodiff_rel": 1e-12,  # jax.grad of the drive against its closed-form derivative
         "autodiff_abs": 1e-9,
+        "fit_adam": 1e-6,  # granjax.fit's Adam optimum against the least-squares closed form (relative)
     },
     "float32": {
         "closed_form": 5e-3,
