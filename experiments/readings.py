@@ -67,21 +67,20 @@ class RunSet:
 
 
 LADDER = tuple(2000.0 / 1.44**k for k in range(15))  # 2000 .. 12.1 cm/s: every second point of fig3's grid
-STRONG = LADDER[:7]  # 2000 .. 224 cm/s
 STRONGEST = LADDER[:3]  # 2000, 1389, 964 cm/s
 
 
 def run_sets(quick=False):
     """The reduced set (10 + 10 cycles, float64, seed 0): slow cooling at 40 Hz for each scene
-    (both branches, the onset, the Gamma change; 40 Hz costs half of 20 Hz a cycle), the strong
-    drives at 20 Hz for the stiffer materials. The literal and 20 % scenes at 20 Hz, fast
+    (both branches, the onset, the Gamma change; 40 Hz costs half of 20 Hz a cycle), the three
+    strongest drives at 20 Hz for the stiffer materials. The literal and 20 % scenes at 20 Hz, fast
     cooling, with the same velocities and cycles are committed already (results/variants.csv)."""
     if quick:
         v = (400.0, 278.0)
         return [RunSet("literal", "slow", (40.0,), v, 1, 1, 40), RunSet("fill_20", "slow", (40.0,), v, 1, 1, 40),
                 RunSet("stiff_10", "fast", (40.0,), v, 1, 1, 40)]
     return [RunSet("literal", "slow", (40.0,), LADDER), RunSet("fill_20", "slow", (40.0,), LADDER, grains=606),
-            RunSet("stiff_10", "slow", (40.0,), LADDER), RunSet("stiff_10", "fast", (20.0,), STRONG),
+            RunSet("stiff_10", "slow", (40.0,), LADDER), RunSet("stiff_10", "fast", (20.0,), STRONGEST),
             RunSet("stiff_100", "fast", (20.0,), STRONGEST), RunSet("stiff_10_gamma_kept", "fast", (20.0,), STRONGEST)]
 
 
@@ -562,7 +561,7 @@ def matched_ratio(a, b, n_boot, seed):
 # --- the script -----------------------------------------------------------------------------
 
 
-def run_summary(rs: RunSet, rows):
+def run_summary(rs: RunSet, rows, out_dir):
     ok = [r for r in rows if r["status"] == "ok"]
     cycles = rs.discard + rs.average
     return {"name": rs.name, "variant": rs.variant, "protocol": rs.protocol, "frequencies": list(rs.frequencies),
@@ -573,7 +572,7 @@ def run_summary(rs: RunSet, rows):
             "dt": float(np.median([r["dt"] for r in ok])) if ok else None,
             "steps_per_cycle": float(np.median([r["steps"] / cycles for r in ok])) if ok else None,
             "wall_seconds": float(np.nansum([r["wall_seconds"] for r in rows])) if rows else 0.0,
-            "store": store_path(rs, "experiments/results")}
+            "store": store_path(rs, out_dir)}
 
 
 def load(args):
@@ -585,7 +584,7 @@ def load(args):
     by_variant, runs = {}, []
     for rs in run_sets(args.quick):
         rows = run_set(rs, args.out_dir, run=not args.no_run)
-        runs.append(run_summary(rs, rows))
+        runs.append(run_summary(rs, rows, args.out_dir))
         by_variant.setdefault(rs.variant, ([], []))
         by_variant[rs.variant][0].extend(r for r in rows if r["status"] != "pending")
         by_variant[rs.variant][1].append(f"results/readings/{rs.name}-sweep.h5")
