@@ -271,6 +271,11 @@ def branch_slope(v, b, groups, n_boot, seed):
     return float(slope(np.arange(v.size))), float(np.std(boots, ddof=1)) if n_boot > 1 else math.nan
 
 
+def lowest_b(p, sel):
+    """(frequency, lowest steady b) per frequency on the paper's axis."""
+    return [(f, float(p["damping"][sel & (p["frequency"] == f)].min())) for f in np.unique(p["frequency"][sel])]
+
+
 def law_features(p, reading, n_boot, seed):
     """C_g, C_l, the minimum and b there, the two slopes: rows, and the fit itself."""
     from granjax.fit import PAPER_C_G, PAPER_C_L, minimum_damping, minimum_velocity
@@ -290,7 +295,8 @@ def law_features(p, reading, n_boot, seed):
         "minimum_velocity": verdict(fit["minimum_velocity"], fit["minimum_velocity_err"], paper_min,
                                     0.05 * SQRT_LG, "sqrt(C_l g L / C_g); paper 2.1 sqrt(L g)", "cm/s"),
         "minimum_damping": verdict(b_min, b_min * rel, paper_bmin, paper_bmin * 0.5 * math.hypot(0.5, 0.005 / 0.45),
-                                   "2 sqrt(C_l C_g g / L) on the fitted laws", "1/s"),
+                                   "2 sqrt(C_l C_g g / L) on the fitted laws; the lowest measured b per frequency: "
+                                   + ", ".join(f"{f:.3g} Hz {b:.3g}" for f, b in lowest_b(p, sel)), "1/s"),
     }
     groups = np.char.add(p["frequency"][sel].astype(str), p["protocol"][sel])
     for name, mask, paper in (("gas_slope", fit["gas"], 1.0), ("liquid_slope", fit["liquid"], -1.0)):
