@@ -289,12 +289,15 @@ def law_features(p, reading, n_boot, seed):
     paper_min = minimum_velocity(PAPER_C_G, PAPER_C_L, L_BOX, G)
     paper_bmin = minimum_damping(PAPER_C_G, PAPER_C_L, L_BOX, G)
     n = f"{fit['n_gas']} gas, {fit['n_liquid']} liquid points"
+    few = lambda k, e: e if fit[k] >= 3 else None  # noqa: E731  (a bootstrap of < 3 points says nothing)
+    n += "" if min(fit["n_gas"], fit["n_liquid"]) >= 3 else "; fewer than 3 on a branch: no uncertainty"
     rows = {
-        "C_g": verdict(fit["C_g"], fit["C_g_err"], PAPER_C_G, 0.05, n),
-        "C_l": verdict(fit["C_l"], fit["C_l_err"], PAPER_C_L, 0.005, n),
-        "minimum_velocity": verdict(fit["minimum_velocity"], fit["minimum_velocity_err"], paper_min,
+        "C_g": verdict(fit["C_g"], few("n_gas", fit["C_g_err"]), PAPER_C_G, 0.05, n),
+        "C_l": verdict(fit["C_l"], few("n_liquid", fit["C_l_err"]), PAPER_C_L, 0.005, n),
+        "minimum_velocity": verdict(fit["minimum_velocity"], few("n_liquid", few("n_gas", fit["minimum_velocity_err"])),
+                                    paper_min,
                                     0.05 * SQRT_LG, "sqrt(C_l g L / C_g); paper 2.1 sqrt(L g)", "cm/s"),
-        "minimum_damping": verdict(b_min, b_min * rel, paper_bmin, paper_bmin * 0.5 * math.hypot(0.5, 0.005 / 0.45),
+        "minimum_damping": verdict(b_min, few("n_liquid", few("n_gas", b_min * rel)), paper_bmin, paper_bmin * 0.5 * math.hypot(0.5, 0.005 / 0.45),
                                    "2 sqrt(C_l C_g g / L) on the fitted laws; the lowest measured b per frequency: "
                                    + ", ".join(f"{f:.3g} Hz {b:.3g}" for f, b in lowest_b(p, sel)), "1/s"),
     }
@@ -412,7 +415,7 @@ def gamma_features(cols, reading, n_boot, seed):
 def direct_minima(cols):
     """{true frequency: A omega (true) of the lowest b}, slow cooling where it ran (else fast),
     steady points; refined by a parabola in log b over log A omega through the lowest point
-    and its two neighbours."""
+    and its two neighbours; a frequency whose lowest b is its first or last point is left out."""
     out = {}
     for protocol in ("fast", "slow"):  # slow last: it wins where both ran
         for f, idx in per_frequency(cols, protocol).items():
@@ -421,11 +424,10 @@ def direct_minima(cols):
             if x.size < 3:
                 continue
             k = int(np.argmin(y))
-            v = x[k]
-            if 0 < k < x.size - 1:
-                a, b, _ = np.polyfit(x[k - 1:k + 2], y[k - 1:k + 2], 2)
-                v = -b / (2 * a) if a > 0 else v
-            out[f] = float(np.exp(v))
+            if not 0 < k < x.size - 1:  # not bracketed: the minimum lies outside these points
+                continue
+            a, b, _ = np.polyfit(x[k - 1:k + 2], y[k - 1:k + 2], 2)
+            out[f] = float(np.exp(-b / (2 * a) if a > 0 else x[k]))
     return out
 
 
@@ -540,27 +542,33 @@ def closed_form(reading: Reading, literal_fit):
 
 
 def matched_ratio(a, b, n_boot, seed):
-    """b of scene a over b of scene b at the same (frequency, A omega, protocol), both steady:
-    {branch: {median, err (bootstrap), n}} for the gas (A omega > sqrt(L g)), liquid
-    (sqrt(R g) < A omega <= sqrt(L g), Gamma > 1) and all points."""
+    """b of scene a over b of scene b at the same (frequency, A omega, protocol), both ok:
+    {branch: {median, err (bootstrap), n, n_steady}} for the gas (A omega > sqrt(L g)), near
+    the minimum (sqrt(L g) / 2 < A omega <= 3 sqrt(L g) / 2), the liquid (sqrt(R g) < A omega
+    <= sqrt(L g), Gamma > 1) and all points; ``steady``: the same over the points steady in both."""
     def table(c):
-        m = steady(c)
-        return {(c["frequency"][i], round(c["velocity"][i], 6), c["protocol"][i]): (c["damping"][i], c["gamma"][i])
-                for i in np.flatnonzero(m)}
+        st = steady(c)
+        return {(c["frequency"][i], round(c["velocity"][i], 6), c["protocol"][i]): (c["damping"][i], c["gamma"][i],
+                                                                                   bool(st[i]))
+                for i in np.flatnonzero(c["ok"])}
 
     ta, tb = table(a), table(b)
     keys = sorted(set(ta) & set(tb))
     out = {}
     rng = np.random.default_rng(seed)
-    for name, test in (("gas", lambda v, g: v > SQRT_LG), ("liquid", lambda v, g: 31.3 < v <= SQRT_LG and g > 1),
-                       ("all", lambda v, g: True)):
-        r = np.array([ta[k][0] / tb[k][0] for k in keys if test(k[1], ta[k][1])])
-        if r.size == 0:
-            out[name] = {"median": None, "err": None, "n": 0}
-            continue
-        boots = [np.median(rng.choice(r, r.size)) for _ in range(n_boot)]
-        out[name] = {"median": float(np.median(r)), "err": float(np.std(boots, ddof=1)) if r.size > 1 else None,
-                     "n": int(r.size), "min": float(r.min()), "max": float(r.max())}
+    tests = (("gas", lambda v, g: v > SQRT_LG), ("near_minimum", lambda v, g: SQRT_LG / 2 < v <= 1.5 * SQRT_LG),
+             ("liquid", lambda v, g: 31.3 < v <= SQRT_LG and g > 1), ("all", lambda v, g: True))
+    for only_steady in (False, True):
+        for name, test in tests:
+            r = np.array([ta[k][0] / tb[k][0] for k in keys if test(k[1], ta[k][1])
+                          and (ta[k][2] and tb[k][2] or not only_steady)])
+            key = name + ("_steady" if only_steady else "")
+            if r.size == 0:
+                out[key] = {"median": None, "err": None, "n": 0}
+                continue
+            boots = [np.median(rng.choice(r, r.size)) for _ in range(n_boot)]
+            out[key] = {"median": float(np.median(r)), "err": float(np.std(boots, ddof=1)) if r.size > 1 else None,
+                        "n": int(r.size), "min": float(r.min()), "max": float(r.max())}
     return out
 
 
@@ -665,7 +673,7 @@ def markdown(out):
         if name in out:
             e = out[name]
             parts = [f"{br}: {e[br]['median']:.3g} +- {(e[br]['err'] or 0):.2g} ({e[br]['n']} points)"
-                     for br in ("gas", "liquid", "all") if e[br]["median"] is not None]
+                     for br in ("gas", "near_minimum", "liquid", "all", "all_steady") if e[br]["median"] is not None]
             lines += ["", f"{name.replace('_', ' ')}, {e['of']} at matched points: " + "; ".join(parts)]
     lines += ["", "| run | cycles | grains | points ok | stopped (cm/s) | dt (s) | steps a cycle | wall (s) |",
               "|---|---|---|---|---|---|---|---|"]
