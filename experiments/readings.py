@@ -18,7 +18,8 @@ strong drives run; each is set against the paper's value.
 
 Data: <data-dir>/fig3.csv (the literal model, 2.5-80 Hz, both protocols, 30 + 30 cycles),
 fig2.csv (slow cooling, the onset); the new runs' sweep stores <out-dir>/readings/*.h5
-(resumable). Writes <out-dir>/readings.json and readings.md.
+(resumable; --quick's under <out-dir>/readings-quick/). Writes <out-dir>/readings.json and
+readings.md.
 
     python experiments/readings.py --quick            # a minute: tiny runs, few resamples
     python experiments/readings.py                    # the reduced runs (resumed), the verdict
@@ -65,6 +66,11 @@ class RunSet:
     def name(self):
         return f"{self.variant}-{self.protocol}"
 
+    @property
+    def folder(self):
+        """The stores' folder under the output folder (the quick runs' apart from the full)."""
+        return "readings" if self.grains in (500, 606) else "readings-quick"
+
 
 LADDER = tuple(2000.0 / 1.44**k for k in range(15))  # 2000 .. 12.1 cm/s: every second point of fig3's grid
 STRONGEST = LADDER[:3]  # 2000, 1389, 964 cm/s
@@ -85,7 +91,7 @@ def run_sets(quick=False):
 
 
 def store_path(rs: RunSet, out_dir):
-    return os.path.join(out_dir, "readings", f"{rs.name}-sweep.h5")
+    return os.path.join(out_dir, rs.folder, f"{rs.name}-sweep.h5")
 
 
 def spec_of(rs: RunSet):
@@ -601,7 +607,7 @@ def load(args):
         runs.append(run_summary(rs, rows, args.out_dir))
         by_variant.setdefault(rs.variant, ([], []))
         by_variant[rs.variant][0].extend(r for r in rows if r["status"] != "pending")
-        by_variant[rs.variant][1].append(f"results/readings/{rs.name}-sweep.h5")
+        by_variant[rs.variant][1].append(f"results/{rs.folder}/{rs.name}-sweep.h5")
     if not args.quick:  # the committed 20 Hz fast-cooling points, same cycles and velocities
         for r in common.read_csv(os.path.join(d, "variants.csv")):
             if r["variant"] in by_variant and r["variant"] in ("literal", "fill_20"):
@@ -661,7 +667,7 @@ def markdown(out):
                       for r in [out] if r["readings"][n]["features"][k].get("paper") is not None), None)
              for k, _ in FEATURES}
     lines = ["# Which reading reproduces the paper's magnitudes", "",
-             f"`{out['command']}`. A cell: measured value +- its uncertainty, then **yes** (within 2 "
+             f"`{out['command']}`. A cell: measured value +- its uncertainty, then yes (within 2 "
              "uncertainties of the paper's value), (yes) (only with the paper's rounding: half its last "
              "digit) or no. Readings and features: experiments/readings.py; data per reading in readings.json.", "",
              "| feature | paper | " + " | ".join(names) + " |", "|---" * (len(names) + 2) + "|"]

@@ -151,4 +151,4 @@ def test_quick_mode_writes_every_reading_and_feature(tmp_path):
     lit = out["readings"]["literal"]["features"]
     assert lit["C_g"]["value"] > 0 and lit["C_g"]["err"] > 0 and lit["C_g"]["paper"] == fit.PAPER_C_G
     assert (tmp_path / "readings.md").read_text().startswith("# Which reading")
-    assert (tmp_path / "readings" / "fill_20-slow-sweep.h5").exists()
+    assert (tmp_path / "readings-quick" / "fill_20-slow-sweep.h5").exists()
