@@ -7,9 +7,7 @@ Importing granjax changes no JAX setting. float64 scenes (and float64 accumulato
 float32 scenes) need JAX's 64-bit types: ``jax.config.update("jax_enable_x64", True)``
 before making arrays. The ``granjax`` command and the experiment scripts switch them on.
 """
-__version__ = "0.1.0"
-
-from .scene import Config, Params, Scene, SceneError  # noqa: E402
+from .scene import Config, Params, Scene, SceneError, __version__  # noqa: E402
 from .build import Container, Drive, Material, Numerics, Parts, make_scene, paper_scene, time_step_rule  # noqa: E402
 from .simulate import Ledger, SimulationError, State, energies, init_state, observe, rollout, step  # noqa: E402
 from .engine import BatchResult, MemberFailure, RunResult, run, run_scenes  # noqa: E402

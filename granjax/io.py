@@ -32,7 +32,8 @@ import tempfile
 import h5py
 import numpy as np
 
-from .scene import SceneError
+from .observables import run_summary
+from .scene import SceneError, __version__
 from .walls import scene_walls
 
 SCHEMA = RUN_SCHEMA = "granjax.run/1"
@@ -355,8 +356,6 @@ def _seed_attr(seed):
 
 
 def scene_attrs(scene) -> dict:
-    from . import __version__
-
     p = scene.params
     attrs = {
         "schema": RUN_SCHEMA,
@@ -378,8 +377,6 @@ def scene_attrs(scene) -> dict:
 def write_run(path, result, *, extra_attrs=None) -> None:
     """Write a :class:`granjax.simulate.RunResult` to ``path`` (schema ``granjax.run/1``)."""
     scene, state = result.scene, result.state
-    from .observables import run_summary
-
     summary = run_summary(result)
 
     def write(f):
@@ -455,8 +452,6 @@ def read_run(path) -> dict:
 
 def write_sweep(path, *, spec_json, records, chain_states, capacities, field_cells) -> None:
     """The whole sweep store (schema ``granjax.sweep/1``), atomically."""
-    from . import __version__
-
     n = len(records)
 
     def write(f):
@@ -584,8 +579,6 @@ def write_experiment(path, *, attrs, columns, text_columns, fields) -> None:
     ``columns``: name -> list of values per point (``text_columns`` as strings, the rest as
     float64); ``fields``: point index -> dict of velocity-field arrays and scalars.
     """
-    from . import __version__
-
     def write(f):
         f.attrs["schema"] = EXPERIMENT_SCHEMA
         f.attrs["granjax_version"] = __version__

@@ -22,6 +22,7 @@ import warnings
 import numpy as np
 
 from .export import Snapshots, as_snapshots
+from .io import atomic_binary, atomic_file, check_target
 from .scene import SceneError
 
 # name -> (label, signed): what a frame can be coloured by; container-frame velocities unless "_lab".
@@ -223,8 +224,6 @@ def movie(source, out, *, quantity: str = "speed", frame: str = "lab", fps: floa
     frames = range(0, len(snaps), int(stride))
     from tqdm.auto import tqdm
 
-    from .io import atomic_file
-
     def write(name):
         with writer.saving(fig, name, dpi):
             for s in tqdm(frames, desc="granjax movie", unit="frame", disable=not progress):
@@ -258,8 +257,6 @@ def bed(source, out, snapshot=-1, **kwargs):
     out = os.fspath(out)
     if not out.lower().endswith(".png"):
         raise SceneError(f"unknown picture format for {out!r}: the output must end in .png")
-    from .io import atomic_binary, check_target
-
     check_target(out)  # the folder exists and takes a file
     fig = bed_figure(source, snapshot, **kwargs)
 

@@ -1,0 +1,72 @@
+"""The house's one-way imports: every granjax module sits on a floor, and imports (at the top or
+inside a function) only reach floors below it. A new module must be given its floor here."""
+import ast
+import pathlib
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1] / "granjax"
+
+# Floors, lowest first. The configuration at the ground; kernels; the step; batching; the one
+# host driver; observables; protocols and tools on the engine; sweeps and views; the CLI on top.
+FLOORS = [
+    ("_pytree",),
+    ("scene",),
+    ("contact", "walls", "integrators", "neighbors.capacity"),
+    ("neighbors.pairs",),
+    ("neighbors.jaxmd",),
+    ("neighbors",),
+    ("build", "simulate"),
+    ("batch",),
+    ("engine",),
+    ("observables", "fit"),
+    ("protocols", "collide", "bench", "calibrate", "io", "schedule"),
+    ("sensitivity", "sweep", "export"),
+    ("design", "movie", "plot"),
+    ("",),  # the package's __init__: the public API, re-exported
+    ("cli",),  # a thin layer over the public API
+    ("__main__",),
+]
+FLOOR = {name: k for k, names in enumerate(FLOORS) for name in names}
+
+
+def _module_name(path: pathlib.Path) -> str:
+    rel = path.relative_to(ROOT).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def _imports(path: pathlib.Path):
+    """(imported granjax module, line) for every relative import of the file."""
+    name = _module_name(path)
+    package = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
+    package = [p for p in package if p]
+    for node in ast.walk(ast.parse(path.read_text())):
+        if not isinstance(node, ast.ImportFrom) or node.level == 0:
+            continue
+        base = package[:len(package) - (node.level - 1)]
+        if node.module:
+            yield ".".join(base + node.module.split(".")), node.lineno
+        else:
+            for alias in node.names:
+                target = ".".join(base + [alias.name])
+                # "from . import x" names a module only where x is one
+                yield (target if target in FLOOR else ".".join(base)), node.lineno
+
+
+FILES = sorted(ROOT.rglob("*.py"))
+
+
+def test_every_module_has_a_floor():
+    missing = [_module_name(p) for p in FILES if _module_name(p) not in FLOOR]
+    assert not missing, f"give these modules a floor in tests/test_layout.py: {missing}"
+
+
+@pytest.mark.parametrize("path", FILES, ids=lambda p: _module_name(p) or "__init__")
+def test_imports_only_reach_down(path):
+    name = _module_name(path)
+    up = [(target, line) for target, line in _imports(path)
+          if target in FLOOR and target != name and FLOOR[target] >= FLOOR[name]]
+    assert not up, f"{name or 'granjax'} imports upwards or sideways: {up}"
