@@ -20,13 +20,14 @@ from .build import paper_scene
 
 def _timed(driver: Driver, steps: int, repeats: int):
     """(first call's seconds, the median of ``repeats`` clean timed calls): a call in which a
-    list was regrown (and so compiled again) is redone, not counted."""
+    list was regrown (and so compiled again) is not counted, and the same steps are timed again
+    from its start with the grown list."""
     t0 = time.perf_counter()
     driver.rollout(steps)
     first = time.perf_counter() - t0
     times = []
     while len(times) < repeats:
-        seconds, clean = driver.rollout(steps)
+        seconds, clean = driver.rollout(steps, rewind_after_regrowth=True)
         if driver.failures[0] is not None or not driver.active.any():
             raise RuntimeError("a benchmark scene went unstable: " + driver.failures[0].message)
         if clean:

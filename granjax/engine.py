@@ -111,6 +111,7 @@ class Driver:
         self.active = np.arange(padded) < self.n
         self.failures: list = [None] * padded
         self.reallocations = 0
+        self.regrown_start = None  # the state after the last regrowth, lists grown (see rollout)
         self._put()
 
     def _put(self):
@@ -141,9 +142,12 @@ class Driver:
         every = jnp.asarray(np.concatenate([every, np.full(self.active.size - every.size, every[0], np.int32)]))
         return self._until_clean(lambda: fn(self.params, self.state, every, jnp.asarray(self.active)))
 
-    def rollout(self, n_steps: int) -> tuple:
+    def rollout(self, n_steps: int, *, rewind_after_regrowth: bool = False) -> tuple:
         """Advance ``n_steps`` steps without records (the benchmark's chunk). Returns (seconds of
-        the last call, whether that call was the first: a regrown list compiles again)."""
+        the last call, whether that call was the first: a regrown list compiles again). With
+        ``rewind_after_regrowth``, a call that regrew the lists leaves the state at its start
+        (with the grown lists), so that the same steps can be timed again, compiled."""
+        regrowths = self.reallocations
         fn = rollout_fn(self.config, int(n_steps), self.mesh)
         timing = {}
 
@@ -156,6 +160,8 @@ class Driver:
             return new, None
 
         self._until_clean(call)
+        if rewind_after_regrowth and self.reallocations > regrowths:
+            self.state = self.regrown_start
         return timing["seconds"], timing["retries"] == 0
 
     def _until_clean(self, call):
@@ -184,6 +190,7 @@ class Driver:
         nbrs = nb.grown(self.config, self.params, positions, over_state.nbrs, attempt, known=self.known)
         self.state = self.state.replace(nbrs=nbrs)
         self._put()
+        self.regrown_start = self.state
 
     def _fail(self, new, bad, codes):
         """Freeze the members that faulted at the chunk start (finite) and record why: a failed

@@ -73,3 +73,25 @@ def test_the_drive_follows_params_replace():
     assert moved.amplitude == pytest.approx(2 * scene.amplitude, rel=1e-15)
     assert moved.frequency == scene.frequency == 40.0
     assert gj.run_summary(gj.run(moved, cycles=1))["velocity"] == pytest.approx(2 * 300.0, rel=1e-12)
+
+
+def test_the_benchmark_retimes_the_steps_of_a_call_that_regrew(monkeypatch):
+    """Driver.rollout(rewind_after_regrowth=True): a call whose lists overflowed is redone with
+    grown lists and not counted; the state goes back to its start, so the next call times the
+    same steps (as the benchmark's figures promise), compiled."""
+    from granjax import neighbors as nb
+    from granjax.engine import Driver
+
+    driver = Driver([_scene()])
+    real, calls = nb.overflowed, {"n": 0}
+
+    def once(config, nbrs):
+        calls["n"] += 1
+        return real(config, nbrs) | (calls["n"] == 1)
+
+    monkeypatch.setattr(nb, "overflowed", once)
+    _, clean = driver.rollout(50, rewind_after_regrowth=True)
+    assert not clean and driver.reallocations == 1
+    assert int(driver.state.step[0]) == 0  # back at the start, lists grown
+    _, clean = driver.rollout(50, rewind_after_regrowth=True)
+    assert clean and int(driver.state.step[0]) == 50
