@@ -2,7 +2,7 @@
 
 Every function draws one figure, saves it as PNG to ``path`` and returns the
 :class:`matplotlib.figure.Figure`. Figures are built on ``FigureCanvasAgg`` directly, so they
-do not touch the interactive backend of a notebook or a GUI session.
+do not touch the interactive backend of a notebook or a GUI.
 
 Point lists are what the experiment scripts record: dicts (or a table of columns) with
 ``frequency`` (Hz), ``velocity`` (A omega, cm/s), ``gamma``, ``damping`` (b, 1/s),
