@@ -406,6 +406,12 @@ def write_run(path, result, *, extra_attrs=None) -> None:
             sn = f.create_group("snapshots")
             for k, v in result.snapshots.items():
                 sn[k] = v
+            # the container's lab-frame position x(t) = A sin(omega t) and velocity at each snapshot
+            # (positions + container_position e_x are the lab-frame positions)
+            t = np.asarray(result.snapshots["time"], np.float64)
+            omega = 2.0 * math.pi * float(scene.frequency)
+            sn["container_position"] = float(scene.amplitude) * np.sin(omega * t)
+            sn["container_velocity"] = float(scene.amplitude) * omega * np.cos(omega * t)
 
     atomic_h5(path, write)
 

@@ -276,3 +276,20 @@ def test_unknown_formats_are_refused(run_file, tmp_path):
             call()
         _one_line(e, words)
     assert not (tmp_path / "bed.avi").exists() and not (tmp_path / "bed.jpg").exists()
+
+
+def test_the_run_file_stores_the_container_position_at_each_snapshot(tmp_path):
+    """snapshots/container_position is x(t) = A sin(omega t) at snapshots/time, and the lab-frame
+    positions the export computes are the stored ones plus it."""
+    scene = granjax.paper_scene(frequency=40.0, velocity=300.0, n_grains=30, box_side=20.0, dtype="float64")
+    result = granjax.run(scene, cycles=1, snapshot_every_chunk=True, snapshots_per_cycle=4)
+    path = tmp_path / "run.h5"
+    write_run(path, result)
+    with h5py.File(path, "r") as f:
+        t = f["snapshots/time"][()]
+        x = f["snapshots/container_position"][()]
+        u = f["snapshots/container_velocity"][()]
+    omega = 2 * np.pi * 40.0
+    np.testing.assert_allclose(x, scene.amplitude * np.sin(omega * t), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(u, scene.amplitude * omega * np.cos(omega * t), rtol=1e-12)
+    assert abs(x[1]) == pytest.approx(scene.amplitude, rel=1e-9)  # a quarter cycle
