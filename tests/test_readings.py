@@ -152,3 +152,18 @@ def test_quick_mode_writes_every_reading_and_feature(tmp_path):
     assert lit["C_g"]["value"] > 0 and lit["C_g"]["err"] > 0 and lit["C_g"]["paper"] == fit.PAPER_C_G
     assert (tmp_path / "readings.md").read_text().startswith("# Which reading")
     assert (tmp_path / "readings-quick" / "fill_20-slow-sweep.h5").exists()
+
+
+def test_no_run_draws_fig3_under_each_relabelling_as_a_png(tmp_path):
+    from PIL import Image
+
+    proc = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", "readings.py"), "--no-run", "--n-boot", "3",
+                           "--out-dir", str(tmp_path), "--data-dir", os.path.join(ROOT, "experiments", "results")],
+                          cwd=ROOT, capture_output=True, text=True, timeout=HANG_TIMEOUT,
+                          env={**os.environ, "PYTHONPATH": ROOT})
+    assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-4000:]
+    path = tmp_path / "readings_fig3.png"
+    with Image.open(path) as im:
+        im.load()
+        assert im.width > 0 and im.height > 0
+    assert not [p.name for p in tmp_path.iterdir() if p.name.endswith(".partial")]  # written whole, renamed
