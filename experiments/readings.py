@@ -622,7 +622,8 @@ def fig3_panel(ax, reading: Reading, cols, fit):
     if fit is not None:
         ax.plot(v, combined_law(v, fit["C_g"], fit["C_l"], L_BOX, G), color="C3", ls="--", lw=1.5,
                 label=f"granjax fit: $C_g$ = {fit['C_g']:.3g}, $C_l$ = {fit['C_l']:.3g}")
-        title += f" (min at {fit['minimum_velocity']:.3g} cm/s; paper {math.sqrt(PAPER_C_L * G * L_BOX / PAPER_C_G):.3g})"
+        paper_min = math.sqrt(PAPER_C_L * G * L_BOX / PAPER_C_G)
+        title += f" (min at {fit['minimum_velocity']:.3g} cm/s; paper {paper_min:.3g})"
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_title(title, fontsize=9)
