@@ -585,7 +585,9 @@ def main(argv=None):
     def log(msg):
         print(f"[{time.perf_counter() - started:6.0f} s] {msg}", flush=True)
 
-    import granjax  # noqa: F401  (x64 on)
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # the script's own setting: float64 scenes and ledgers
 
     n, box = args.grains, box_for(args.grains)
     costs = cost_variants(args.smooth_stiffness)

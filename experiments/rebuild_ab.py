@@ -24,6 +24,8 @@ def main(argv=None):
     import jax.numpy as jnp
     from jax import lax
 
+    jax.config.update("jax_enable_x64", True)  # the script's own setting: a float64 scene
+
     from granjax import neighbors as nbm
     from granjax.neighbors import jaxmd
     from granjax.build import paper_scene

@@ -570,7 +570,9 @@ def main(argv=None):
     cache = args.compile_cache or tempfile.mkdtemp(prefix="granjax-jax-cache-")
     jax.config.update("jax_compilation_cache_dir", cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    import granjax  # noqa: F401  (x64)
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # the script's own setting: float64 scenes and ledgers
 
     results, timings = kept_results(args, cfg, parts, json_path)
     scene_kw = dict(n_grains=cfg["grains"], box_side=cfg["box"], neighbors=cfg["neighbors"])

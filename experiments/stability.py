@@ -478,7 +478,9 @@ def main(argv=None):
     os.makedirs(args.out_dir, exist_ok=True)
     started = time.perf_counter()
 
-    import granjax  # noqa: F401  (x64 on)
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # the script's own setting: float64 scenes and ledgers
 
     linear = linear_limits() if not args.quick else {}
     for k, v in linear.items():
