@@ -81,6 +81,7 @@ def test_list_batch_equals_all_pairs_batch(batch_and_singles):
                                    atol=1e-6 * abs(ra.records["normal_gg"]).max())
 
 
+@pytest.mark.slow  # end to end or long: the full suite runs it
 def test_overflow_grows_the_lists_and_redoes_the_chunk(monkeypatch, batch_and_singles):
     scenes, br, _ = batch_and_singles
     real = nb.allocate
@@ -115,6 +116,7 @@ def test_a_failing_member_is_reported_and_the_others_finish(batch_and_singles):
                                    np.asarray(br.results[k].state.position), atol=1e-6)
 
 
+@pytest.mark.slow  # end to end or long: the full suite runs it
 def test_gradients_through_a_batch_equal_single_scene_gradients():
     scenes = _scenes()[:2]
     config = gb.batch_config(scenes)
@@ -141,6 +143,7 @@ def test_gradients_through_a_batch_equal_single_scene_gradients():
         assert abs(float(g)) > 0
 
 
+@pytest.mark.slow  # end to end or long: the full suite runs it
 def test_sharded_batch_equals_one_device(tmp_path):
     """Four host devices (a batch of 3 padded to 4) against one device, in a subprocess."""
     script = textwrap.dedent("""

@@ -68,6 +68,7 @@ def test_collide_json_keys():
     assert 0.9 < r["restitution"] < 1.0 and 0 < r["tangential_restitution"] < 1.0
 
 
+@pytest.mark.slow  # end to end or long: the full suite runs it
 def test_bench_json_keys():
     p = granjax("bench", "--json", "--steps", "100", "--repeats", "1")
     assert p.returncode == 0, p.stderr
@@ -75,6 +76,7 @@ def test_bench_json_keys():
     assert set(r) == {"float32", "float64"} and all(v > 0 for v in r.values())
 
 
+@pytest.mark.slow  # end to end or long: the full suite runs it
 def test_bench_batch_json_and_chart(tmp_path):
     chart = tmp_path / "b.png"
     p = granjax("bench", "--batch", "1,2", "--steps", "20", "--repeats", "1", "--devices", "1",
@@ -120,6 +122,7 @@ def test_unstable_run_exits_3_without_output(tmp_path):
     assert os.listdir(tmp_path) == []
 
 
+@pytest.mark.slow  # end to end or long: the full suite runs it
 @pytest.mark.parametrize("protocol", ["fast", "slow"])
 def test_run_protocol_json(tmp_path, protocol):
     out = tmp_path / "p.h5"

@@ -47,6 +47,7 @@ def settled_pile(neighbors="list", dtype="float64", n=200, box=40.0, steps=3000,
     return scene
 
 
+@pytest.mark.slow  # end to end or long: the full suite runs it
 def test_list_forces_equal_all_pairs_on_dense_moving_pile():
     scene = settled_pile()
     state = gj.run(scene, steps=3000).state  # dense pile at the bottom, still moving
@@ -71,6 +72,7 @@ def test_list_forces_equal_all_pairs_on_dense_moving_pile():
                                                abs=T["pair_sums"] * abs(float(aux2["elastic"])))
 
 
+@pytest.mark.slow  # end to end or long: the full suite runs it
 def test_overflow_is_detected_and_run_matches_all_pairs():
     """A list allocated with no spare room overflows as the gas collapses into a pile;
     run() reallocates and redoes the chunk, and the trajectory equals all pairs."""
@@ -179,6 +181,7 @@ def test_reusable_takes_a_known_capacity_at_most_one_rung_up():
     assert reusable(need, [Capacity(12, 40, 512), Capacity(16, 40, 512)]) == Capacity(12, 40, 512)
 
 
+@pytest.mark.slow  # end to end or long: the full suite runs it
 def test_a_reused_larger_capacity_gives_the_same_neighbours_and_steps():
     """allocate taking a known larger capacity (what a sweep does for short batches, so
     that its points share one compiled chunk): that capacity, the same neighbours, the same
@@ -325,6 +328,7 @@ def test_pair_list_holds_every_grain_and_wall_pair_within_reach_once(box, wall_r
         assert nbrs.wall_window.shape[0] < cfg.n_wall // 2
 
 
+@pytest.mark.slow  # end to end or long: the full suite runs it
 def test_the_force_kernel_stops_at_the_shortest_prefix_that_holds_every_pair():
     """A pair list with far more slots than pairs: the kernel over the chosen prefix gives the
     forces of the whole list (the slots it skips are empty), and the index is the shortest

@@ -92,6 +92,7 @@ def test_two_dissipation_estimates_agree_at_the_convective_point():
     assert point["balance_error"] < TOL["float32"]["balance_averaged"]  # fast_cooling: the paper scene, float32
 
 
+@pytest.mark.slow  # end to end or long: the full suite runs it
 def test_slow_cooling_keeps_lab_velocities_at_the_switch():
     scene = gj.paper_scene(frequency=20.0, velocity=720.0, n_grains=100)
     state = gj.run(scene, cycles=1).state

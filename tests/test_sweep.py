@@ -33,6 +33,7 @@ def _done(path):
         return 0
 
 
+@pytest.mark.slow  # end to end or long: the full suite runs it
 def test_a_killed_sweep_resumes_to_the_uninterrupted_result(tmp_path):
     whole = tmp_path / "whole.h5"
     r = _granjax("sweep", *TINY, "--out", str(whole))
@@ -92,6 +93,7 @@ def test_slow_cooling_chains_continue_from_the_previous_point(tmp_path):
         assert x["damping"] == pytest.approx(y["damping"], rel=1e-4)
 
 
+@pytest.mark.slow  # end to end or long: the full suite runs it
 def test_a_sweep_task_takes_no_neighbour_capacity_from_another(tmp_path, monkeypatch):
     """A point's numbers must not depend on what ran before it in the same process (a list one
     rung larger sums in another order): no batch is offered capacities compiled for other
@@ -129,6 +131,7 @@ def test_bad_sweep_input_is_one_line_and_exit_2(tmp_path, args, needle):
     assert not list(tmp_path.iterdir())
 
 
+@pytest.mark.slow  # end to end or long: the full suite runs it
 def test_plot_commands_draw_from_a_store(tmp_path):
     path = tmp_path / "s.h5"
     spec = sw.grid_spec([40.0], [200.0, 400.0], discard=1, average=1, n_grains=30, field_cells=5)

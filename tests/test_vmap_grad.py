@@ -22,6 +22,7 @@ def stack(trees):
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
 
 
+@pytest.mark.slow  # end to end or long: the full suite runs it
 def test_vmap_over_amplitudes_equals_separate_runs():
     amplitudes = [0.0, 0.5, 2.0, 5.0]
     base = small_scene(amplitude=max(amplitudes))
