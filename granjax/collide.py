@@ -21,7 +21,6 @@ contact, so they do not depend on where inside a step the contact ends):
 from __future__ import annotations
 
 import math
-from typing import Optional
 
 import jax
 import numpy as np

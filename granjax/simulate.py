@@ -21,9 +21,7 @@ from __future__ import annotations
 import functools
 from typing import Any, Optional
 
-import jax
 import jax.numpy as jnp
-import numpy as np
 from jax import lax
 
 from . import neighbors as nb
@@ -192,7 +190,6 @@ def contact_forces(config: Config, params: Params, position, velocity, spin, t, 
     ``prefix`` overrides that choice with an index into the prefixes (a batch passes the
     one that serves all its members, so that the switch stays a switch under vmap).
     """
-    n = config.n_grains
     f = position.dtype
     mat = material(params)
     inv_mass = 1.0 / params.mass
