@@ -147,12 +147,20 @@ def usable_cores() -> int:
     return cores()
 
 
-def worker_count(text):
-    """argparse type: worker processes, at most the usable cores."""
-    n = number("a number of workers", lo=1, integer=True)(text)
-    if n > usable_cores():
-        raise argparse.ArgumentTypeError(f"at most the {usable_cores()} usable cores, got {n}")
-    return n
+def per_core(what: str):
+    """An argparse type: a whole number of ``what`` from 1 to the usable cores."""
+
+    def parse(text):
+        n = number(f"a number of {what}", lo=1, integer=True)(text)
+        if n > usable_cores():
+            raise argparse.ArgumentTypeError(f"at most the {usable_cores()} usable cores, got {n}")
+        return n
+
+    return parse
+
+
+worker_count = per_core("workers")  # worker processes
+device_count = per_core("devices")  # host devices
 
 
 def seed_set(text):
@@ -192,17 +200,6 @@ def host_devices(n):
     if "xla_force_host_platform_device_count" not in flags:
         n = n or usable_cores()
         os.environ["XLA_FLAGS"] = (flags + f" --xla_force_host_platform_device_count={n}").strip()
-
-
-_host_devices = host_devices  # the name used before
-
-
-def device_count(text):
-    """argparse type: host devices, at most the usable cores."""
-    n = number("a number of devices", lo=1, integer=True)(text)
-    if n > usable_cores():
-        raise argparse.ArgumentTypeError(f"at most the {usable_cores()} usable cores, got {n}")
-    return n
 
 
 def _png_path(text):
