@@ -34,12 +34,12 @@ COLUMNS = (
     "damping", "damping_lab_frame", "wall_power", "dissipation_power", "power_mismatch",
     "mean_sum_mv2", "max_collective_velocity", "balance_error", "max_overlap", "wall_seconds",
     "chain_start", "status", "error", "error_step", "error_time", "variant",
-    "integrator", "steps_per_contact",
+    "integrator", "steps_per_contact", "n_seeds", "damping_stderr",
 )
 TEXT_COLUMNS = ("protocol", "dtype", "status", "error", "variant", "integrator")
 # What a CSV written before a column existed stands for (the library's defaults then, and the
 # scripts' defaults now: granjax.sweep.SweepSpec's; not imported here, JAX must not start yet).
-COLUMN_DEFAULTS = {"integrator": "verlet", "steps_per_contact": 50.0}
+COLUMN_DEFAULTS = {"integrator": "verlet", "steps_per_contact": 50.0, "n_seeds": 1.0, "damping_stderr": math.nan}
 # Eq. (4) is a steady-state rate: a point counts as steady (for the fits and the onset of
 # convection) when its two dissipation estimates agree this well.
 STEADY_MISMATCH = 0.1
@@ -52,6 +52,13 @@ def number(what, **bounds):
     from granjax.cli import number as cli_number
 
     return cli_number(what, **bounds)
+
+
+def seed_set(text):
+    """argparse type: a seed count or list (:func:`granjax.cli.seed_set`)."""
+    from granjax.cli import seed_set as cli_seed_set
+
+    return cli_seed_set(text)
 
 
 def devices(text):
@@ -103,6 +110,10 @@ def parser(description, *, quick, full):
                    help="number of grains " + mode_help("grains"))
     p.add_argument("--seed", type=number("an integer seed", lo=0, hi=MAX_SEED, integer=True), default=0,
                    help="seed of the fluidized start (default 0)")
+    p.add_argument("--seeds", type=seed_set, default=None, metavar="N|S1,S2,...",
+                   help="a seed ensemble, as granjax sweep --seeds: 8 runs every point with seeds 0-7, 3,5,9 with "
+                        "those; the store keeps every seed's record, the CSV, the fits and the plots the mean over "
+                        "seeds with its standard error (damping_stderr)")
     # float64: the slowest drives of the paper (A omega below ~24 cm/s) are refused in float32
     # (positions in a 100 cm box cannot resolve a step of the container there)
     p.add_argument("--dtype", choices=("float32", "float64"), default="float64", help="default float64")
@@ -197,6 +208,13 @@ def resolve(args, *, quick, full):
     for path in args.reuse:
         if not os.path.isfile(path):
             problems.append(f"--reuse {path}: no such file")
+    if getattr(args, "seeds", None) is not None:
+        if args.seed != 0:
+            problems.append("give either --seed or --seeds")
+        if args.reuse:
+            problems.append("--reuse takes single-seed rows: leave it out with --seeds")
+        if len(args.seeds) == 1:  # one seed: the single-seed run of that seed
+            args.seed, args.seeds = args.seeds[0], None
     if problems:
         usage_error("; ".join(problems))
     args.mode = "quick" if args.quick else "full"
@@ -417,31 +435,56 @@ def run_points(recorder, args, frequencies, velocities, protocol, *, keep_field=
     reason) the chain starts afresh, ``chain_start`` = True. Frequencies whose points an
     ``--reuse`` CSV holds are taken from it, not run. Returns the rows, in frequency order.
     """
+    return run_protocols(recorder, args, frequencies, velocities, (protocol,), keep_field=keep_field,
+                         progress=progress)
+
+
+def run_protocols(recorder, args, frequencies, velocities, protocols, *, keep_field=False, progress=True):
+    """:func:`run_points` for several protocols in one pass of the sweep engine
+    (:func:`granjax.sweep.run_sweeps`): all their tasks longest first on the same workers, so
+    that the fast-cooling points keep a core busy while the longest slow chain runs. The rows
+    are recorded protocol by protocol, in ``protocols``' order; returns them."""
     if keep_field and args.reuse:
         usage_error("--reuse: a CSV holds no velocity fields; run these points")
+    from granjax import sweep as sw
+
     tables = {path: _reuse_table(path) for path in args.reuse}
-    reused = {f: reusable_rows(args, f, velocities, protocol, tables) for f in frequencies}
-    to_run = [f for f in frequencies if reused[f] is None]
-    for f in frequencies:
-        if reused[f] is not None:
-            print(f"{recorder.name}: f = {f:g} Hz, {protocol} cooling: {len(velocities)} points reused from "
-                  f"{reused[f][0]['reused_from']}", flush=True)
-    new = _run_sweep_points(recorder.name, args, to_run, velocities, protocol, keep_field, progress) if to_run else []
+    reused, stores = {}, {}
+    for protocol in protocols:
+        reused[protocol] = {f: reusable_rows(args, f, velocities, protocol, tables) for f in frequencies}
+        for f in frequencies:
+            if reused[protocol][f] is not None:
+                print(f"{recorder.name}: f = {f:g} Hz, {protocol} cooling: {len(velocities)} points reused from "
+                      f"{reused[protocol][f][0]['reused_from']}", flush=True)
+        to_run = [f for f in frequencies if reused[protocol][f] is None]
+        if to_run:
+            stores[protocol] = _open_sweep(recorder.name, args, to_run, velocities, protocol)
+    try:
+        if stores:
+            sw.run_sweeps(list(stores.values()), batch_size=args.batch_size, progress=progress,
+                          workers=getattr(args, "workers", 1), dask=getattr(args, "dask", None))
+    finally:
+        for store in stores.values():
+            store.close()
     rows = []
-    for f in frequencies:
-        for row, field in (((r, None) for r in reused[f]) if reused[f] is not None else
-                           ((r, fd) for r, fd in new if same(r["frequency"], f))):
-            rows.append(recorder.add(row, field))
+    for protocol in protocols:
+        new = _rows_of(stores[protocol], args, protocol, keep_field) if protocol in stores else []
+        for f in frequencies:
+            for row, field in (((r, None) for r in reused[protocol][f]) if reused[protocol][f] is not None else
+                               ((r, fd) for r, fd in new if same(r["frequency"], f))):
+                rows.append(recorder.add(row, field))
     return rows
 
 
-def _run_sweep_points(name, args, frequencies, velocities, protocol, keep_field, progress):
+def _open_sweep(name, args, frequencies, velocities, protocol):
+    """The sweep store of one protocol's points, opened (its writer lock held)."""
     from granjax import SceneError
     from granjax import sweep as sw
 
+    seeds = tuple(getattr(args, "seeds", None) or ())
     spec = sw.grid_spec(frequencies, velocities, protocol=protocol, discard=int(args.discard),
                         average=int(args.average), seed=args.seed, n_grains=args.grains, dtype=args.dtype,
-                        field_cells=20, variant=getattr(args, "variant", "literal"), **stepping(args))
+                        field_cells=20, variant=getattr(args, "variant", "literal"), seeds=seeds, **stepping(args))
     try:  # options the scene rules refuse (a dt above the stability bound): before any compute
         sw.check_spec(spec)
         sw.check_scene(spec, frequencies[0], velocities[0])
@@ -451,18 +494,24 @@ def _run_sweep_points(name, args, frequencies, velocities, protocol, keep_field,
     tag = "" if variant == "literal" else f"-{variant}"
     path = os.path.join(args.out_dir, f"{name}{tag}-{protocol}-sweep.h5")
     try:  # the writer lock from here; without --resume an earlier store of this script is replaced
-        store = sw.SweepStore.open(path, spec, resume=args.resume, overwrite=not args.resume)
+        return sw.SweepStore.open(path, spec, resume=args.resume, overwrite=not args.resume)
     except SceneError as e:  # a store of other options or another writer: say so, do not mix
         usage_error(f"{e}".replace("choose another path", "choose another --out-dir"))
-    with store:
-        sw.run_sweep(store, batch_size=args.batch_size, progress=progress, workers=getattr(args, "workers", 1),
-                     dask=getattr(args, "dask", None))
+
+
+def _rows_of(store, args, protocol, keep_field):
+    """The rows (and velocity fields) of a finished store, one per point (the mean over the
+    seeds of an ensemble: the store keeps each seed's record)."""
+    from granjax import sweep as sw
+
+    variant = getattr(args, "variant", "literal")
     out = []
     L, g = 100.0, 981.0
-    for r in store.records:
+    for r in (sw.mean_over_seeds(store.records) if store.spec.seeds else store.records):
         row = {k: math.nan for k in COLUMNS if k not in TEXT_COLUMNS}
         row.update({k: _plain(r[k]) for k in COLUMNS if k in r and k not in TEXT_COLUMNS})
-        row.update(protocol=protocol, n_grains=args.grains, seed=args.seed, dtype=args.dtype,
+        row.update(protocol=protocol, n_grains=args.grains, seed=r.get("seed", args.seed), dtype=args.dtype,
+                   n_seeds=int(r.get("n_seeds", 1)), damping_stderr=float(r.get("damping_stderr", math.nan)),
                    discard_cycles=args.discard, average_cycles=args.average,
                    scaled_velocity=r["velocity"] / math.sqrt(L * g),
                    chain_start=bool(r.get("chain_start", 0)) if protocol == "slow" else False,

@@ -1,7 +1,10 @@
 """One damper design from the paper scene: maximise the damping b at an operating point over
 the box side and the wall-disk radius (granjax.design), confirm the optimum against the paper's
 design on fresh seeds, write experiments/results/design.json (the path and the confirmation)
-and the resumable path store design.h5 beside it.
+, the path's figure design.png and the resumable path store design.h5 beside it (the same run
+as `granjax design --frequency 20 --velocity 300 --params box_side,wall_radius --bounds
+box_side=80:120,wall_radius=0.6:1.5 --seeds 4 --confirm-seeds 8 --iterations 4 --out design.h5 --plot
+design.png`).
 
     python experiments/design.py                # 20 Hz, 300 cm/s, the paper scene
     python experiments/design.py --quick        # a 50-grain scene in a 25 cm box, 2 iterations
@@ -10,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import os
 import sys
 
@@ -25,6 +27,8 @@ def main(argv=None):
     p.add_argument("--velocity", type=common.number("a velocity in cm/s", lo=0, hi=1e5, lo_open=True), default=300.0)
     p.add_argument("--iterations", type=common.number("iterations", lo=1, hi=1000, integer=True), default=4)
     p.add_argument("--seeds", type=common.number("seeds", lo=2, hi=256, integer=True), default=4)
+    p.add_argument("--confirm-seeds", type=common.number("seeds", lo=2, hi=256, integer=True), default=8,
+                   help="fresh seeds of the confirmation (default 8)")
     p.add_argument("--out-dir", default=common.DEFAULT_OUT_DIR)
     args = p.parse_args(argv)
     design = importlib.import_module("granjax.design")
@@ -36,12 +40,14 @@ def main(argv=None):
                   confirm_seeds=2, frequency=80.0)
     else:
         kw = dict(bounds={"box_side": (80.0, 120.0), "wall_radius": (0.6, 1.5)}, seeds=args.seeds, spinup=5,
-                  discard=2, average=4, iterations=args.iterations, confirm_seeds=args.seeds,
+                  discard=2, average=4, iterations=args.iterations, confirm_seeds=args.confirm_seeds,
                   frequency=args.frequency)
     out = design.design(velocity=args.velocity, params=("box_side", "wall_radius"), store=store, **kw)
     path = os.path.join(args.out_dir, "design-quick.json" if args.quick else "design.json")
-    with open(path, "w") as fh:
-        json.dump(out, fh, indent=1)
+    common.write_json(path, out)
+    from granjax import plot
+
+    plot.design_path(out, os.path.join(args.out_dir, "design-quick.png" if args.quick else "design.png"))
     c = out["confirmation"]
     print(f"gain {c['gain']:.3f} +- {c['gain_stderr']:.3f} (b {c['baseline_damping']:.4g} -> "
           f"{c['optimum_damping']:.4g} 1/s); written {path}")

@@ -135,9 +135,10 @@ def main(argv=None):
     rec = common.Recorder(args.out_dir, "fig3", args, total)
     print(f"fig3 ({args.mode}): {total} points ({', '.join(args.protocols)} cooling), {args.grains} grains, "
           f"{args.discard:g} + {args.average:g} cycles", flush=True)
-    for protocol in ("fast", "slow"):
-        if protocol in args.protocols:
-            common.run_points(rec, args, args.frequencies, args.velocities, protocol)
+    # both protocols in one pass of the sweep engine: the fast points keep a core busy while the
+    # longest slow chain (2.5 Hz, about a quarter of the figure) runs
+    common.run_protocols(rec, args, args.frequencies, args.velocities,
+                         [p for p in ("fast", "slow") if p in args.protocols])
 
     fit, fit_error = fit_points(rec.rows, protocols=tuple(args.fit_protocols), n_boot=args.n_boot, seed=args.seed,
                                 max_mismatch=args.max_mismatch)

@@ -30,7 +30,7 @@ FULL = dict(amplitudes=(1e-3, 0.5, 6), frequencies=(5.0, 160.0, 6), discard=10, 
 QUICK = dict(amplitudes=(0.01, 0.05, 2), frequencies=(40.0, 80.0, 2), discard=1, average=1, grains=30)
 COLUMNS = ("frequency", "velocity", "amplitude", "gamma", "scaled_amplitude", "scaled_frequency", "damping",
            "damping_lab_frame", "wall_power", "dissipation_power", "power_mismatch", "max_collective_velocity",
-           "balance_error", "max_overlap", "dt", "steps", "status", "message")
+           "balance_error", "max_overlap", "dt", "steps", "status", "message", "n_seeds", "damping_stderr")
 
 
 def _range(text):
@@ -55,6 +55,9 @@ def main(argv=None):
     p.add_argument("--max-velocity", type=float, default=2000.0,
                    help="drop grid points with A omega above this (cm/s; default 2000, the paper's range)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seeds", type=common.seed_set, default=None, metavar="N|S1,S2,...",
+                   help="a seed ensemble (as granjax sweep --seeds): the store keeps every seed's record, the CSV "
+                        "and the plot the mean over seeds (damping_stderr, n_seeds)")
     # float64: the grid's slowest drives (A omega ~ 2 cm/s) are below what float32 resolves
     # in a 100 cm box (make_scene refuses them in float32)
     p.add_argument("--dtype", choices=("float32", "float64"), default="float64")
@@ -84,8 +87,10 @@ def main(argv=None):
     amplitudes = np.geomspace(args.amplitudes[0], args.amplitudes[1], args.amplitudes[2])
     frequencies = np.geomspace(args.frequencies[0], args.frequencies[1], args.frequencies[2])
     try:
-        spec = sw.scaled_grid(amplitudes, frequencies, discard=args.discard, average=args.average, seed=args.seed,
-                              n_grains=args.grains, dtype=args.dtype, max_velocity=args.max_velocity)
+        seed = args.seeds[0] if args.seeds else args.seed
+        spec = sw.scaled_grid(amplitudes, frequencies, discard=args.discard, average=args.average, seed=seed,
+                              n_grains=args.grains, dtype=args.dtype, max_velocity=args.max_velocity,
+                              seeds=tuple(args.seeds) if args.seeds and len(args.seeds) > 1 else ())
     except SceneError as e:
         common.usage_error(str(e))
     os.makedirs(args.out_dir, exist_ok=True)

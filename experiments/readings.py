@@ -62,10 +62,11 @@ class RunSet:
     discard: int = 10
     average: int = 10
     grains: int = 500
+    tag: str = ""  # tells apart two sets of one variant and protocol (their stores)
 
     @property
     def name(self):
-        return f"{self.variant}-{self.protocol}"
+        return f"{self.variant}-{self.protocol}" + (f"-{self.tag}" if self.tag else "")
 
     @property
     def folder(self):
@@ -79,16 +80,24 @@ STRONGEST = LADDER[:3]  # 2000, 1389, 964 cm/s
 
 def run_sets(quick=False):
     """The reduced set (10 + 10 cycles, float64, seed 0): slow cooling at 40 Hz for each scene
-    (both branches, the onset, the Gamma change; 40 Hz costs half of 20 Hz a cycle), the three
-    strongest drives at 20 Hz for the stiffer materials. The literal and 20 % scenes at 20 Hz, fast
-    cooling, with the same velocities and cycles are committed already (results/variants.csv)."""
+    (both branches, the onset, the Gamma change; 40 Hz costs half of 20 Hz a cycle); for the
+    stiffer materials 20 Hz over the whole ladder, fast cooling (the three strongest drives, then
+    the rest), and slow cooling for stiff_10 beside the literal scene's on the same ladder (the
+    liquid branch). The literal and 20 % scenes at 20 Hz, fast cooling, with the same velocities
+    and cycles are committed already (results/variants.csv)."""
     if quick:
         v = (400.0, 278.0)
         return [RunSet("literal", "slow", (40.0,), v, 1, 1, 40), RunSet("fill_20", "slow", (40.0,), v, 1, 1, 40),
                 RunSet("stiff_10", "fast", (40.0,), v, 1, 1, 40)]
+    rest = LADDER[len(STRONGEST):]
     return [RunSet("literal", "slow", (40.0,), LADDER), RunSet("fill_20", "slow", (40.0,), LADDER, grains=606),
             RunSet("stiff_10", "slow", (40.0,), LADDER), RunSet("stiff_10", "fast", (20.0,), STRONGEST),
-            RunSet("stiff_100", "fast", (20.0,), STRONGEST), RunSet("stiff_10_gamma_kept", "fast", (20.0,), STRONGEST)]
+            RunSet("stiff_100", "fast", (20.0,), STRONGEST), RunSet("stiff_10_gamma_kept", "fast", (20.0,), STRONGEST),
+            RunSet("stiff_10", "fast", (20.0,), rest, tag="20hz"),
+            RunSet("stiff_10_gamma_kept", "fast", (20.0,), rest, tag="20hz"),
+            RunSet("stiff_100", "fast", (20.0,), rest, tag="20hz"),
+            RunSet("literal", "slow", (20.0,), LADDER, tag="20hz"),
+            RunSet("stiff_10", "slow", (20.0,), LADDER, tag="20hz")]
 
 
 def store_path(rs: RunSet, out_dir):
@@ -190,7 +199,7 @@ READINGS = (
     Reading("fill_20", data="fill_20", note="606 grains: the 20 % filling of the paper's note [3]"),
     Reading("stiff_10", data="stiff_10", note="Y* and gamma_n times 10 (the paper's a = gamma_n / Y* kept)"),
     Reading("stiff_10_gamma_kept", data="stiff_10_gamma_kept", note="Y* times 10, gamma_n kept (a / 10)"),
-    Reading("stiff_100", data="stiff_100", note="Y* and gamma_n times 100 (a kept); strong drives only"),
+    Reading("stiff_100", data="stiff_100", note="Y* and gamma_n times 100 (a kept); 20 Hz, fast cooling only"),
 )
 
 
@@ -652,6 +661,37 @@ def draw_fig3(out, fig3_cols, path):
     return plot.save_figure(fig, path)
 
 
+# b of one scene over another's at matched points (matched_ratio)
+STIFFNESS_RATIOS = (("filling_effect", "fill_20", "literal"), ("stiffness_effect", "stiff_10", "literal"),
+                    ("stiffness_effect_gamma_kept", "stiff_10_gamma_kept", "literal"),
+                    ("stiffness_effect_100", "stiff_100", "literal"))
+STIFF_PANELS = ("literal_reduced", "stiff_10", "stiff_10_gamma_kept", "stiff_100")
+
+
+def draw_stiff(out, data, path):
+    """Fig. 3(a) of the new runs, one panel per scene (:data:`STIFF_PANELS`): the literal scene
+    and the stiffer materials on the same reduced set, the paper's law (solid) and the scene's
+    own fit (dashed) over the points."""
+    from granjax import plot
+
+    fig = plot.new_figure(11.0, 8.5)
+    axes = fig.subplots(2, 2, sharex=True, sharey=True).ravel()
+    by_name = {r.name: r for r in READINGS}
+    for ax, name in zip(axes, STIFF_PANELS):
+        reading = by_name[name]
+        cols = data.get(reading.data, (None,))[0]
+        if cols is None:
+            ax.set_title(f"{name}: no data", fontsize=9)
+            continue
+        fig3_panel(ax, reading, cols, out["readings"].get(name, {}).get("fit"))
+        plot.add_legend(ax, fontsize=6, ncol=2, loc="upper right")
+    for ax in axes:
+        ax.label_outer()
+    fig.suptitle("The stiffer materials against the literal scene (10 + 10 cycles, 20 and 40 Hz): the paper's law "
+                 "(solid), each scene's fit (dashed)", fontsize=10)
+    return plot.save_figure(fig, path)
+
+
 # --- the script -----------------------------------------------------------------------------
 
 
@@ -694,8 +734,9 @@ def load(args):
     return data, runs
 
 
-def verdict_table(args):
-    data, runs = load(args)
+def verdict_table(args, data=None, runs=None):
+    if data is None:
+        data, runs = load(args)
     out = {"command": "python experiments/readings.py" + (" --quick" if args.quick else ""),
            "criterion": "agree: |measured - paper| <= 2 err (the measured uncertainty); agree_rounded: within "
                         "2 sqrt(err^2 + paper_rounding^2), paper_rounding half the paper's last stated digit",
@@ -721,7 +762,7 @@ def verdict_table(args):
                 k: alt[k] for k in ("C_g", "C_g_err", "C_l", "C_l_err", "minimum_velocity", "n_gas", "n_liquid")}
         out["readings"][reading.name] = entry
     cols = {k: v[0] for k, v in data.items()}
-    for name, a, b in (("filling_effect", "fill_20", "literal"), ("stiffness_effect", "stiff_10", "literal")):
+    for name, a, b in STIFFNESS_RATIOS:
         if cols.get(a) is not None and cols.get(b) is not None:
             out[name] = {"of": f"b({a}) / b({b})", **matched_ratio(cols[a], cols[b], args.n_boot, args.seed)}
     return out
@@ -749,7 +790,7 @@ def markdown(out):
         p = paper[k]
         cells = [fmt(out["readings"][n]["features"].get(k)) for n in names]
         lines.append(f"| {label} | {'' if p is None else f'{p:.3g}'} | " + " | ".join(cells) + " |")
-    for name in ("filling_effect", "stiffness_effect"):
+    for name, _, _ in STIFFNESS_RATIOS:
         if name in out:
             e = out[name]
             parts = [f"{br}: {e[br]['median']:.3g} +- {(e[br]['err'] or 0):.2g} ({e[br]['n']} points)"
@@ -777,8 +818,9 @@ def main(argv=None):
     args = p.parse_args(argv)
     args.n_boot = args.n_boot or (20 if args.quick else N_BOOT)
     common.default_batch_size()
-    out = verdict_table(args)
     os.makedirs(args.out_dir, exist_ok=True)
+    data, runs = load(args)
+    out = verdict_table(args, data, runs)
     common.write_json(os.path.join(args.out_dir, "readings.json"), out)
     text = markdown(out)
     from granjax.io import atomic_text
@@ -786,6 +828,8 @@ def main(argv=None):
     atomic_text(os.path.join(args.out_dir, "readings.md"), lambda fh: fh.write(text))
     fig3_rows = common.read_csv(os.path.join(args.data_dir, "fig3.csv"))
     draw_fig3(out, columns_of(fig3_rows), os.path.join(args.out_dir, "readings_fig3.png"))
+    if not args.quick:
+        draw_stiff(out, data, os.path.join(args.out_dir, "readings_stiff_fig3.png"))
     print(text)
     return 0
 

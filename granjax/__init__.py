@@ -18,6 +18,7 @@ from .protocols import fast_cooling, slow_cooling, slow_cooling_amplitudes  # no
 from .sensitivity import lyapunov_growth, window_damping  # noqa: E402
 from .sensitivity import sensitivity  # noqa: E402  (the function; the module: importlib.import_module)
 from .calibrate import calibrate  # noqa: E402
+from .design import design  # noqa: E402  (the function; the module: importlib.import_module)
 
 __all__ = [
     "Config", "Params", "Scene", "SceneError", "make_scene", "paper_scene", "time_step_rule",
@@ -26,5 +27,5 @@ __all__ = [
     "rollout", "run", "step", "__version__", "BatchResult", "MemberFailure", "run_scenes",
     "collide", "damping", "gamma", "run_summary", "scaled_units", "velocity_field",
     "fast_cooling", "slow_cooling", "slow_cooling_amplitudes",
-    "sensitivity", "lyapunov_growth", "window_damping", "calibrate",
+    "sensitivity", "lyapunov_growth", "window_damping", "calibrate", "design",
 ]

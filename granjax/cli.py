@@ -10,6 +10,7 @@
     granjax export   a run file's snapshots for ParaView/VisIt (xdmf) or OVITO (extxyz)
     granjax sensitivity  d b / d theta at a drive point, with standard errors over seeds
     granjax calibrate    fit gamma_n and Y* (gamma_s, mu) to a restitution table (CSV)
+    granjax design       maximise b at a drive point over geometry and material, by gradient
 
 Arguments are checked before any compute (and before JAX is imported); a user
 mistake prints one line on stderr and exits with status 2; a simulation that
@@ -1022,7 +1023,8 @@ def _sensitivity_parsers(sub, grains):
     s.add_argument("--velocity", type=number("a velocity in cm/s", lo=0, hi=MAX_VELOCITY, lo_open=True), default=600.0)
     s.add_argument("--params", type=_param_list, default=["gamma_n", "amplitude", "box_side"],
                    help="comma-separated parameters (default gamma_n,amplitude,box_side)")
-    s.add_argument("--seeds", type=number("a number of seeds", lo=2, hi=MAX_SEEDS, integer=True), default=8)
+    s.add_argument("--seeds", type=seed_set, default=tuple(range(8)), metavar="N|S1,S2,...",
+                   help="8: seeds 0-7 (the default); 3,5,9: those seeds; at least 2")
     s.add_argument("--spinup", type=whole, default=10, help="cycles at the base parameters, once per seed")
     s.add_argument("--discard", type=whole, default=2, help="cycles each perturbed copy settles")
     s.add_argument("--average", type=number("a number of cycles", lo=1, hi=MAX_SENS_CYCLES, integer=True), default=4)
@@ -1037,6 +1039,98 @@ def _sensitivity_parsers(sub, grains):
                    "(default gamma_n,modulus with contact times, else gamma_n)")
     c.add_argument("--radius", type=number("a radius in cm", lo=RADIUS_RANGE[0], hi=RADIUS_RANGE[1]), default=1.0)
     c.add_argument("--json", action="store_true")
+    _design_parser(sub, grains, whole)
+
+
+def _bounds(text):
+    """argparse type: ``box_side=80:120,wall_radius=0.6:1.5`` -> {name: (lo, hi)}."""
+    from .sensitivity import PARAMETERS
+
+    out = {}
+    for item in text.split(","):
+        m = re.fullmatch(r"\s*(\w+)\s*=\s*([^:]+):(.+)", item)
+        if not m or m.group(1) not in PARAMETERS or m.group(1) in out:
+            raise argparse.ArgumentTypeError(f"expected NAME=LO:HI,... with distinct names among "
+                                             f"{','.join(PARAMETERS)}, got {text!r}")
+        lo, hi = (number(f"a bound of {m.group(1)}")(v.strip()) for v in (m.group(2), m.group(3)))
+        if not hi > lo:
+            raise argparse.ArgumentTypeError(f"{m.group(1)}: the upper bound must exceed the lower, got {item!r}")
+        out[m.group(1)] = (lo, hi)
+    return out
+
+
+def _design_parser(sub, grains, whole):
+    d = sub.add_parser("design", help="maximise b at a drive point over geometry and material, by gradient")
+    d.add_argument("--frequency", type=number("a frequency in Hz", lo=0, hi=MAX_FREQUENCY, lo_open=True), default=20.0)
+    d.add_argument("--velocity", type=number("a velocity in cm/s", lo=0, hi=MAX_VELOCITY, lo_open=True), default=300.0)
+    d.add_argument("--params", type=_param_list, default=["box_side", "wall_radius"],
+                   help="comma-separated design parameters (default box_side,wall_radius)")
+    d.add_argument("--bounds", type=_bounds, default=None, metavar="NAME=LO:HI,...",
+                   help="bounds of every design parameter (default: its baseline value +- 20 %%)")
+    d.add_argument("--objective", choices=("damping", "damping_per_mass"), default="damping",
+                   help="b (default), or b per gram of grains (differs where the grains' mass changes: "
+                        "radius_scale)")
+    d.add_argument("--seeds", type=seed_set, default=tuple(range(4)), metavar="N|S1,S2,...",
+                   help="seeds of the estimates (default 4: seeds 0-3; at least 2)")
+    d.add_argument("--confirm-seeds", type=number("a number of seeds", lo=2, hi=MAX_SEEDS, integer=True),
+                   default=None, help="fresh seeds (10000, 10001, ...) of the confirmation (default: as many as --seeds)")
+    d.add_argument("--spinup", type=whole, default=5, help="cycles at the baseline, once per seed (default 5)")
+    d.add_argument("--discard", type=whole, default=2, help="cycles each design settles (default 2)")
+    d.add_argument("--average", type=number("a number of cycles", lo=1, hi=MAX_SENS_CYCLES, integer=True), default=4,
+                   help="cycles averaged (default 4)")
+    d.add_argument("--iterations", type=number("a number of iterations", lo=1, hi=1000, integer=True), default=5)
+    d.add_argument("--learning-rate", type=number("a learning rate", lo=0, hi=1, lo_open=True), default=0.15,
+                   help="Adam's first step in the bounds' scale (default 0.15; decays by 0.7 an iteration)")
+    d.add_argument("--grains", type=grains, default=500)
+    d.add_argument("--dtype", choices=("float32", "float64"), default="float32")
+    d.add_argument("--out", type=_out_path, default="granjax-design.h5",
+                   help="the path store, written after every iteration (default granjax-design.h5)")
+    d.add_argument("--resume", action="store_true", help="continue the design in --out")
+    d.add_argument("--plot", type=_png_path, default=None, help="draw the path and the confirmation (PNG)")
+    d.add_argument("--json", action="store_true", help="print the result as one JSON object")
+
+
+def _cmd_design(args):
+    from . import SimulationError
+    from .design import design
+    from .io import DESIGN_SCHEMA
+
+    _check_grains("design", args.grains)
+    if len(args.seeds) < 2:
+        _refuse("design", "--seeds: at least 2 (a standard error over seeds)")
+    if args.bounds is not None and set(args.bounds) != set(args.params):
+        _refuse("design", f"--bounds: give bounds for exactly the --params {','.join(args.params)}")
+    if os.path.exists(args.out) and not args.resume:
+        _refuse("design", f"{args.out} exists: pass --resume to continue that design, or choose another --out")
+    _check_output("design", args.out, schema=DESIGN_SCHEMA, overwrite=True, hint="")
+    if args.plot:
+        _check_output("design", args.plot, schema="png", overwrite=True, hint="")
+    try:
+        r = design(args.frequency, args.velocity, params=tuple(args.params), bounds=args.bounds,
+                   objective=args.objective, seeds=list(args.seeds), spinup=args.spinup, discard=args.discard,
+                   average=args.average, iterations=args.iterations, learning_rate=args.learning_rate,
+                   store=args.out, confirm_seeds=args.confirm_seeds or len(args.seeds), n_grains=args.grains,
+                   dtype=args.dtype)
+    except SimulationError as e:
+        print(f"granjax design: {cli_terms(e)} (the path so far is in {args.out}; --resume continues it)",
+              file=sys.stderr)
+        return EXIT_UNSTABLE
+    if args.plot:
+        from . import plot
+
+        plot.design_path(r, args.plot)
+    if args.json:
+        print(json.dumps(r))
+        return 0
+    for k, step in enumerate(r["path"]):
+        where = ", ".join(f"{n} = {v:.4g}" for n, v in step["theta"].items())
+        print(f"  {k}: {where}: {r['objective']} {step['objective']:.4g} +- {step['objective_stderr']:.2g}")
+    c = r["confirmation"]
+    print(f"confirmed on {len(c['seeds'])} fresh seeds: b {c['baseline_damping']:.4g} +- {c['baseline_stderr']:.2g} "
+          f"-> {c['optimum_damping']:.4g} +- {c['optimum_stderr']:.2g} 1/s, gain {c['gain']:.3f} +- "
+          f"{c['gain_stderr']:.3f} ({r['wall_seconds']:.0f} s); written {args.out}"
+          + (f" and {args.plot}" if args.plot else ""))
+    return 0
 
 
 def _cmd_sensitivity(args):
@@ -1044,8 +1138,10 @@ def _cmd_sensitivity(args):
     from .sensitivity import sensitivity
 
     _check_grains("sensitivity", args.grains)
+    if len(args.seeds) < 2:
+        _refuse("sensitivity", "--seeds: at least 2 (a standard error over seeds)")
     try:
-        r = sensitivity(args.frequency, args.velocity, params=tuple(args.params), seeds=args.seeds,
+        r = sensitivity(args.frequency, args.velocity, params=tuple(args.params), seeds=list(args.seeds),
                         spinup=args.spinup, discard=args.discard, average=args.average, rel_step=args.rel_step,
                         n_grains=args.grains, dtype=args.dtype)
     except SimulationError as e:
@@ -1123,7 +1219,8 @@ def main(argv=None) -> int:
     try:
         return {"run": _cmd_run, "collide": _cmd_collide, "bench": _cmd_bench, "sweep": _cmd_sweep,
                 "plot": _cmd_plot, "export": _cmd_export,
-                "sensitivity": _cmd_sensitivity, "calibrate": _cmd_calibrate}[args.command](args)
+                "sensitivity": _cmd_sensitivity, "calibrate": _cmd_calibrate,
+                "design": _cmd_design}[args.command](args)
     except SceneError as e:  # io.FileError included
         print(f"granjax {args.command}: {cli_terms(e)}", file=sys.stderr)
         return EXIT_USAGE

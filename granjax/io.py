@@ -4,7 +4,8 @@ Schemas (docs/output-safety.md says what each holds and what is checked on readi
 
 - ``granjax.run/1``: one simulation (:func:`write_run`, :func:`read_run`);
 - ``granjax.sweep/1``: a sweep store, one record per point (:func:`write_sweep`, :func:`read_sweep`);
-- ``granjax.experiment/1``: the points of a figure script (:func:`write_experiment`).
+- ``granjax.experiment/1``: the points of a figure script (:func:`write_experiment`);
+- ``granjax.design/1``: a damper design's path, resumable (:func:`write_design`, :func:`read_design`).
 
 A file is written under a temporary name (``NAME.XXXX.partial``) in the same folder and
 renamed when complete (:func:`atomic_h5`), so a file with the final name is always whole.
@@ -39,8 +40,13 @@ from .walls import scene_walls
 SCHEMA = RUN_SCHEMA = "granjax.run/1"
 SWEEP_SCHEMA = "granjax.sweep/1"
 EXPERIMENT_SCHEMA = "granjax.experiment/1"
+DESIGN_SCHEMA = "granjax.design/1"
+# One row of a design's path per iteration (granjax.design.optimise).
+DESIGN_PATH_KEYS = ("u", "theta", "objective", "objective_stderr", "damping", "damping_stderr", "gradient",
+                    "gradient_stderr", "u_next")
 SCHEMA_NAMES = {RUN_SCHEMA: "a granjax run file", SWEEP_SCHEMA: "a granjax sweep store",
-                EXPERIMENT_SCHEMA: "a granjax experiment file", "png": "a PNG image", "gif": "a GIF image",
+                EXPERIMENT_SCHEMA: "a granjax experiment file",
+                DESIGN_SCHEMA: "a granjax design store", "png": "a PNG image", "gif": "a GIF image",
                 "mp4": "an MP4 video", "xdmf": "a granjax XDMF sidecar", "extxyz": "a granjax extended-XYZ file"}
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 # What granjax writes into the text files it makes (granjax.export), so that the output policy
@@ -608,3 +614,58 @@ def write_experiment(path, *, attrs, columns, text_columns, fields) -> None:
                     g.attrs[key] = float(field[key])
 
     atomic_h5(path, write)
+
+
+# --- the design store ----------------------------------------------------------------------
+
+
+def write_design(path, *, names, lower, upper, rows, optimiser, attrs) -> None:
+    """A design's path so far (schema ``granjax.design/1``), atomically: ``rows`` (one dict of
+    :data:`DESIGN_PATH_KEYS` per iteration), the optimiser's state leaves, the bounds."""
+    def write(f):
+        f.attrs["schema"] = DESIGN_SCHEMA
+        f.attrs["granjax_version"] = __version__
+        f.attrs["units"] = "CGS (cm, g, s); damping b in 1/s"
+        for k, v in attrs.items():
+            f.attrs[k] = v
+        f.attrs["names"] = ",".join(names)
+        f["lower"], f["upper"] = np.asarray(lower, np.float64), np.asarray(upper, np.float64)
+        for key in DESIGN_PATH_KEYS:
+            f[f"path/{key}"] = np.asarray([r[key] for r in rows], np.float64)
+        for k, leaf in enumerate(optimiser):
+            f[f"optimiser/{k}"] = np.asarray(leaf)
+
+    atomic_h5(path, write)
+
+
+def annotate_design(path, **attrs) -> None:
+    """Add attributes (JSON-able values, stored as JSON text) to a design store, atomically."""
+    def write(f):
+        with h5py.File(path, "r") as src:
+            for k, v in src.attrs.items():
+                f.attrs[k] = v
+            for k in src:
+                src.copy(src[k], f, name=k)
+        for k, v in attrs.items():
+            f.attrs[k] = json.dumps(v)
+
+    atomic_h5(path, write)
+
+
+def read_design(path) -> dict:
+    """``names``, ``lower``, ``upper``, ``attrs``, ``rows`` and ``optimiser`` (leaves) of a
+    design store; :class:`FileError` for another schema or a damaged store."""
+    f = _open_checked(path, DESIGN_SCHEMA)
+    try:
+        with f:
+            names = tuple(str(f.attrs["names"]).split(","))
+            cols = {k: f[f"path/{k}"][()] for k in DESIGN_PATH_KEYS}
+            n = len(cols["u"])
+            if any(len(v) != n for v in cols.values()) or not all(np.all(np.isfinite(v)) for v in cols.values()):
+                raise _damaged(path, "its path columns differ in length or hold non-finite values")
+            return {"names": names, "lower": f["lower"][()], "upper": f["upper"][()],
+                    "attrs": {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()},
+                    "rows": [{k: cols[k][i] for k in DESIGN_PATH_KEYS} for i in range(n)],
+                    "optimiser": [f[f"optimiser/{k}"][()] for k in range(len(f.get("optimiser", {})))]}
+    except KeyError as e:
+        raise _damaged(path, f"it lacks {e}") from None

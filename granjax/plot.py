@@ -315,3 +315,36 @@ def variants(points, path, *, C_g=0.1, C_l=0.45, L=100.0, g=981.0):
     ax.set_ylabel("b (1/s), container frame")
     add_legend(ax, fontsize=7)
     return save_figure(fig, path)
+
+
+def design_path(result: dict, path):
+    """A damper design (:func:`granjax.design.design`'s result): the objective with its
+    standard error at each iterate, the confirmation's baseline and optimum on fresh seeds
+    beside them; and each parameter's path within its bounds (scaled to [0, 1])."""
+    fig = new_figure(10.0, 4.0)
+    ax, bx = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    steps = result["path"]
+    it = np.arange(len(steps))
+    per_mass = result.get("objective") == "damping_per_mass"
+    ax.errorbar(it, [s["objective"] for s in steps], yerr=[s["objective_stderr"] for s in steps], marker="o",
+                capsize=3, label="iterates (design seeds)")
+    c = result.get("confirmation")
+    if c:
+        x = len(steps) + 0.5
+        ax.errorbar([x - 0.15], [c["baseline_objective"]], yerr=[c["baseline_objective_stderr"]], marker="s",
+                    color="k", capsize=3, linestyle="none", label="baseline, fresh seeds")
+        ax.errorbar([x + 0.15], [c["optimum_objective"]], yerr=[c["optimum_objective_stderr"]], marker="*",
+                    color="C3", markersize=10, capsize=3, linestyle="none",
+                    label=f"optimum, fresh seeds: gain {c['gain']:.3f} +- {c['gain_stderr']:.3f}")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("b / M (1/(s g))" if per_mass else "damping b (1/s)")
+    ax.set_title(f"f = {result['frequency']:g} Hz, A omega = {result['velocity']:g} cm/s")
+    add_legend(ax, fontsize=8)
+    for name, (lo, hi) in result["bounds"].items():
+        u = [(s["theta"][name] - lo) / (hi - lo) for s in steps]
+        bx.plot(it, u, marker="o", label=f"{name} in [{lo:.4g}, {hi:.4g}]")
+    bx.set_ylim(-0.05, 1.05)
+    bx.set_xlabel("iteration")
+    bx.set_ylabel("parameter within its bounds (0: lower, 1: upper)")
+    add_legend(bx, fontsize=8)
+    return save_figure(fig, path)

@@ -60,11 +60,15 @@ class SweepSpec:
     # a seed ensemble: every point once per seed (empty: the one ``seed``); a store keeps a
     # record per point and seed, granjax.sweep.columns gives their mean and standard error
     seeds: tuple = ()
+    # the square box's side L in cm (the paper's 100); the wall disks keep their spacing, so
+    # their number grows with L; n_grains is the caller's (the same fill: n_grains ~ L^2)
+    box_side: float = 100.0
 
     def __post_init__(self):
-        k = self.steps_per_contact
-        if isinstance(k, (int, np.integer)) and not isinstance(k, bool):  # 20 and 20.0: one spec
-            object.__setattr__(self, "steps_per_contact", float(k))
+        for name in ("steps_per_contact", "box_side"):  # 20 and 20.0: one spec
+            k = getattr(self, name)
+            if isinstance(k, (int, np.integer)) and not isinstance(k, bool):
+                object.__setattr__(self, name, float(k))
         object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
 
     def seed_list(self) -> tuple:
@@ -88,10 +92,10 @@ class SweepSpec:
 
     def to_json(self) -> str:
         d = dataclasses.asdict(self)
-        # the time-stepping fields are left out at their defaults: stores written before they
+        # the fields added later are left out at their defaults: stores written before they
         # existed (all at the defaults) then compare equal and can be resumed
-        for k in _STEPPING_DEFAULTS:
-            if d[k] == _STEPPING_DEFAULTS[k]:
+        for k in _LATER_DEFAULTS:
+            if d[k] == _LATER_DEFAULTS[k]:
                 del d[k]
         if not d["seeds"]:  # likewise the stores written before seed ensembles
             del d["seeds"]
@@ -101,11 +105,13 @@ class SweepSpec:
         """The keyword arguments of :func:`granjax.build.paper_scene` this spec sets."""
         kw = {} if self.variant == "literal" else {"variant": self.variant}
         kw.update(integrator=self.integrator, steps_per_contact=float(self.steps_per_contact))
+        if self.box_side != _LATER_DEFAULTS["box_side"]:
+            kw["box_side"] = float(self.box_side)
         return kw
 
 
-_STEPPING_DEFAULTS = {f.name: f.default for f in dataclasses.fields(SweepSpec)
-                      if f.name in ("integrator", "steps_per_contact")}
+_LATER_DEFAULTS = {f.name: f.default for f in dataclasses.fields(SweepSpec)
+                   if f.name in ("integrator", "steps_per_contact", "box_side")}
 
 
 def grid_spec(frequencies: Sequence[float], velocities: Sequence[float], **kw) -> SweepSpec:
@@ -137,7 +143,7 @@ def scaled_grid(amplitudes: Sequence[float], frequencies: Sequence[float], *, bo
         raise SceneError(f"no grid point has A omega <= {max_velocity} cm/s")
     if kw.get("protocol", "fast") != "fast":
         raise SceneError("a scaled grid is a fast-cooling sweep (slow cooling needs a velocity ladder)")
-    return SweepSpec(tuple(p[0] for p in pts), tuple(p[1] for p in pts), **kw)
+    return SweepSpec(tuple(p[0] for p in pts), tuple(p[1] for p in pts), box_side=float(box_side), **kw)
 
 
 def check_spec(spec: SweepSpec):
@@ -166,6 +172,8 @@ def check_spec(spec: SweepSpec):
     k = spec.steps_per_contact
     if not (isinstance(k, (int, float)) and math.isfinite(k) and k > 0):
         raise SceneError(f"steps per contact must be a positive number, got {k!r}")
+    if not (isinstance(spec.box_side, float) and math.isfinite(spec.box_side) and spec.box_side > 0):
+        raise SceneError(f"the box side must be a positive number of cm, got {spec.box_side!r}")
 
 
 class SweepStore:
@@ -509,18 +517,61 @@ def run_sweep(store: SweepStore, *, batch_size: int = 1, progress: bool = True, 
     finished point is stored (the store flushed) as soon as it is back; ``on_batch(store)``
     after every task. ``store.schedule`` then holds the counts of done, resubmitted and lost
     tasks."""
+    return run_sweeps([store], batch_size=batch_size, progress=progress, devices=devices, on_batch=on_batch,
+                      workers=workers, dask=dask)[0]
+
+
+def run_sweeps(stores: Sequence[SweepStore], *, batch_size: int = 1, progress: bool = True, devices=None,
+               on_batch=None, workers: int = 1, dask: Optional[str] = None) -> list:
+    """:func:`run_sweep` over several stores at once (a figure's two protocols): their tasks
+    in one longest-first order on the same workers, so that the points of one keep a core busy
+    while a long chain of another runs; each point goes to its own store. A point's numbers are
+    those of its store's sweep alone (a task depends on its payload only)."""
     from .schedule import Handlers, run_tasks
 
-    spec = store.spec
     local = dask is None and workers <= 1
     devs = devices if local else None
-    tasks = fast_tasks(store, batch_size, devs) if spec.protocol == "fast" else chain_tasks(store, devs)
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(store.records), initial=len(store.records) - len(store.pending()),
-                   unit="point", desc="sweep", smoothing=0.1)
+        total = sum(len(st.records) for st in stores)
+        bar = tqdm(total=total, initial=total - sum(len(st.pending()) for st in stores), unit="point", desc="sweep",
+                   smoothing=0.1)
+    tasks, handlers = [], []
+    for k, store in enumerate(stores):
+        own, h = _plan(store, batch_size, devs, bar, on_batch)
+        for t in own:
+            t.key = (k, t.key)
+        tasks += own
+        handlers.append(h)
+
+    def inner(task):  # the task as its store's handlers know it
+        return dataclasses.replace(task, key=task.key[1])
+
+    def outer(k, task):
+        return None if task is None else dataclasses.replace(task, key=(k, task.key))
+
+    combined = Handlers(on_emit=lambda t, m: handlers[t.key[0]].on_emit(inner(t), m),
+                        on_done=lambda t, r: handlers[t.key[0]].on_done(inner(t), r),
+                        rebuild=lambda t: outer(t.key[0], handlers[t.key[0]].rebuild(inner(t))),
+                        on_lost=lambda t, why: handlers[t.key[0]].on_lost(inner(t), why))
+    try:
+        counts = run_tasks(tasks, combined, workers=workers, dask=dask)
+    finally:
+        if bar is not None:
+            bar.close()
+    for store in stores:
+        store.schedule = counts
+    return list(stores)
+
+
+def _plan(store: SweepStore, batch_size, devs, bar, on_batch):
+    """The tasks of one store's pending points and the handlers that store their results."""
+    from .schedule import Handlers
+
+    spec = store.spec
+    tasks = fast_tasks(store, batch_size, devs) if spec.protocol == "fast" else chain_tasks(store, devs)
 
     def store_point(i, rec, capacity):
         store.records[i].update(rec)
@@ -559,10 +610,4 @@ def run_sweep(store: SweepStore, *, batch_size: int = 1, progress: bool = True, 
                 store_point(i, {"status": "failed", "message": f"not run: {reason}"}, None)
         store.flush()
 
-    try:
-        store.schedule = run_tasks(tasks, Handlers(on_emit, on_done, rebuild, on_lost),
-                                   workers=workers, dask=dask)
-    finally:
-        if bar is not None:
-            bar.close()
-    return store
+    return tasks, Handlers(on_emit, on_done, rebuild, on_lost)

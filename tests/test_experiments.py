@@ -222,6 +222,26 @@ def test_reuse_of_the_output_csv_itself_keeps_both_protocols(runs, tmp_path):
 
 
 @slow
+def test_a_seed_ensemble_keeps_every_seed_and_writes_the_mean(tmp_path):
+    """fig3 --seeds 2: the store keeps both seeds' records, the CSV one row per point with the
+    mean b over the seeds, its standard error and n_seeds."""
+    from granjax import sweep as sw
+
+    out = subprocess.run([sys.executable, "experiments/fig3.py", "--quick", "--velocities", "400", "--protocols", "fast",
+                          "--fit-protocols", "fast", "--max-mismatch", "inf", "--n-boot", "10", "--seeds", "2",
+                          "--workers", "1", "--out-dir", str(tmp_path)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=HANG_TIMEOUT)
+    assert out.returncode == 0, out.stdout + out.stderr
+    rows = check_table(tmp_path, "fig3", 1)
+    store = sw.read_store(str(tmp_path / "fig3-fast-sweep.h5"))
+    b = [float(r["damping"]) for r in store.records]
+    assert sorted(int(r["seed"]) for r in store.records) == [0, 1] and b[0] != b[1]
+    assert float(rows[0]["n_seeds"]) == 2
+    assert float(rows[0]["damping"]) == pytest.approx(np.mean(b), rel=1e-12)
+    assert float(rows[0]["damping_stderr"]) == pytest.approx(np.std(b, ddof=1) / np.sqrt(2), rel=1e-9)
+
+
+@slow
 def test_fig3_quick(runs):
     run = runs["fig3"]
     run.wait()
@@ -559,3 +579,43 @@ def test_fig3_table_compares_two_runs_point_by_point(tmp_path):
     assert c["wall_seconds"] == sum(range((len(grid) + 1) // 2))  # two points a batch, each batch once
     assert c["wall_seconds_reference"] == sum(10.0 + k for k in range(len(grid)))
     assert fig3_table.compare(mine, [dict(r, frequency=40.0) for r in ref]) == []
+
+
+def test_the_reference_regression_recovers_a_known_slope():
+    """sensitivity_check.slopes on synthetic runs: b = b0 (1 + e (theta / theta0 - 1)) plus
+    seed noise; the mean per-seed slope and the quadratic fit recover d b / d theta = b0 e /
+    theta0, with a standard error that covers the truth."""
+    import sensitivity_check as sc
+
+    rng = np.random.default_rng(3)
+    theta = {"gamma_n": 700.0, "amplitude": 4.77, "box_side": 100.0}
+    elasticity = {"gamma_n": 0.18, "amplitude": 0.56, "box_side": -1.6}
+    b0, noise = 1.9, 0.02
+    runs = []
+    for seed in range(8):
+        runs.append({"seed": seed, "param": None, "rel": 0.0, "damping": b0 + noise * rng.normal()})
+        for name in sc.PARAMS:
+            for d in sc.OFFSETS:
+                if d:
+                    rel = d * sc.WIDTH[name]
+                    runs.append({"seed": seed, "param": name, "rel": rel,
+                                 "damping": b0 * (1 + elasticity[name] * rel) + noise * rng.normal()})
+    out = sc.slopes({"seeds": list(range(8)), "theta": theta, "runs": runs})
+    for name in sc.PARAMS:
+        truth = b0 * elasticity[name] / theta[name]
+        assert abs(out[name]["value"] - truth) < 3 * out[name]["stderr"]
+        assert out[name]["stderr"] < 0.2 * abs(truth)
+        assert out[name]["quadratic_slope_at_theta"] == pytest.approx(truth, rel=0.2)
+
+
+@slow
+def test_box_side_quick(tmp_path):
+    out = subprocess.run([sys.executable, "experiments/box_side.py", "--quick", "--workers", "1", "--no-progress",
+                          "--out-dir", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=HANG_TIMEOUT)
+    assert out.returncode == 0, out.stdout + out.stderr
+    r = json.loads((tmp_path / "box_side-quick.json").read_text())
+    assert [b["box_side"] for b in r["boxes"]] == [25.0, 35.0]
+    for b in r["boxes"]:
+        u = sorted(p["u"] for p in b["points"])
+        assert u and all(0.4 < x < 2.3 for x in u)  # the quick plan's u = 0.45 and 2.2
+    assert (tmp_path / "box_side-quick.png").exists()

@@ -52,10 +52,16 @@ def workspace(tmp_path, monkeypatch):
     os.mkdir("folder.h5")
     with h5py.File("run.h5", "w") as f:
         f.attrs["schema"] = io.RUN_SCHEMA
+    row = {k: np.zeros(1) for k in io.DESIGN_PATH_KEYS}
+    io.write_design("design.h5", names=("gamma_n",), lower=[500.0], upper=[900.0], rows=[row], optimiser=[],
+                    attrs={"objective": "damping"})
     import granjax
     import importlib
 
     from granjax import bench, protocols
+    sens = importlib.import_module("granjax.sensitivity")
+
+    design = importlib.import_module("granjax.design")  # the module (granjax.design is the function)
 
     collide = importlib.import_module("granjax.collide")  # the module (granjax.collide is the function)
 
@@ -64,7 +70,7 @@ def workspace(tmp_path, monkeypatch):
 
     for module, name in ((granjax, "run"), (protocols, "fast_cooling"), (protocols, "slow_cooling"),
                          (sw, "run_sweep"), (collide, "_trajectory_jit"), (bench, "benchmark"),
-                         (bench, "benchmark_batch")):
+                         (bench, "benchmark_batch"), (sens, "spun_up"), (design, "spun_up")):
         monkeypatch.setattr(module, name, no_compute)
     return tmp_path
 
@@ -105,6 +111,20 @@ PROBES = [  # (argv, exit code, a word of the message)
     (" ".join(SWEEP) + " --out run.h5 --resume", 2, "run file"),
     ("sweep --frequencies 40 --velocities 150,200 --cycles 1 --discard 1 --grains 30 --out store.h5 --resume", 2,
      "another configuration"),
+    ("design --out store.h5", 2, "--resume"),
+    ("design --out run.h5 --resume", 2, "run file"),
+    ("design --out design.h5 --resume", 2, "another design"),
+    ("design --plot notes.png", 2, "PNG"),
+    # sensitivity and design arguments
+    ("design --bounds box_side=120:80", 2, "upper bound"),
+    ("design --bounds box_side=80:120", 2, "--params"),
+    ("design --bounds box_side=110:120,wall_radius=0.6:1.5", 2, "baseline"),
+    ("design --bounds box_side=80:inf,wall_radius=0.6:1.5", 2, "finite"),
+    ("design --params box_side,box_side", 2, "distinct"),
+    ("design --objective mass", 2, "--objective"),
+    ("design --seeds 1", 2, "at least 2"),
+    ("sensitivity --seeds 1", 2, "at least 2"),
+    ("sensitivity --seeds 3,3", 2, "distinct"),
     # values past what can be computed
     ("run --velocity 1e308", 2, "--velocity"),
     ("run --amplitude 1e308", 2, "--amplitude"),

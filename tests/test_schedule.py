@@ -177,6 +177,16 @@ def test_two_workers_give_the_records_of_one_worker(tmp_path):
     assert [r["status"] for r in stores[1].records] == ["ok"] * 8
     _same_records(stores[0].records, stores[1].records)
     assert stores[1].records[0]["damping"] != stores[1].records[4]["damping"]  # seed 1 is another start
+    # a fast store and that slow store in one pass on 2 workers (run_sweeps, a figure's two
+    # protocols): each store's records as when it ran alone
+    fast = sw.grid_spec([40.0, 80.0], [400.0, 300.0], discard=1, average=1, n_grains=30, dtype="float64",
+                        field_cells=0)
+    alone = sw.run_sweep(sw.SweepStore.open(tmp_path / "fast1.h5", fast, resume=False), progress=False)
+    both = sw.run_sweeps([sw.SweepStore.open(tmp_path / "fast2.h5", fast, resume=False),
+                          sw.SweepStore.open(tmp_path / "slow3.h5", spec, resume=False)], progress=False, workers=2)
+    _same_records(alone.records, both[0].records)
+    _same_records(stores[0].records, both[1].records)
+    assert both[0].schedule["done"] == 4 + 4 and sw.read_store(tmp_path / "slow3.h5").counts()["ok"] == 8
 
 
 @slow

@@ -249,3 +249,28 @@ def test_the_time_stepping_of_a_sweep_reaches_every_point_and_is_part_of_its_spe
         sw.check_spec(sw.grid_spec([40.0], [200.0], integrator="rk4", **base))
     with pytest.raises(gj.SceneError, match="stability bound"):
         sw.check_scene(sw.grid_spec([40.0], [200.0], steps_per_contact=1.0, **base), 40.0, 200.0)
+
+
+def test_the_box_side_of_a_sweep_reaches_its_scenes_and_is_part_of_its_spec(tmp_path):
+    """SweepSpec.box_side: each point's scene has that box (the wall disks keep their spacing,
+    so their number grows with L), a store of another box is refused, a spec at the paper's
+    100 cm reads as the stores written before the field existed; scaled_grid's box reaches it."""
+    base = dict(discard=0, average=1, n_grains=20, dtype="float64", field_cells=0)
+    ref = sw.grid_spec([40.0], [200.0], **base)
+    assert "box_side" not in ref.to_json()
+    wide = sw.grid_spec([40.0], [200.0], box_side=200, **base)
+    assert wide.box_side == 200.0 and "box_side" in wide.to_json()
+    a, b = sw.point_scene(ref, 40.0, 200.0), sw.point_scene(wide, 40.0, 200.0)
+    assert (float(a.params.box_side), float(b.params.box_side)) == (100.0, 200.0)
+    n_a, n_b = a.config.n_wall, b.config.n_wall
+    assert n_b == pytest.approx(2 * n_a, rel=0.05)  # wall disks at the same spacing on sides twice as long
+    assert float(np.max(b.position)) > 100.0
+    path = tmp_path / "s.h5"
+    sw.SweepStore.open(path, ref, resume=False).flush()
+    with pytest.raises(gj.SceneError, match="another configuration"):
+        sw.SweepStore.open(path, wide, resume=True)
+    with pytest.raises(gj.SceneError, match="box side"):
+        sw.check_spec(sw.grid_spec([40.0], [200.0], box_side=-1.0, **base))
+    scaled = sw.scaled_grid([0.01], [20.0], box_side=50.0, **base)
+    assert scaled.box_side == 50.0
+    assert scaled.velocities[0] == pytest.approx(0.01 * 50.0 * 20.0 * np.sqrt(981.0 / 50.0))
