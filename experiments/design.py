@@ -40,7 +40,7 @@ def main(argv=None):
                   confirm_seeds=2, frequency=80.0)
     else:
         kw = dict(bounds={"box_side": (80.0, 120.0), "wall_radius": (0.6, 1.5)}, seeds=args.seeds, spinup=5,
-                  discard=2, average=4, iterations=args.iterations, confirm_seeds=args.confirm_seeds,
+                  discard=10, average=4, iterations=args.iterations, confirm_seeds=args.confirm_seeds,
                   frequency=args.frequency)
     out = design.design(velocity=args.velocity, params=("box_side", "wall_radius"), store=store, **kw)
     path = os.path.join(args.out_dir, "design-quick.json" if args.quick else "design.json")

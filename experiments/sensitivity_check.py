@@ -14,7 +14,7 @@
   ``window_damping`` over 0.4 cycle of the paper scene, float64), each in a fresh process.
 
     python experiments/sensitivity_check.py reference    # about 15 min on one core
-    python experiments/sensitivity_check.py scaling      # about 7 min on one core
+    python experiments/sensitivity_check.py settle       # about 17 min on one core (--seed-range 0:8, 8:16)
     python experiments/sensitivity_check.py ad_memory    # about 2 min
     python experiments/sensitivity_check.py report       # the comparison, from what is written
 
@@ -24,6 +24,7 @@ with ``sensitivity_20hz_600.json`` into ``sensitivity_check.json``.
 from __future__ import annotations
 
 import argparse
+import glob
 import json
 import math
 import os
@@ -56,7 +57,7 @@ def reference(args):
     for seed in REFERENCE_SEEDS:
         start = gj.paper_scene(FREQUENCY, VELOCITY, seed=seed, dtype=args.dtype)
         scenes, labels = [start], [(None, 0.0)]
-        for name in PARAMS:
+        for name in args.params:
             theta = parameter_value(start, name)
             for d in OFFSETS:
                 if d != 0.0:
@@ -72,15 +73,16 @@ def reference(args):
            "cycles": {"spinup": args.spinup, "average": args.average}, "width": WIDTH, "offsets": OFFSETS,
            "theta": {n: parameter_value(gj.paper_scene(FREQUENCY, VELOCITY, dtype=args.dtype), n) for n in PARAMS},
            "runs": rows, "wall_seconds": time.perf_counter() - t0}
-    out["slopes"] = slopes(out)
-    common.write_json(out_path(args.out_dir, "reference"), out)
+    out["params"] = list(args.params)
+    out["slopes"] = slopes(out, args.params)
+    common.write_json(out_path(args.out_dir, "reference" + args.tag), out)
 
 
-def slopes(ref):
+def slopes(ref, names=PARAMS):
     """Per parameter: the least-squares slope d b / d theta per seed over the offsets (the
     base run shared), then the mean over seeds, its standard error, and the pooled fit."""
     out = {}
-    for name in PARAMS:
+    for name in names:
         theta = ref["theta"][name]
         per_seed = []
         xs_all, ys_all = [], []
@@ -112,6 +114,48 @@ def scaling(args):
     r = gj.sensitivity(FREQUENCY, VELOCITY, params=PARAMS, seeds=16, spinup=10, discard=2, average=4,
                        dtype=args.dtype)
     common.write_json(out_path(args.out_dir, "scaling"), r)
+
+
+SETTLE_SEEDS = tuple(range(16))
+SETTLE_CYCLES = 16  # every member runs this long; b is read over [D, D + 4] for each D
+
+
+def settle(args):
+    """The estimator as a function of its settling: per seed (0-15) the committed estimator's
+    members (the base and theta +- h from the bed spun up 10 cycles at the base) run
+    SETTLE_CYCLES cycles once, and b is read over cycles [D, D + average] for D = 0 ..
+    SETTLE_CYCLES - average, so every D's estimate comes from the same runs."""
+    import granjax as gj
+    from granjax.sensitivity import members, parameter_value, spun_up, steps_for
+
+    t0, rows = time.perf_counter(), []
+    steps = None
+    lo, hi = args.seed_range
+    names, cycles = tuple(args.params), args.cycles or SETTLE_CYCLES
+    for seed in SETTLE_SEEDS[lo:hi]:
+        start = spun_up(FREQUENCY, VELOCITY, [seed], 10, dtype=args.dtype)[0]
+        steps = steps_for([start], names, None) if steps is None else steps
+        br = gj.run_scenes(members(start, names, steps), cycles=cycles)
+        if any(f is not None for f in br.failures):
+            print(f"settle: seed {seed} has a failed member; left out", flush=True)
+            continue
+        rows.append({"seed": seed, "b": [[gj.damping(r, discard_cycles=d, cycles=args.average)["damping"]
+                                          for d in range(cycles - args.average + 1)] for r in br.results]})
+        print(f"settle: seed {seed} done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    theta = {n: parameter_value(gj.paper_scene(FREQUENCY, VELOCITY, dtype=args.dtype), n) for n in PARAMS}
+    common.write_json(out_path(args.out_dir, f"settle{args.tag}_{lo}-{hi}"), {
+        "frequency": FREQUENCY, "velocity": VELOCITY, "dtype": args.dtype, "spinup": 10, "average": args.average,
+        "cycles": cycles, "steps": steps, "theta": theta, "params": names, "runs": rows,
+        "wall_seconds": time.perf_counter() - t0})
+
+
+def settle_estimates(d, discard, seeds=None):
+    """central_estimates of the settle runs at ``discard`` (the seeds in ``seeds``, else all)."""
+    from granjax.sensitivity import central_estimates
+
+    runs = [r for r in d["runs"] if seeds is None or r["seed"] in seeds]
+    table = np.array([[member[discard] for member in r["b"]] for r in runs])
+    return central_estimates(table, d["steps"], d["params"], d["theta"])
 
 
 def ad_memory(args):
@@ -153,57 +197,106 @@ print(mode, n, float(out[0]), float(out[1]), time.perf_counter() - t0, base,
 
 
 def report(args):
+    """Combine the parts: the estimator (committed, and from the settle runs at each D) against
+    the reference; the standard error over 4 and 16 seeds; the AD path's memory."""
     def load(name):
-        path = name if os.path.isabs(name) else out_path(args.out_dir, name)
+        path = name if name.endswith(".json") else out_path(args.out_dir, name)
         if not os.path.exists(path):
             return None
         with open(path) as fh:
             return json.load(fh)
 
-    est = load(ESTIMATE)
-    ref, sc, mem = load("reference"), load("scaling"), load("ad_memory")
-    out = {}
-    if est and ref:
+    est, ref, mem = load(ESTIMATE), load("reference"), load("ad_memory")
+    ref_long = load("reference-long")  # box_side's beds settled 20 cycles (the 8 of ``ref`` are short there)
+    st = None  # the settle runs, written in parts (--seed-range): their runs together
+    for path in sorted(glob.glob(out_path(args.out_dir, "settle_[0-9]*"))):
+        part = load(path)
+        st = part if st is None else {**st, "runs": st["runs"] + part["runs"]}
+    if st:
+        st["runs"].sort(key=lambda r: r["seed"])
+    out = {"reference_method": "per parameter five values theta (1 + delta), delta in +-w, +-w/2, 0 (w: "
+                               f"{WIDTH}), each bed made afresh at its value from a fluidized start (seeds "
+                               f"{REFERENCE_SEEDS[0]}-{REFERENCE_SEEDS[-1]}), spun up there, b averaged; "
+                               "the slope regressed per seed, mean and standard error over seeds"}
+
+    def compare(e, ref=ref):
         rows = {}
-        for name in PARAMS:
-            e, r = est["sensitivity"][name], ref["slopes"][name]
-            z = (e["value"] - r["value"]) / math.hypot(e["stderr"], r["stderr"])
-            rows[name] = {"estimate": e["value"], "estimate_stderr": e["stderr"], "reference": r["value"],
+        for name in [n for n in PARAMS if n in ref["slopes"] and n in e["sensitivity"]]:
+            a, r = e["sensitivity"][name], ref["slopes"][name]
+            z = (a["value"] - r["value"]) / math.hypot(a["stderr"], r["stderr"])
+            rows[name] = {"estimate": a["value"], "estimate_stderr": a["stderr"], "reference": r["value"],
                           "reference_stderr": r["stderr"], "z": z, "agree_within_2_combined_stderr": abs(z) <= 2}
-            print(f"{name:10s} estimator {e['value']:+.4g} +- {e['stderr']:.2g}   reference {r['value']:+.4g} +- "
-                  f"{r['stderr']:.2g}   z = {z:+.2f}")
-        out["reference"] = rows
-    if sc:
-        k16 = {n: sc["sensitivity"][n]["stderr"] for n in PARAMS}
-        groups = {}
-        for n in PARAMS:
-            v = np.asarray(sc["sensitivity"][n]["per_seed"])
-            g4 = [float(np.std(v[4 * j:4 * j + 4], ddof=1) / 2.0) for j in range(4)]
-            groups[n] = {"stderr_16": k16[n], "stderr_4_sets": g4, "ratio_mean_4_over_16": float(np.mean(g4) / k16[n]),
-                         "ratio_rms_4_over_16": float(math.sqrt(np.mean(np.square(g4))) / k16[n])}
-            print(f"{n:10s} stderr K=16 {k16[n]:.3g}, K=4 sets {', '.join(f'{x:.3g}' for x in g4)}: rms ratio "
-                  f"{groups[n]['ratio_rms_4_over_16']:.2f} (expected 2)")
-        out["scaling"] = groups
-        if est:
-            same = {n: bool(np.allclose(sc["sensitivity"][n]["per_seed"][:8], est["sensitivity"][n]["per_seed"],
-                                        rtol=1e-9, atol=0)) for n in PARAMS}
-            out["seeds_0_7_reproduce_the_8_seed_estimate"] = same
-            print("seeds 0-7 of the 16-seed run reproduce the 8-seed estimate:", same)
+        return rows
+
+    if ref:
+        out["reference"] = {n: ref["slopes"][n] for n in PARAMS}
+        out["reference_cycles"] = ref["cycles"]
+    if ref_long:
+        out["reference_long"] = {"cycles": ref_long["cycles"], **ref_long["slopes"]}
+    if est and ref:
+        out["committed_estimate"] = {"cycles": est["cycles"], "seeds": est["seeds"], **compare(est)}
+        for n, row in out["committed_estimate"].items():
+            if n in PARAMS:
+                print(f"committed (discard {est['cycles']['discard']}): {n:10s} {row['estimate']:+.4g} +- "
+                      f"{row['estimate_stderr']:.2g}  reference {row['reference']:+.4g} +- {row['reference_stderr']:.2g}"
+                      f"  z = {row['z']:+.2f}")
+    if st:
+        n_d = len(st["runs"][0]["b"][0])
+        by_d = {}
+        for d in range(n_d):
+            e = settle_estimates(st, d)
+            by_d[d] = {"damping": e["damping"], "damping_stderr": e["damping_stderr"],
+                       **({"vs_reference": compare(e)} if ref else {}),
+                       **({"vs_reference_long": compare(e, ref_long)} if ref_long else {}),
+                       **{n: {k: e["sensitivity"][n][k] for k in ("value", "stderr", "curvature", "curvature_stderr")}
+                          for n in PARAMS}}
+            line = "  ".join(f"{n} {e['sensitivity'][n]['value']:+.3g} +- {e['sensitivity'][n]['stderr']:.2g}"
+                             + (f" (z {by_d[d]['vs_reference'][n]['z']:+.1f})" if ref else "") for n in PARAMS)
+            if ref_long:
+                line += "".join(f"  ({n} z {z['z']:+.1f} against the 20-cycle reference)"
+                                for n, z in by_d[d]["vs_reference_long"].items())
+            print(f"settle D = {d:2d}: b {e['damping']:.4g}  {line}")
+        out["by_discard"] = by_d
+        seeds = [r["seed"] for r in st["runs"]]
+        scaling = {}
+        for d in range(n_d):
+            per = {}
+            for n in PARAMS:
+                v = np.asarray(settle_estimates(st, d)["sensitivity"][n]["per_seed"])
+                k = len(v)
+                e_all = float(np.std(v, ddof=1) / math.sqrt(k))
+                g4 = [float(np.std(v[j:j + 4], ddof=1) / 2.0) for j in range(0, k - 3, 4)]
+                per[n] = {"stderr_all": e_all, "seeds_all": k, "stderr_4_sets": g4,
+                          "ratio_rms_4_over_all": float(math.sqrt(np.mean(np.square(g4))) / e_all)}
+            scaling[d] = per
+        out["scaling"] = {"seeds": seeds, "by_discard": scaling,
+                          "expected_ratio": math.sqrt(len(seeds) / 4)}
     if mem:
         out["ad_memory"] = {m: mem[m] for m in ("forward", "reverse")}
     common.write_json(os.path.join(args.out_dir, "sensitivity_check.json"), out)
+    return out
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("part", choices=("reference", "scaling", "ad_memory", "report"))
-    p.add_argument("--spinup", type=int, default=8, help="reference: cycles each bed settles at its value (default 8)")
-    p.add_argument("--average", type=int, default=8, help="reference: cycles averaged (default 8)")
+    p.add_argument("part", choices=("reference", "settle", "scaling", "ad_memory", "report"))
+    p.add_argument("--average", type=int, default=None, help="cycles averaged (reference: 8, settle: 4)")
+    p.add_argument("--params", type=lambda t: tuple(t.split(",")), default=PARAMS,
+                   help="reference, settle: the parameters (default gamma_n,amplitude,box_side)")
+    p.add_argument("--cycles", type=int, default=None, help=f"settle: cycles each member runs (default {SETTLE_CYCLES})")
+    p.add_argument("--spinup-reference", dest="spinup", type=int, default=8,
+                   help="reference: cycles each bed settles at its value (default 8)")
+    p.add_argument("--tag", default="", help="reference, settle: a suffix of the output's name (another setting)")
+    p.add_argument("--seed-range", type=lambda t: tuple(int(x) for x in t.split(":")), default=(0, 16),
+                   help="settle: the seeds SETTLE_SEEDS[LO:HI] as LO:HI (default 0:16), to run in parts")
     p.add_argument("--dtype", choices=("float32", "float64"), default="float32",
                    help="as the committed estimate (granjax sensitivity's default)")
     p.add_argument("--out-dir", default=common.DEFAULT_OUT_DIR)
     args = p.parse_args(argv)
-    {"reference": reference, "scaling": scaling, "ad_memory": ad_memory, "report": report}[args.part](args)
+    if args.average is None:
+        args.average = 8 if args.part == "reference" else 4
+    {"reference": reference, "settle": settle, "scaling": scaling, "ad_memory": ad_memory,
+     "report": report}[args.part](args)
 
 
 if __name__ == "__main__":

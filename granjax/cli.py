@@ -1003,6 +1003,8 @@ def _cmd_plot(args):
 # --- sensitivity and calibration (granjax.sensitivity, granjax.calibrate) -------------------
 
 MAX_SEEDS = 1024
+# granjax.sensitivity.DEFAULT_DISCARD (not imported here: JAX must not start before the checks)
+SETTLE_CYCLES = 10
 MAX_SENS_CYCLES = 10_000
 
 
@@ -1026,7 +1028,9 @@ def _sensitivity_parsers(sub, grains):
     s.add_argument("--seeds", type=seed_set, default=tuple(range(8)), metavar="N|S1,S2,...",
                    help="8: seeds 0-7 (the default); 3,5,9: those seeds; at least 2")
     s.add_argument("--spinup", type=whole, default=10, help="cycles at the base parameters, once per seed")
-    s.add_argument("--discard", type=whole, default=2, help="cycles each perturbed copy settles")
+    s.add_argument("--discard", type=whole, default=SETTLE_CYCLES,
+                   help=f"cycles each perturbed copy settles (default {SETTLE_CYCLES}: the bed's relaxation, "
+                        "docs/sensitivity.md)")
     s.add_argument("--average", type=number("a number of cycles", lo=1, hi=MAX_SENS_CYCLES, integer=True), default=4)
     s.add_argument("--rel-step", type=number("a relative step", lo=0, hi=0.5, lo_open=True), default=None,
                    help="h / theta for every parameter (default: per parameter, docs/sensitivity.md)")
@@ -1073,9 +1077,11 @@ def _design_parser(sub, grains, whole):
     d.add_argument("--seeds", type=seed_set, default=tuple(range(4)), metavar="N|S1,S2,...",
                    help="seeds of the estimates (default 4: seeds 0-3; at least 2)")
     d.add_argument("--confirm-seeds", type=number("a number of seeds", lo=2, hi=MAX_SEEDS, integer=True),
-                   default=None, help="fresh seeds (10000, 10001, ...) of the confirmation (default: as many as --seeds)")
+                   default=None,
+                   help="fresh seeds (10000, 10001, ...) of the confirmation (default: as many as --seeds)")
     d.add_argument("--spinup", type=whole, default=5, help="cycles at the baseline, once per seed (default 5)")
-    d.add_argument("--discard", type=whole, default=2, help="cycles each design settles (default 2)")
+    d.add_argument("--discard", type=whole, default=SETTLE_CYCLES,
+                   help=f"cycles each design settles (default {SETTLE_CYCLES})")
     d.add_argument("--average", type=number("a number of cycles", lo=1, hi=MAX_SENS_CYCLES, integer=True), default=4,
                    help="cycles averaged (default 4)")
     d.add_argument("--iterations", type=number("a number of iterations", lo=1, hi=1000, integer=True), default=5)

@@ -28,7 +28,8 @@ from .engine import run_scenes
 from .io import annotate_design, read_design, write_design
 from .observables import damping
 from .scene import SceneError
-from .sensitivity import check_names, estimate, parameter_value, spun_up, steps_for, with_parameter
+from .sensitivity import (DEFAULT_DISCARD, check_names, estimate, parameter_value, spun_up, steps_for,
+                          with_parameter)
 
 # What a design maximises: the damping b itself (eq. 4, 1/s), or b per gram of grains (a
 # lighter fill that damps as much wins; differs from b only where a parameter changes the
@@ -103,8 +104,8 @@ def optimise(estimator: Callable, names, lower, upper, start, *, iterations: int
     return rows
 
 
-def objective_estimator(starts, names, objective: str = "damping", *, discard: int = 2, average: int = 4,
-                        rel_step=None) -> Callable:
+def objective_estimator(starts, names, objective: str = "damping", *, discard: int = DEFAULT_DISCARD,
+                        average: int = 4, rel_step=None) -> Callable:
     """The estimator :func:`optimise` climbs: b and d b / d theta at a design by
     :func:`granjax.sensitivity.estimate` from ``starts`` mapped onto it (common random
     numbers), turned into ``objective``. For b / M the mass M(theta) is exact (no noise): its
@@ -148,9 +149,9 @@ def default_bounds(starts, names, spread: float = 0.2) -> dict:
 
 
 def design(frequency: float = 20.0, velocity: float = 300.0, params=("box_side", "wall_radius"), *,
-           bounds: Optional[dict] = None, objective: str = "damping", seeds=4, spinup: int = 5, discard: int = 2,
-           average: int = 4, iterations: int = 5, learning_rate: float = 0.15, decay: float = 0.7, rel_step=None,
-           store: Optional[str] = None, confirm_seeds=4, **scene_kw) -> dict:
+           bounds: Optional[dict] = None, objective: str = "damping", seeds=4, spinup: int = 5,
+           discard: int = DEFAULT_DISCARD, average: int = 4, iterations: int = 5, learning_rate: float = 0.15,
+           decay: float = 0.7, rel_step=None, store: Optional[str] = None, confirm_seeds=4, **scene_kw) -> dict:
     """Maximise ``objective`` (b, or b per gram of grains) at (f, A omega) over ``params``
     within ``bounds`` ({name: (lo, hi)}; default the baseline +- 20 %); confirm the optimum
     against the baseline on fresh seeds. Returns the path and ``confirmation``."""
@@ -200,18 +201,21 @@ def design(frequency: float = 20.0, velocity: float = 300.0, params=("box_side",
             "store": store, "wall_seconds": _time.perf_counter() - t0}
 
 
-def confirm(frequency, velocity, baseline: dict, optimum: dict, seeds, *, spinup: int = 5, discard: int = 2,
-            average: int = 4, objective: str = "damping", **scene_kw) -> dict:
-    """b of the baseline and of the optimum on fresh seeds (each seed's bed spun up at the
-    baseline, mapped onto both designs, run as one batch): their means, standard errors, the
-    gain optimum / baseline of the objective and its standard error (delta method with the
-    paired covariance). With ``damping_per_mass`` the gain is that of b / M (M exact)."""
-    starts = spun_up(frequency, velocity, seeds, spinup, **scene_kw)
+def confirm(frequency, velocity, baseline: dict, optimum: dict, seeds, *, spinup: int = 5,
+            discard: int = DEFAULT_DISCARD, average: int = 4, objective: str = "damping", **scene_kw) -> dict:
+    """b of the baseline and of the optimum by independent forward runs on fresh seeds: each
+    design's bed made afresh at its own parameters (the seed's fluidized start mapped onto
+    it), run ``spinup + discard`` cycles and averaged over ``average``, both designs of a
+    seed as one batch. Their means, standard errors, the gain optimum / baseline of the
+    objective and its standard error (delta method with the paired covariance). With
+    ``damping_per_mass`` the gain is that of b / M (M exact)."""
+    starts = [paper_scene(frequency, velocity, seed=int(s), **scene_kw) for s in seeds]
+    settle = spinup + discard
     pairs = []
     for s in starts:
-        br = run_scenes(at_design([s], baseline) + at_design([s], optimum), cycles=discard + average)
+        br = run_scenes(at_design([s], baseline) + at_design([s], optimum), cycles=settle + average)
         if all(f is None for f in br.failures):
-            pairs.append([damping(r, discard_cycles=discard, cycles=average)["damping"] for r in br.results])
+            pairs.append([damping(r, discard_cycles=settle, cycles=average)["damping"] for r in br.results])
     b = np.asarray(pairs)
     if len(b) < 2:
         raise SceneError("fewer than 2 fresh seeds ran through: no confirmation")
@@ -230,7 +234,9 @@ def confirm(frequency, velocity, baseline: dict, optimum: dict, seeds, *, spinup
             "baseline_stderr": float(math.sqrt(cov[0, 0])), "optimum_damping": float(m1),
             "optimum_stderr": float(math.sqrt(cov[1, 1])), "gain": float(gain),
             "gain_stderr": float(math.sqrt(max(gain_var, 0.0))) if gain == gain else gain, "objective": objective,
-            "baseline_objective": float(m0 / mass[0]), "baseline_objective_stderr": float(math.sqrt(cov[0, 0]) / mass[0]),
-            "optimum_objective": float(m1 / mass[1]), "optimum_objective_stderr": float(math.sqrt(cov[1, 1]) / mass[1]),
+            "baseline_objective": float(m0 / mass[0]),
+            "baseline_objective_stderr": float(math.sqrt(cov[0, 0]) / mass[0]),
+            "optimum_objective": float(m1 / mass[1]),
+            "optimum_objective_stderr": float(math.sqrt(cov[1, 1]) / mass[1]),
             "seeds": [int(x) for x in seeds],
             "per_seed": b.tolist()}

@@ -45,6 +45,11 @@ PARAMETERS = ("amplitude", "frequency", "gamma_n", "gamma_s", "mu", "modulus", "
 DEFAULT_REL_STEP = {"amplitude": 0.15, "frequency": 0.15, "gamma_n": 0.3, "gamma_s": 0.3, "mu": 0.3,
                     "modulus": 0.3, "box_side": 0.1, "wall_radius": 0.3, "radius_scale": 0.05}
 MAX_REL_STEP = 0.5
+# Cycles a perturbed copy settles before b is averaged: the bed's response to a parameter change
+# takes about 10 drive cycles at (20 Hz, 600 cm/s) (gamma_n's instantaneous effect decays, the
+# amplitude's grows, to the steady state of a bed made afresh at the new value; measured by
+# experiments/sensitivity_check.py, docs/sensitivity.md). Shorter settling gives the transient.
+DEFAULT_DISCARD = 10
 # Measured at (20 Hz, 600 cm/s), paper scene, float64: AD and central differences agree within
 # 1 % up to about 0.4 cycle at a growth of about 23 e-folds a cycle, i.e. about 9 e-folds of the
 # tangent. An AD window whose measured growth exceeds this is refused (check_ad_window).
@@ -201,7 +206,7 @@ def steps_for(starts: Sequence[Scene], names, rel_step) -> dict:
     return out
 
 
-def estimate(starts: Sequence[Scene], names, *, discard: int = 2, average: int = 4, rel_step=None,
+def estimate(starts: Sequence[Scene], names, *, discard: int = DEFAULT_DISCARD, average: int = 4, rel_step=None,
              steps: Optional[dict] = None) -> dict:
     """Central-difference sensitivities from prepared starts (one scene per seed, its disks the
     spun-up bed): per seed one batch of 2 P + 1 members, b over ``average`` cycles after
@@ -234,7 +239,8 @@ def estimate(starts: Sequence[Scene], names, *, discard: int = 2, average: int =
 
 
 def sensitivity(frequency: float = 20.0, velocity: float = 600.0, params=("gamma_n", "amplitude", "box_side"), *,
-                seeds=8, spinup: int = 10, discard: int = 2, average: int = 4, rel_step=None, **scene_kw) -> dict:
+                seeds=8, spinup: int = 10, discard: int = DEFAULT_DISCARD, average: int = 4, rel_step=None,
+                **scene_kw) -> dict:
     """d<b>/d theta of the effective damping at a drive point, with standard errors over seeds.
 
     ``seeds``: a count (seeds 0..K-1) or the seeds themselves. ``spinup`` cycles are run once

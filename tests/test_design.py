@@ -121,3 +121,10 @@ def test_design_command_writes_a_resumable_store_and_a_plot(tmp_path, capsys):
 
     r = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert len(r["path"]) == 2 and r["objective"] == "damping"
+
+
+def test_the_command_line_settles_as_long_as_the_library():
+    from granjax import cli
+    from granjax.sensitivity import DEFAULT_DISCARD
+
+    assert cli.SETTLE_CYCLES == DEFAULT_DISCARD
