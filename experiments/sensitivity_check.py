@@ -42,7 +42,10 @@ PARAMS = ("gamma_n", "amplitude", "box_side")
 WIDTH = {"gamma_n": 0.3, "amplitude": 0.2, "box_side": 0.2}
 OFFSETS = (-1.0, -0.5, 0.0, 0.5, 1.0)  # times WIDTH
 REFERENCE_SEEDS = tuple(range(100, 108))
+# `granjax sensitivity --frequency 20 --velocity 600 --params gamma_n,amplitude,box_side --seeds 8 --json`
+# at the default settling (10 cycles), and the same at the first default (--discard 2)
 ESTIMATE = os.path.join(common.DEFAULT_OUT_DIR, "sensitivity_20hz_600.json")
+ESTIMATE_DISCARD2 = os.path.join(common.DEFAULT_OUT_DIR, "sensitivity_20hz_600_discard2.json")
 
 
 def out_path(out_dir, part):
@@ -233,13 +236,17 @@ def report(args):
         out["reference_cycles"] = ref["cycles"]
     if ref_long:
         out["reference_long"] = {"cycles": ref_long["cycles"], **ref_long["slopes"]}
-    if est and ref:
-        out["committed_estimate"] = {"cycles": est["cycles"], "seeds": est["seeds"], **compare(est)}
-        for n, row in out["committed_estimate"].items():
-            if n in PARAMS:
-                print(f"committed (discard {est['cycles']['discard']}): {n:10s} {row['estimate']:+.4g} +- "
-                      f"{row['estimate_stderr']:.2g}  reference {row['reference']:+.4g} +- {row['reference_stderr']:.2g}"
-                      f"  z = {row['z']:+.2f}")
+    for key, e in (("committed_estimate", est), ("committed_estimate_discard2", load(ESTIMATE_DISCARD2))):
+        if not (e and ref):
+            continue
+        out[key] = {"cycles": e["cycles"], "seeds": e["seeds"], "wall_seconds": e["wall_seconds"], **compare(e)}
+        if ref_long:
+            out[key]["vs_reference_long"] = compare(e, ref_long)
+        for n in PARAMS:
+            row = out[key][n]
+            print(f"committed (discard {e['cycles']['discard']}): {n:10s} {row['estimate']:+.4g} +- "
+                  f"{row['estimate_stderr']:.2g}  reference {row['reference']:+.4g} +- {row['reference_stderr']:.2g}"
+                  f"  z = {row['z']:+.2f}")
     if st:
         n_d = len(st["runs"][0]["b"][0])
         by_d = {}
