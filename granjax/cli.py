@@ -1004,7 +1004,7 @@ def _cmd_plot(args):
 
 MAX_SEEDS = 1024
 # granjax.sensitivity.DEFAULT_DISCARD (not imported here: JAX must not start before the checks)
-SETTLE_CYCLES = 10
+SETTLE_CYCLES = 12
 MAX_SENS_CYCLES = 10_000
 
 

@@ -46,10 +46,10 @@ DEFAULT_REL_STEP = {"amplitude": 0.15, "frequency": 0.15, "gamma_n": 0.3, "gamma
                     "modulus": 0.3, "box_side": 0.1, "wall_radius": 0.3, "radius_scale": 0.05}
 MAX_REL_STEP = 0.5
 # Cycles a perturbed copy settles before b is averaged: the bed's response to a parameter change
-# takes about 10 drive cycles at (20 Hz, 600 cm/s) (gamma_n's instantaneous effect decays, the
+# takes 10-12 drive cycles at (20 Hz, 600 cm/s) (gamma_n's instantaneous effect decays, the
 # amplitude's grows, to the steady state of a bed made afresh at the new value; measured by
 # experiments/sensitivity_check.py, docs/sensitivity.md). Shorter settling gives the transient.
-DEFAULT_DISCARD = 10
+DEFAULT_DISCARD = 12
 # Measured at (20 Hz, 600 cm/s), paper scene, float64: AD and central differences agree within
 # 1 % up to about 0.4 cycle at a growth of about 23 e-folds a cycle, i.e. about 9 e-folds of the
 # tangent. An AD window whose measured growth exceeds this is refused (check_ad_window).
