@@ -7,9 +7,9 @@
   is regressed over the offsets per seed; the reference is the mean slope over seeds with its
   standard error. Nothing is shared with the estimator: not the seeds, not the spun-up bed,
   not the finite-difference formula, not the step.
-- ``scaling``: the estimator with 16 seeds (0-15); its standard error against that of four
-  disjoint sets of 4 seeds (expected ratio 2 = sqrt(16 / 4)); seeds 0-7 against the committed
-  8-seed estimate (the same per-seed values: a seed's members depend on that seed alone).
+- ``settle``: the estimator as a function of its settling D, seeds 0-15, every D from the
+  same runs; ``report`` takes from it the standard error over 16 seeds against that of four
+  disjoint sets of 4 (expected ratio 2 = sqrt(16 / 4)).
 - ``ad_memory``: the peak resident memory of the guarded AD path (forward and reverse mode of
   ``window_damping`` over 0.4 cycle of the paper scene, float64), each in a fresh process.
 
@@ -17,9 +17,13 @@
     python experiments/sensitivity_check.py settle       # about 17 min on one core (--seed-range 0:8, 8:16)
     python experiments/sensitivity_check.py ad_memory    # about 2 min
     python experiments/sensitivity_check.py report       # the comparison, from what is written
+    # the box side settled longer, as docs/sensitivity.md quotes:
+    python experiments/sensitivity_check.py reference --params box_side --spinup-reference 20 --tag=-long
+    python experiments/sensitivity_check.py settle --params box_side --cycles 32 --tag=-long --seed-range 0:8
 
 Each part writes ``experiments/results/sensitivity_check_<part>.json``; ``report`` combines them
-with ``sensitivity_20hz_600.json`` into ``sensitivity_check.json``.
+with the committed estimates (``sensitivity_20hz_600.json``, at the default settling, and
+``sensitivity_20hz_600_discard2.json``) into ``sensitivity_check.json``.
 """
 from __future__ import annotations
 
@@ -109,56 +113,6 @@ def slopes(ref, names=PARAMS):
                      "quadratic_slope_stderr": float(math.sqrt(grad @ cov @ grad)),
                      "curvature": float(2 * coef[0])}
     return out
-
-
-def scaling(args):
-    import granjax as gj
-
-    r = gj.sensitivity(FREQUENCY, VELOCITY, params=PARAMS, seeds=16, spinup=10, discard=2, average=4,
-                       dtype=args.dtype)
-    common.write_json(out_path(args.out_dir, "scaling"), r)
-
-
-SETTLE_SEEDS = tuple(range(16))
-SETTLE_CYCLES = 16  # every member runs this long; b is read over [D, D + 4] for each D
-
-
-def settle(args):
-    """The estimator as a function of its settling: per seed (0-15) the committed estimator's
-    members (the base and theta +- h from the bed spun up 10 cycles at the base) run
-    SETTLE_CYCLES cycles once, and b is read over cycles [D, D + average] for D = 0 ..
-    SETTLE_CYCLES - average, so every D's estimate comes from the same runs."""
-    import granjax as gj
-    from granjax.sensitivity import members, parameter_value, spun_up, steps_for
-
-    t0, rows = time.perf_counter(), []
-    steps = None
-    lo, hi = args.seed_range
-    names, cycles = tuple(args.params), args.cycles or SETTLE_CYCLES
-    for seed in SETTLE_SEEDS[lo:hi]:
-        start = spun_up(FREQUENCY, VELOCITY, [seed], 10, dtype=args.dtype)[0]
-        steps = steps_for([start], names, None) if steps is None else steps
-        br = gj.run_scenes(members(start, names, steps), cycles=cycles)
-        if any(f is not None for f in br.failures):
-            print(f"settle: seed {seed} has a failed member; left out", flush=True)
-            continue
-        rows.append({"seed": seed, "b": [[gj.damping(r, discard_cycles=d, cycles=args.average)["damping"]
-                                          for d in range(cycles - args.average + 1)] for r in br.results]})
-        print(f"settle: seed {seed} done ({time.perf_counter() - t0:.0f} s)", flush=True)
-    theta = {n: parameter_value(gj.paper_scene(FREQUENCY, VELOCITY, dtype=args.dtype), n) for n in PARAMS}
-    common.write_json(out_path(args.out_dir, f"settle{args.tag}_{lo}-{hi}"), {
-        "frequency": FREQUENCY, "velocity": VELOCITY, "dtype": args.dtype, "spinup": 10, "average": args.average,
-        "cycles": cycles, "steps": steps, "theta": theta, "params": names, "runs": rows,
-        "wall_seconds": time.perf_counter() - t0})
-
-
-def settle_estimates(d, discard, seeds=None):
-    """central_estimates of the settle runs at ``discard`` (the seeds in ``seeds``, else all)."""
-    from granjax.sensitivity import central_estimates
-
-    runs = [r for r in d["runs"] if seeds is None or r["seed"] in seeds]
-    table = np.array([[member[discard] for member in r["b"]] for r in runs])
-    return central_estimates(table, d["steps"], d["params"], d["theta"])
 
 
 def ad_memory(args):
@@ -286,7 +240,7 @@ def report(args):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("part", choices=("reference", "settle", "scaling", "ad_memory", "report"))
+    p.add_argument("part", choices=("reference", "settle", "ad_memory", "report"))
     p.add_argument("--average", type=int, default=None, help="cycles averaged (reference: 8, settle: 4)")
     p.add_argument("--params", type=lambda t: tuple(t.split(",")), default=PARAMS,
                    help="reference, settle: the parameters (default gamma_n,amplitude,box_side)")
@@ -302,8 +256,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     if args.average is None:
         args.average = 8 if args.part == "reference" else 4
-    {"reference": reference, "settle": settle, "scaling": scaling, "ad_memory": ad_memory,
-     "report": report}[args.part](args)
+    {"reference": reference, "settle": settle, "ad_memory": ad_memory, "report": report}[args.part](args)
 
 
 if __name__ == "__main__":
