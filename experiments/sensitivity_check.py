@@ -115,6 +115,48 @@ def slopes(ref, names=PARAMS):
     return out
 
 
+SETTLE_SEEDS = tuple(range(16))
+SETTLE_CYCLES = 16  # every member runs this long; b is read over [D, D + 4] for each D
+
+
+def settle(args):
+    """The estimator as a function of its settling: per seed (0-15) the committed estimator's
+    members (the base and theta +- h from the bed spun up 10 cycles at the base) run
+    SETTLE_CYCLES cycles once, and b is read over cycles [D, D + average] for D = 0 ..
+    SETTLE_CYCLES - average, so every D's estimate comes from the same runs."""
+    import granjax as gj
+    from granjax.sensitivity import members, parameter_value, spun_up, steps_for
+
+    t0, rows = time.perf_counter(), []
+    steps = None
+    lo, hi = args.seed_range
+    names, cycles = tuple(args.params), args.cycles or SETTLE_CYCLES
+    for seed in SETTLE_SEEDS[lo:hi]:
+        start = spun_up(FREQUENCY, VELOCITY, [seed], 10, dtype=args.dtype)[0]
+        steps = steps_for([start], names, None) if steps is None else steps
+        br = gj.run_scenes(members(start, names, steps), cycles=cycles)
+        if any(f is not None for f in br.failures):
+            print(f"settle: seed {seed} has a failed member; left out", flush=True)
+            continue
+        rows.append({"seed": seed, "b": [[gj.damping(r, discard_cycles=d, cycles=args.average)["damping"]
+                                          for d in range(cycles - args.average + 1)] for r in br.results]})
+        print(f"settle: seed {seed} done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    theta = {n: parameter_value(gj.paper_scene(FREQUENCY, VELOCITY, dtype=args.dtype), n) for n in PARAMS}
+    common.write_json(out_path(args.out_dir, f"settle{args.tag}_{lo}-{hi}"), {
+        "frequency": FREQUENCY, "velocity": VELOCITY, "dtype": args.dtype, "spinup": 10, "average": args.average,
+        "cycles": cycles, "steps": steps, "theta": theta, "params": names, "runs": rows,
+        "wall_seconds": time.perf_counter() - t0})
+
+
+def settle_estimates(d, discard, seeds=None):
+    """central_estimates of the settle runs at ``discard`` (the seeds in ``seeds``, else all)."""
+    from granjax.sensitivity import central_estimates
+
+    runs = [r for r in d["runs"] if seeds is None or r["seed"] in seeds]
+    table = np.array([[member[discard] for member in r["b"]] for r in runs])
+    return central_estimates(table, d["steps"], d["params"], d["theta"])
+
+
 def ad_memory(args):
     """Each AD mode in a fresh process; its peak RSS (ru_maxrss of the child)."""
     code = r'''
