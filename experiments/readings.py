@@ -661,8 +661,8 @@ def draw_fig3(out, fig3_cols, path):
     return plot.save_figure(fig, path)
 
 
-# b of one scene over another's at matched points (matched_ratio)
-STIFFNESS_RATIOS = (("filling_effect", "fill_20", "literal"), ("stiffness_effect", "stiff_10", "literal"),
+# b of one scene over another's at matched points (matched_ratio): the filling and each stiffness
+MATCHED_RATIOS = (("filling_effect", "fill_20", "literal"), ("stiffness_effect", "stiff_10", "literal"),
                     ("stiffness_effect_gamma_kept", "stiff_10_gamma_kept", "literal"),
                     ("stiffness_effect_100", "stiff_100", "literal"))
 STIFF_PANELS = ("literal_reduced", "stiff_10", "stiff_10_gamma_kept", "stiff_100")
@@ -762,7 +762,7 @@ def verdict_table(args, data=None, runs=None):
                 k: alt[k] for k in ("C_g", "C_g_err", "C_l", "C_l_err", "minimum_velocity", "n_gas", "n_liquid")}
         out["readings"][reading.name] = entry
     cols = {k: v[0] for k, v in data.items()}
-    for name, a, b in STIFFNESS_RATIOS:
+    for name, a, b in MATCHED_RATIOS:
         if cols.get(a) is not None and cols.get(b) is not None:
             out[name] = {"of": f"b({a}) / b({b})", **matched_ratio(cols[a], cols[b], args.n_boot, args.seed)}
     return out
@@ -790,7 +790,7 @@ def markdown(out):
         p = paper[k]
         cells = [fmt(out["readings"][n]["features"].get(k)) for n in names]
         lines.append(f"| {label} | {'' if p is None else f'{p:.3g}'} | " + " | ".join(cells) + " |")
-    for name, _, _ in STIFFNESS_RATIOS:
+    for name, _, _ in MATCHED_RATIOS:
         if name in out:
             e = out[name]
             parts = [f"{br}: {e[br]['median']:.3g} +- {(e[br]['err'] or 0):.2g} ({e[br]['n']} points)"
