@@ -24,6 +24,7 @@ another spec is refused.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -467,8 +468,9 @@ def fast_tasks(store: SweepStore, batch_size: int, devices=None) -> list:
     for indices, scenes in batches_fast(store, batch_size):
         points = [(i, store.records[i]["frequency"], store.records[i]["velocity"], store.records[i].get("seed"))
                   for i in indices]
-        cost = sum(s.steps_per_cycle for s in scenes) * cycles * spec.n_grains
-        tasks.append(Task(("fast", indices[0]), fast_task, dict(spec=spec, points=points, devices=devices), cost))
+        costs = [s.steps_per_cycle * cycles * spec.n_grains for s in scenes]
+        tasks.append(Task(("fast", indices[0]), fast_task, dict(spec=spec, points=points, devices=devices, costs=costs),
+                          sum(costs)))
     return tasks
 
 
@@ -500,11 +502,12 @@ def chain_tasks(store: SweepStore, devices=None, only=None) -> list:
         seed = recs[0].get("seed", spec.seed)
         # every scene of the ladder is built (and so checked) before any compute: a point the
         # scene rules refuse (e.g. float32 at a slow drive) stops the sweep here, not midway
-        steps = sum(point_scene(spec, recs[k]["frequency"], recs[k]["velocity"], seed).steps_per_cycle
-                    for k in range(rung, len(recs)))
+        costs = [point_scene(spec, recs[k]["frequency"], recs[k]["velocity"], seed).steps_per_cycle * cycles
+                 * spec.n_grains for k in range(rung, len(recs))]
         payload = dict(spec=spec, chain=name, indices=idx, frequency=recs[0]["frequency"],
-                       velocities=[r["velocity"] for r in recs], rung=rung, state=state, seed=seed, devices=devices)
-        tasks.append(Task(("slow", name), chain_task, payload, steps * cycles * spec.n_grains))
+                       velocities=[r["velocity"] for r in recs], rung=rung, state=state, seed=seed, devices=devices,
+                       costs=costs)
+        tasks.append(Task(("slow", name), chain_task, payload, sum(costs)))
     return tasks
 
 
@@ -531,20 +534,18 @@ def run_sweeps(stores: Sequence[SweepStore], *, batch_size: int = 1, progress: b
 
     local = dask is None and workers <= 1
     devs = devices if local else None
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        total = sum(len(st.records) for st in stores)
-        bar = tqdm(total=total, initial=total - sum(len(st.pending()) for st in stores), unit="point", desc="sweep",
-                   smoothing=0.1)
+    bar = SweepProgress(stores) if progress else None
     tasks, handlers = [], []
     for k, store in enumerate(stores):
-        own, h = _plan(store, batch_size, devs, bar, on_batch)
+        own, h = _plan(store, batch_size, devs, None if bar is None else functools.partial(bar.point, k), on_batch)
         for t in own:
+            if bar is not None:
+                bar.add(k, t)
             t.key = (k, t.key)
         tasks += own
         handlers.append(h)
+    if bar is not None:
+        bar.start()
 
     def inner(task):  # the task as its store's handlers know it
         return dataclasses.replace(task, key=task.key[1])
@@ -566,8 +567,52 @@ def run_sweeps(stores: Sequence[SweepStore], *, batch_size: int = 1, progress: b
     return list(stores)
 
 
-def _plan(store: SweepStore, batch_size, devs, bar, on_batch):
-    """The tasks of one store's pending points and the handlers that store their results."""
+def task_points(task) -> list:
+    """The store indices of the points a task will store (a chain: its pending rungs), in the
+    order of the payload's ``costs``."""
+    if "points" in task.payload:
+        return [p[0] for p in task.payload["points"]]
+    return list(task.payload["indices"][task.payload["rung"]:])
+
+
+class SweepProgress:
+    """The progress bar of a sweep: the bar and its ETA follow the share of the pending work done,
+    weighed by the tasks' cost model (a 2.5 Hz point runs 32 times the steps of an 80 Hz one,
+    and the longest-first order runs the dear points first, so a count of points would promise
+    too early an end); the points done and failed, over every store, are counted beside it."""
+
+    def __init__(self, stores):
+        self.stores = list(stores)
+        self.share = {}  # (store, index) -> that point's cost (steps per cycle x cycles x grains)
+
+    def add(self, k, task):
+        for i, cost in zip(task_points(task), task.payload["costs"]):
+            self.share[(k, i)] = cost
+
+    def start(self, file=None):
+        from tqdm.auto import tqdm
+
+        self.points = sum(len(st.records) for st in self.stores)
+        self.bar = tqdm(total=sum(self.share.values()) or 1.0, desc="sweep", smoothing=0.1, file=file,
+                        postfix=self.text(), bar_format="{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}{postfix}]")
+
+    def point(self, k, i):
+        self.bar.set_postfix_str(self.text(), refresh=False)
+        self.bar.update(self.share.pop((k, i), 0.0))
+
+    def text(self):
+        done = sum(len(st.records) - len(st.pending()) for st in self.stores)
+        failed = sum(st.counts()["failed"] for st in self.stores)
+        return f"{done}/{self.points} points, {failed} failed"
+
+    def close(self):
+        if hasattr(self, "bar"):
+            self.bar.close()
+
+
+def _plan(store: SweepStore, batch_size, devs, on_point, on_batch):
+    """The tasks of one store's pending points and the handlers that store their results;
+    ``on_point(index)`` after each stored point (the progress bar)."""
     from .schedule import Handlers
 
     spec = store.spec
@@ -577,9 +622,8 @@ def _plan(store: SweepStore, batch_size, devs, bar, on_batch):
         store.records[i].update(rec)
         if capacity is not None and capacity not in store.capacities:
             store.capacities.append(capacity)
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix_str(f"{store.counts()['failed']} failed")
+        if on_point is not None:
+            on_point(i)
 
     def on_emit(task, m):  # a chain's rung
         i = m["index"]

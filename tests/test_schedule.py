@@ -257,3 +257,39 @@ def test_a_dask_local_cluster_gives_the_records_of_one_worker(tmp_path):
                         dask="local:2")
     _same_records(ref.records, mine.records)
     assert set(mine.chain_states) == {0, 1}
+
+
+def test_the_progress_bar_weighs_points_by_cost_and_counts_every_store(tmp_path):
+    """The bar's ETA follows the cost model (a 40 Hz point runs twice the steps of an 80 Hz one:
+    steps per cycle go as 1 / f), not the count of points; the postfix counts the points done and
+    failed over every store of the pass."""
+    import io
+
+    fast = sw.grid_spec([40.0, 80.0], [400.0], discard=1, average=1, n_grains=20)
+    slow = sw.grid_spec([40.0], [400.0, 300.0], protocol="slow", discard=1, average=1, n_grains=20)
+    stores = [sw.SweepStore.open(tmp_path / "f.h5", fast, resume=False),
+              sw.SweepStore.open(tmp_path / "s.h5", slow, resume=False)]
+    bar = sw.SweepProgress(stores)
+    for k, tasks in enumerate((sw.fast_tasks(stores[0], 1), sw.chain_tasks(stores[1]))):
+        for t in tasks:
+            bar.add(k, t)
+    out = io.StringIO()
+    bar.start(file=out)
+    share = {(k, i): c for (k, i), c in bar.share.items()}
+    f40, f80 = (i for i, r in enumerate(stores[0].records) if r["frequency"] == 40.0), \
+        (i for i, r in enumerate(stores[0].records) if r["frequency"] == 80.0)
+    i40, i80 = next(f40), next(f80)
+    ratio = share[(0, i40)] / share[(0, i80)]
+    assert abs(ratio - 2.0) < 0.1, ratio  # the steps per cycle of a scene are whole numbers
+    # a rung costs what the same point costs in fast cooling (the same scene), and the shares of a
+    # task add up to the cost that orders the schedule
+    assert share[(1, 0)] == share[(0, i40)]
+    assert sum(share.values()) == sum(t.cost for t in sw.fast_tasks(stores[0], 1) + sw.chain_tasks(stores[1]))
+    stores[1].records[0].update(status="failed")
+    bar.point(1, 0)
+    stores[0].records[i80].update(status="ok")
+    bar.point(0, i80)
+    assert bar.bar.n == share[(1, 0)] + share[(0, i80)]
+    assert bar.text() == "2/4 points, 1 failed"
+    bar.close()
+    assert "points" in out.getvalue()
