@@ -594,7 +594,8 @@ class SweepProgress:
 
         self.points = sum(len(st.records) for st in self.stores)
         self.bar = tqdm(total=sum(self.share.values()) or 1.0, desc="sweep", smoothing=0.1, file=file,
-                        postfix=self.text(), bar_format="{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}{postfix}]")
+                        postfix=self.text(),
+                        bar_format="{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}{postfix}]")
 
     def point(self, k, i):
         self.bar.set_postfix_str(self.text(), refresh=False)

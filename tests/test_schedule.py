@@ -275,10 +275,9 @@ def test_the_progress_bar_weighs_points_by_cost_and_counts_every_store(tmp_path)
             bar.add(k, t)
     out = io.StringIO()
     bar.start(file=out)
-    share = {(k, i): c for (k, i), c in bar.share.items()}
-    f40, f80 = (i for i, r in enumerate(stores[0].records) if r["frequency"] == 40.0), \
-        (i for i, r in enumerate(stores[0].records) if r["frequency"] == 80.0)
-    i40, i80 = next(f40), next(f80)
+    share = dict(bar.share)
+    frequencies = [r["frequency"] for r in stores[0].records]
+    i40, i80 = frequencies.index(40.0), frequencies.index(80.0)
     ratio = share[(0, i40)] / share[(0, i80)]
     assert abs(ratio - 2.0) < 0.1, ratio  # the steps per cycle of a scene are whole numbers
     # a rung costs what the same point costs in fast cooling (the same scene), and the shares of a
