@@ -649,8 +649,7 @@ def _plan(store: SweepStore, batch_size, devs, on_point, on_batch):
         return again[0] if again else None
 
     def on_lost(task, reason):
-        indices = [p[0] for p in task.payload["points"]] if spec.protocol == "fast" else task.payload["indices"]
-        for i in indices:
+        for i in task_points(task):
             if store.records[i]["status"] == "pending":
                 store_point(i, {"status": "failed", "message": f"not run: {reason}"}, None)
         store.flush()

@@ -292,3 +292,21 @@ def test_the_progress_bar_weighs_points_by_cost_and_counts_every_store(tmp_path)
     assert bar.text() == "2/4 points, 1 failed"
     bar.close()
     assert "points" in out.getvalue()
+
+
+def test_a_lost_task_records_its_pending_points_failed_and_no_others(tmp_path):
+    """A task given up (its worker died twice) marks failed the points it would have stored: a
+    fast batch's points, a resumed chain's pending rungs (not the rungs already done)."""
+    fast = sw.SweepStore.open(tmp_path / "f.h5", sw.grid_spec([40.0], [400.0, 300.0], discard=1, average=1,
+                                                             n_grains=20), resume=False)
+    slow = sw.SweepStore.open(tmp_path / "s.h5", sw.grid_spec([40.0], [400.0, 300.0, 200.0], protocol="slow",
+                                                             discard=1, average=1, n_grains=20), resume=False)
+    slow.records[0].update(status="ok")
+    points = []
+    for store in (fast, slow):
+        (task,), handlers = sw._plan(store, 2, None, None, None)
+        points.append(sw.task_points(task))
+        handlers.on_lost(task, "its worker process died")
+    assert points == [[0, 1], [1, 2]]
+    assert [r["status"] for r in fast.records] == ["failed", "failed"]
+    assert [r["status"] for r in slow.records] == ["ok", "failed", "failed"]
