@@ -305,7 +305,7 @@ def test_a_lost_task_records_its_pending_points_failed_and_no_others(tmp_path):
     points = []
     for store in (fast, slow):
         (task,), handlers = sw._plan(store, 2, None, None, None)
-        points.append(sw.task_points(task))
+        points.append(sorted(sw.task_points(task)))
         handlers.on_lost(task, "its worker process died")
     assert points == [[0, 1], [1, 2]]
     assert [r["status"] for r in fast.records] == ["failed", "failed"]
