@@ -458,17 +458,21 @@ def chain_task(payload, emit):
     return {}
 
 
+def point_cost(spec: SweepSpec, scene) -> float:
+    """The cost model of the schedule and the progress bar: steps per cycle x cycles x grains."""
+    return scene.steps_per_cycle * (spec.discard + spec.average) * spec.n_grains
+
+
 def fast_tasks(store: SweepStore, batch_size: int, devices=None) -> list:
-    """The pending fast-cooling batches as tasks; cost: steps per cycle x cycles x grains."""
+    """The pending fast-cooling batches as tasks; cost: :func:`point_cost` summed over the batch."""
     from .schedule import Task
 
     spec = store.spec
-    cycles = spec.discard + spec.average
     tasks = []
     for indices, scenes in batches_fast(store, batch_size):
         points = [(i, store.records[i]["frequency"], store.records[i]["velocity"], store.records[i].get("seed"))
                   for i in indices]
-        costs = [s.steps_per_cycle * cycles * spec.n_grains for s in scenes]
+        costs = [point_cost(spec, s) for s in scenes]
         tasks.append(Task(("fast", indices[0]), fast_task, dict(spec=spec, points=points, devices=devices, costs=costs),
                           sum(costs)))
     return tasks
@@ -477,11 +481,10 @@ def fast_tasks(store: SweepStore, batch_size: int, devices=None) -> list:
 def chain_tasks(store: SweepStore, devices=None, only=None) -> list:
     """The pending slow-cooling chains as tasks, each resumed at its first pending rung from
     the stored end state of the rung before (which must have ended ok); cost: the pending
-    rungs' steps per cycle x cycles x grains. ``only``: the chain index to make (a rebuild)."""
+    rungs' :func:`point_cost`. ``only``: the chain index to make (a rebuild)."""
     from .schedule import Task
 
     spec = store.spec
-    cycles = spec.discard + spec.average
     by_chain = {}
     for i, rec in enumerate(store.records):
         by_chain.setdefault(rec["chain"], []).append(i)
@@ -502,8 +505,8 @@ def chain_tasks(store: SweepStore, devices=None, only=None) -> list:
         seed = recs[0].get("seed", spec.seed)
         # every scene of the ladder is built (and so checked) before any compute: a point the
         # scene rules refuse (e.g. float32 at a slow drive) stops the sweep here, not midway
-        costs = [point_scene(spec, recs[k]["frequency"], recs[k]["velocity"], seed).steps_per_cycle * cycles
-                 * spec.n_grains for k in range(rung, len(recs))]
+        costs = [point_cost(spec, point_scene(spec, recs[k]["frequency"], recs[k]["velocity"], seed))
+                 for k in range(rung, len(recs))]
         payload = dict(spec=spec, chain=name, indices=idx, frequency=recs[0]["frequency"],
                        velocities=[r["velocity"] for r in recs], rung=rung, state=state, seed=seed, devices=devices,
                        costs=costs)
