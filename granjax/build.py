@@ -225,6 +225,8 @@ def time_step_rule(radius, mass, modulus, wall_radius, walls, impact_speed, step
 
 def finite(name, value, *, positive=False, nonnegative=False):
     """``value`` as a finite float (positive or non-negative if asked), else a SceneError."""
+    if isinstance(value, (bool, np.bool_)):
+        raise SceneError(f"{name} must be a number, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -236,6 +238,38 @@ def finite(name, value, *, positive=False, nonnegative=False):
     if nonnegative and v < 0:
         raise SceneError(f"{name} must be non-negative, got {v}")
     return v
+
+
+# What each value of a Params may be, as :func:`checked` and :func:`check_placement` check the
+# options a scene is made from; the name a message gives it.
+PARAMS_RULES = {"radius": ("radii", "positive"), "mass": ("masses", "positive"),
+                "modulus": ("Y/(1-nu^2)", "positive"), "gamma_n": ("gamma_n", "nonnegative"),
+                "gamma_s": ("gamma_s", "nonnegative"), "mu": ("mu", "nonnegative"),
+                "g": ("gravity g", "nonnegative"), "amplitude": ("amplitude", "nonnegative"),
+                "frequency": ("frequency", "nonnegative"), "box_side": ("box side", "positive"),
+                "wall_radius": ("wall radius", "positive"), "dt": ("dt", "positive")}
+
+
+def check_params(params: Params) -> None:
+    """Refuse (SceneError), before any compute, parameters no scene could be made with: a NaN,
+    an infinity, or a value below its range (Y* <= 0, a negative gamma_n, gamma_s, mu, ...).
+    A scene's Params can be changed after :func:`make_scene` (``params.replace``); without
+    this a bad material constant would first show as a run going unstable at the first contact."""
+    for field, (name, rule) in PARAMS_RULES.items():
+        v = np.asarray(getattr(params, field), np.float64).reshape(-1)
+        bad = ~np.isfinite(v) | ((v <= 0) if rule == "positive" else (v < 0))
+        if np.any(bad):
+            value = float(v[np.argmax(bad)])
+            what = "finite" if not math.isfinite(value) else {"positive": "positive", "nonnegative": "non-negative"}[rule]
+            raise SceneError(f"the scene's {name} must be {what}, got {value:g}: a bad parameter, refused before "
+                             f"the run")
+
+
+def check_seed(seed) -> int:
+    """A seed as a non-negative whole number (numpy's seed words), else a SceneError."""
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise SceneError(f"seed must be a non-negative whole number, got {seed!r}")
+    return int(seed)
 
 
 def check_placement(position, radius, mass, velocity, spin, box_side, wall_radius, wall_per_side):
@@ -569,8 +603,13 @@ def paper_scene(
     the whole bed would slam into one wall at up to 2 A omega in the first half
     cycle.) Other keyword arguments go to :func:`make_scene`.
     """
-    if variant not in VARIANTS:
+    if not isinstance(variant, str) or variant not in VARIANTS:
         raise SceneError(f"variant must be one of {tuple(VARIANTS)}, got {variant!r}")
+    if isinstance(n_grains, (bool, np.bool_)) or not isinstance(n_grains, (int, np.integer)):
+        raise SceneError(f"n_grains must be a positive integer, got {n_grains!r}")
+    seed = check_seed(seed)
+    if isinstance(radius_range, (str, bytes)) or not hasattr(radius_range, "__len__") or len(radius_range) != 2:
+        raise SceneError(f"radius range must be (min, max), got {radius_range!r}")
     chosen = dict(VARIANTS[variant])
     if "n_grains" in chosen and n_grains == PAPER_N_GRAINS:
         n_grains = chosen.pop("n_grains")

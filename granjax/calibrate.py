@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 from typing import Optional
 
 import jax
@@ -29,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from .build import hertz_contact_time, make_scene
+from .build import finite, hertz_contact_time, make_scene
 from .scene import PAPER_DENSITY, PAPER_GAMMA_N, PAPER_GAMMA_S, PAPER_MODULUS, PAPER_MU, SceneError, require_x64
 from .simulate import init_state, step
 
@@ -42,18 +43,31 @@ SPAN = 2.0  # the rollout covers this many starting-guess contact times (a fit 1
 # --- the table --------------------------------------------------------------------------
 
 
+# What a measured impact can be (refused outside, with the range): speeds from 10 um/s to
+# 1 km/s (A omega of the command line goes to 1e5 cm/s; no elastic impact is faster), contact
+# times from 1 ns to 1 s, restitutions in (0, 1] (normal) and [-1, 1] (tangential: energy
+# bounds |e_t| by 1), angles strictly within (-90, 90) degrees.
+SPEED_RANGE = (1e-3, 1e5)  # cm/s
+CONTACT_TIME_RANGE = (1e-9, 1.0)  # s
+MAX_ROWS = 10_000  # impacts of one table: each is one two-disk rollout of every evaluation
+MAX_BYTES = 64 * 2**20  # a table file (10 000 rows of five numbers take under 1 MiB)
+
+
 def read_table(path) -> dict:
     """A CSV with a header naming columns among speed, e_n, contact_time, angle, e_t (speed and
-    e_n needed; angle in degrees, 0 head-on). Returns name -> float64 array."""
-    try:
-        with open(path, newline="") as fh:
-            header = [h.strip() for h in fh.readline().split(",")]
-            rows = [line for line in fh if line.strip() and not line.lstrip().startswith("#")]
-    except OSError as e:
-        raise SceneError(f"cannot read {path}: {e.strerror}") from None
+    e_n needed; angle in degrees, 0 head-on). Returns name -> float64 array.
+
+    Read as UTF-8 text (a byte-order mark is allowed); a binary file, a column named twice and
+    more than :data:`MAX_ROWS` rows are refused while reading, the values by
+    :func:`checked_table`."""
+    header, rows = _table_lines(path)
     unknown = [h for h in header if h not in COLUMNS]
     if unknown:
-        raise SceneError(f"{path}: unknown column(s) {', '.join(unknown)} (expected among {', '.join(COLUMNS)})")
+        raise SceneError(f"{path}: unknown column(s) {', '.join(repr(h[:24]) for h in unknown[:4])} "
+                         f"(expected among {', '.join(COLUMNS)})")
+    twice = sorted({h for h in header if header.count(h) > 1})
+    if twice:
+        raise SceneError(f"{path}: column(s) {', '.join(twice)} named more than once in the header")
     try:
         data = np.array([[float(x) for x in line.split(",")] for line in rows], np.float64)
     except ValueError:
@@ -63,7 +77,44 @@ def read_table(path) -> dict:
     return checked_table({h: data[:, k] for k, h in enumerate(header)})
 
 
+def _table_lines(path) -> tuple:
+    """(header names, data lines) of a CSV, at most MAX_ROWS data lines; SceneError for a file
+    that cannot be read or is not UTF-8 text."""
+    if os.path.isdir(path):
+        raise SceneError(f"{path} is a folder, not a CSV table")
+    rows = []
+    try:
+        if os.path.getsize(path) > MAX_BYTES:
+            raise SceneError(f"{path} holds {os.path.getsize(path) / 2**20:.0f} MiB, more than a table of "
+                             f"{MAX_ROWS} impacts (at most {MAX_BYTES // 2**20} MiB)")
+        with open(path, encoding="utf-8-sig", newline="") as fh:
+            first = fh.readline()
+            if "\x00" in first:
+                raise SceneError(f"{path} is not a CSV table: it holds NUL bytes (a binary file?)")
+            header = [h.strip() for h in first.split(",")]
+            for line in fh:
+                if line.strip() and not line.lstrip().startswith("#"):
+                    rows.append(line)
+                    if len(rows) > MAX_ROWS:
+                        raise SceneError(f"{path}: more than {MAX_ROWS} rows (impacts); at most {MAX_ROWS}")
+    except OSError as e:
+        raise SceneError(f"cannot read {path}: {e.strerror}") from None
+    except UnicodeDecodeError:
+        raise SceneError(f"{path} is not a CSV table: not UTF-8 text (a binary file?)") from None
+    return header, rows
+
+
+def _within(what, values, lo, hi, unit, *, lo_open=False):
+    """Refuse ``values`` outside [lo, hi] ((lo, hi] with ``lo_open``), naming the range."""
+    outside = (values <= lo if lo_open else values < lo) | (values > hi)
+    if np.any(outside):
+        bad = float(values[np.argmax(outside)])
+        raise SceneError(f"{what} must lie in {'(' if lo_open else '['}{lo:g}, {hi:g}]{unit}, got {bad:g} "
+                         f"(impact {int(np.argmax(outside)) + 1})")
+
+
 def checked_table(table: dict) -> dict:
+    """The table as float64 arrays, each value inside its physical range (refused otherwise)."""
     table = {k: np.asarray(v, np.float64).reshape(-1) for k, v in table.items()}
     for need in ("speed", "e_n"):
         if need not in table:
@@ -71,17 +122,21 @@ def checked_table(table: dict) -> dict:
     n = table["speed"].size
     if n < 2:
         raise SceneError("the table needs at least 2 impacts")
+    if n > MAX_ROWS:
+        raise SceneError(f"{n} impacts, at most {MAX_ROWS}")
     for k, v in table.items():
         if k not in COLUMNS:
             raise SceneError(f"unknown column {k!r}")
         if v.size != n or not np.all(np.isfinite(v)):
             raise SceneError(f"column {k!r} must hold {n} finite numbers")
-    if np.any(table["speed"] <= 0) or np.any((table["e_n"] <= 0) | (table["e_n"] > 1)):
-        raise SceneError("speeds must be positive and restitutions in (0, 1]")
-    if "contact_time" in table and np.any(table["contact_time"] <= 0):
-        raise SceneError("contact times must be positive")
+    _within("speeds", table["speed"], *SPEED_RANGE, " cm/s")
+    _within("restitutions e_n", table["e_n"], 0.0, 1.0, "", lo_open=True)
+    if "contact_time" in table:
+        _within("contact times", table["contact_time"], *CONTACT_TIME_RANGE, " s")
     if "angle" in table and np.any(np.abs(table["angle"]) >= 90):
         raise SceneError("angles must lie strictly between -90 and 90 degrees")
+    if "e_t" in table:
+        _within("tangential restitutions e_t", table["e_t"], -1.0, 1.0, "")
     if ("e_t" in table) != ("angle" in table):
         raise SceneError("oblique impacts need both an 'angle' and an 'e_t' column")
     return table
@@ -205,14 +260,14 @@ def calibrate(table, fit=("gamma_n", "modulus"), *, start: Optional[dict] = None
     optional contact_time (s), angle (degrees) and e_t. ``fit``: names among gamma_n, modulus,
     gamma_s, mu; the rest stay at ``start`` (default: the paper's material). The disks are of
     ``radius`` and areal ``density``. Returns ``values``, ``stderr``, ``covariance`` (in the
-    order of ``fit``), ``residual_rms``, ``iterations``, ``converged``.
+    order of ``fit``), ``residual_rms``, ``iterations``, ``converged`` (the minimiser stopped by its
+    own criterion, every contact of the fit ended and the covariance is finite).
     """
     table = read_table(table) if isinstance(table, (str, bytes)) or hasattr(table, "__fspath__") else \
         checked_table(table)
     fit = tuple(fit)
     _identifiable(table, fit)
-    base = {"gamma_n": PAPER_GAMMA_N, "modulus": PAPER_MODULUS, "gamma_s": PAPER_GAMMA_S, "mu": PAPER_MU}
-    base.update(start or {})
+    base = starting_material(start, fit)
     angles = table.get("angle")
     model = collision_model(table["speed"], angles, radius=radius, density=density, modulus=base["modulus"],
                             friction="e_t" in table)
@@ -228,12 +283,14 @@ def calibrate(table, fit=("gamma_n", "modulus"), *, start: Optional[dict] = None
             parts.append(out["e_t"] - target["e_t"])
         return jnp.concatenate(parts)
 
-    z, steps = _minimise(residuals, len(fit), iterations)
+    z, steps, stopped = _minimise(residuals, len(fit), iterations)
     jac = np.asarray(jax.jacfwd(residuals)(z))
     r = np.asarray(residuals(z))
     dof = max(r.size - len(fit), 1)
     s2 = float(r @ r) / dof
-    cov_z = s2 * np.linalg.pinv(jac.T @ jac)
+    n = len(fit)
+    cov_z = s2 * np.linalg.pinv(jac.T @ jac) if np.all(np.isfinite(jac)) and math.isfinite(s2) else \
+        np.full((n, n), np.nan)
     values = {k: float(base[k] * math.exp(float(z[i]))) for i, k in enumerate(fit)}
     scale = np.array([values[k] for k in fit])
     cov = cov_z * np.outer(scale, scale)  # d x = x d z
@@ -242,11 +299,44 @@ def calibrate(table, fit=("gamma_n", "modulus"), *, start: Optional[dict] = None
                                                             for i, k in enumerate(fit)},
             "covariance": cov.tolist(), "fixed": {k: float(v) for k, v in base.items() if k not in fit},
             "residual_rms": math.sqrt(float(r @ r) / r.size), "n_values": int(r.size), "iterations": steps,
-            "converged": ended and bool(np.all(np.isfinite(cov))), "radius": radius, "density": density}
+            "converged": ended and bool(np.all(np.isfinite(cov))) and stopped, "minimiser_stopped": stopped,
+            "contacts_ended": ended, "radius": radius, "density": density}
+
+
+def doubts(result: dict) -> list:
+    """Why a fit of :func:`calibrate` is not to be trusted, in words (empty: none found): the
+    minimiser ran out of iterations, a contact did not end within the rollout, the covariance
+    is not finite, or a standard error exceeds its value."""
+    out = []
+    if not result.get("minimiser_stopped", True):
+        out.append(f"the minimiser did not converge in {result['iterations']} iterations")
+    if not result.get("contacts_ended", True):
+        out.append("a contact of the fitted material did not end within the rollout")
+    if not np.all(np.isfinite(np.asarray(result["covariance"], np.float64))):
+        out.append("the covariance is not finite")
+    loose = [k for k in result["fit"] if not result["stderr"][k] < abs(result["values"][k])]
+    if loose:
+        out.append(f"the standard error of {', '.join(loose)} exceeds its value")
+    if not out and not result["converged"]:
+        out.append("the fit did not converge")
+    return out
+
+
+def starting_material(start: Optional[dict], fit) -> dict:
+    """The paper's material updated by ``start``, every value checked as a scene's material is
+    (:func:`granjax.build.finite`); a fitted value must be positive (the fit is in log theta)."""
+    base = {"gamma_n": PAPER_GAMMA_N, "modulus": PAPER_MODULUS, "gamma_s": PAPER_GAMMA_S, "mu": PAPER_MU}
+    unknown = sorted(set(start or {}) - set(base))
+    if unknown:
+        raise SceneError(f"start: unknown material constant(s) {', '.join(unknown)} (among {', '.join(MATERIAL)})")
+    base.update(start or {})
+    return {k: finite(f"start {k}", v, positive=k == "modulus" or k in fit, nonnegative=True)
+            for k, v in base.items()}
 
 
 def _minimise(residuals, n: int, iterations: int):
-    """optax L-BFGS on 0.5 |r(z)|^2 from z = 0; returns (z, iterations taken)."""
+    """optax L-BFGS on 0.5 |r(z)|^2 from z = 0; returns (z, iterations taken, whether it
+    stopped by its own criterion before ``iterations``)."""
     if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
         raise SceneError(f"iterations must be a whole number >= 1, got {iterations!r}")
 
@@ -272,5 +362,5 @@ def _minimise(residuals, n: int, iterations: int):
         moved = float(jnp.max(jnp.abs(z_new - z)))
         z = z_new
         if not (float(gmax) > 1e-14 and moved > 1e-9):  # converged: steps of 1e-9 in log theta
-            return z, k + 1
-    return z, iterations
+            return z, k + 1, True
+    return z, iterations, False

@@ -40,6 +40,7 @@ from .batch import (
     member,
     rollout_fn,
 )
+from .build import check_params
 from .scene import Scene, SceneError
 from .simulate import FAULT_NONFINITE, FAULT_OUTSIDE, SimulationError, State, fault_message, observe, rollout
 
@@ -290,6 +291,8 @@ def run_scenes(scenes: Sequence[Scene], *, cycles=None, steps=None, states=None,
     scenes = list(scenes)
     if (steps is None) == (cycles is None):
         raise SceneError("give exactly one of steps or cycles")
+    for scene in scenes:
+        check_params(scene.params)  # a NaN or negative material constant is bad input, not a dt problem
     if cycles is not None:
         chunks, record_every = plan_by_cycles(scenes, cycles, snapshots_per_cycle)
     else:
