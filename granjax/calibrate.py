@@ -38,6 +38,7 @@ MATERIAL = ("gamma_n", "modulus", "gamma_s", "mu")
 COLUMNS = ("speed", "e_n", "contact_time", "angle", "e_t")
 STEPS_PER_CONTACT = 100.0  # at the starting guess: e_n to ~2e-5 (1 - e to 0.1 %), t_c to ~1e-5 (relative)
 SPAN = 2.0  # the rollout covers this many starting-guess contact times (a fit 1.8 times softer still ends)
+ITERATIONS = 100  # L-BFGS iterations at most
 
 
 # --- the table --------------------------------------------------------------------------
@@ -166,8 +167,13 @@ def impact_scenes(speeds, angles, *, radius: float = 1.0, density: float = PAPER
                                  modulus=modulus, dt=t_c / STEPS_PER_CONTACT, dtype="float64",
                                  neighbors="all_pairs"))
     stack = functools.partial(jax.tree_util.tree_map, lambda *xs: jnp.stack(xs))
-    n_steps = int(math.ceil(SPAN * STEPS_PER_CONTACT)) + 10
-    return scenes[0].config, stack(*[s.params for s in scenes]), stack(*[init_state(s) for s in scenes]), n_steps
+    return scenes[0].config, stack(*[s.params for s in scenes]), stack(*[init_state(s) for s in scenes]), \
+        rollout_steps()
+
+
+def rollout_steps() -> int:
+    """Steps of one impact's rollout: SPAN starting-guess contact times and a margin."""
+    return int(math.ceil(SPAN * STEPS_PER_CONTACT)) + 10
 
 
 def _outcome(config, params, state, n_steps):
@@ -253,7 +259,7 @@ def _identifiable(table, fit):
 
 
 def calibrate(table, fit=("gamma_n", "modulus"), *, start: Optional[dict] = None, radius: float = 1.0,
-              density: float = PAPER_DENSITY, iterations: int = 100) -> dict:
+              density: float = PAPER_DENSITY, iterations: int = ITERATIONS) -> dict:
     """Fit the material to measured impacts; returns values, standard errors, covariance.
 
     ``table``: a dict of arrays or a CSV path (:func:`read_table`): speed (cm/s), e_n,

@@ -50,7 +50,8 @@ RECORDS_PER_CYCLE = 20
 # The ETA guard: a run is refused when even this throughput (particle-steps/s; faster than
 # any measured here: 1.3e7 for one scene on a CPU core, batches on a GPU) would take more than
 # --max-hours. It refuses what is certainly absurd, never a run that is merely long.
-FASTEST_RATE = {"run": 3e7, "sweep": 1e8}
+# sensitivity and design run batches as a sweep does; calibrate batches two-disk rollouts.
+FASTEST_RATE = {"run": 3e7, "sweep": 1e8, "sensitivity": 1e8, "design": 1e8, "calibrate": 1e8}
 DEFAULT_MAX_HOURS = 24.0
 # The densest random fill of the paper's recipe: random sequential addition jams near 55 %.
 MAX_FILL = 0.55
@@ -425,18 +426,29 @@ def _check_grains(cmd, n):
         _refuse(cmd, f"--grains {n}: at most {most} fit in the paper's box (a {MAX_FILL:.0%} fill)")
 
 
-def _guard_steps(cmd, steps, n_total, max_hours):
+def _guard_steps(cmd, steps, n_total, max_hours, *, fewer=("--cycles, or a longer time step", "--cycles or points")):
     """Refuse before any compute: a run past the int32 step counter, or (ETA guard) a total
-    that would take more than ``max_hours`` even at FASTEST_RATE. ``steps``: one per run."""
+    that would take more than ``max_hours`` even at FASTEST_RATE. ``steps``: one per run.
+    ``fewer``: what the command can cut, for each refusal (its own options only)."""
     worst = max(steps)
     if worst > MAX_STEPS:
         _refuse(cmd, f"{worst:.3g} steps in one run exceed the step counter (at most {MAX_STEPS}, an int32): "
-                     f"fewer --cycles, or a longer time step")
+                     f"fewer {fewer[0]}")
     hours = sum(steps) * n_total / FASTEST_RATE[cmd] / 3600.0
     if hours > max_hours:
         _refuse(cmd, f"{sum(steps):.3g} steps of {n_total} disks would take at least {hours:.3g} h (at "
                      f"{FASTEST_RATE[cmd]:.0e} particle-steps/s), over --max-hours {max_hours:g}: fewer "
-                     f"--cycles or points, or a larger --max-hours")
+                     f"{fewer[1]}, or a larger --max-hours")
+
+
+def _guard_cycles(cmd, args, runs, fewer):
+    """The ETA guard (:func:`_guard_steps`) of a command whose runs are whole drive cycles of
+    the paper scene at --frequency, --velocity, --grains, --dtype; ``runs``: each run's cycles."""
+    from . import paper_scene
+
+    scene = paper_scene(args.frequency, args.velocity, seed=args.seeds[0], n_grains=args.grains, dtype=args.dtype)
+    _guard_steps(cmd, [c * scene.steps_per_cycle for c in runs] or [0], scene.config.n_total, args.max_hours,
+                 fewer=fewer)
 
 
 def _check_output(cmd, path, *, schema, overwrite, hint):
@@ -725,7 +737,7 @@ def _sweep_spec(args):
     if args.dask is not None and (args.workers is not None or args.devices is not None):
         _refuse("sweep", "--dask runs on the cluster's workers: leave out --workers and --devices")
     if args.dask is not None:
-        _check_dask()
+        _check_dask(args.dask)
     _check_grains("sweep", args.grains)
     if args.grid is not None:
         if args.frequencies or args.velocities:
@@ -800,11 +812,19 @@ def _default_workers(args) -> int:
     return usable_cores() if jax.default_backend() == "cpu" else 1
 
 
-def _check_dask():
+def _check_dask(address):
+    """--dask: dask.distributed installed, and a scheduler answering at a tcp:// or tls://
+    address within granjax.schedule.DASK_CONNECT_TIMEOUT seconds (before any compute)."""
     try:
         import dask.distributed  # noqa: F401
     except ImportError:
         _refuse("sweep", "--dask needs dask.distributed: pip install 'granjax[dask]' (or 'dask[distributed]')")
+    from .schedule import ClusterError, check_scheduler
+
+    try:
+        check_scheduler(address)
+    except ClusterError as e:
+        _refuse("sweep", f"--dask: {e}")
 
 
 def _cmd_sweep(args):
@@ -1003,6 +1023,7 @@ def _cmd_plot(args):
 # --- sensitivity and calibration (granjax.sensitivity, granjax.calibrate) -------------------
 
 MAX_SEEDS = 1024
+MAX_HOURS = number("hours", lo=0, lo_open=True)  # --max-hours
 # granjax.sensitivity.DEFAULT_DISCARD (not imported here: JAX must not start before the checks)
 SETTLE_CYCLES = 12
 MAX_SENS_CYCLES = 10_000
@@ -1036,19 +1057,27 @@ def _sensitivity_parsers(sub, grains):
                    help="h / theta for every parameter (default: per parameter, docs/sensitivity.md)")
     s.add_argument("--grains", type=grains, default=500)
     s.add_argument("--dtype", choices=("float32", "float64"), default="float32")
+    s.add_argument("--max-hours", type=MAX_HOURS, default=DEFAULT_MAX_HOURS,
+                   help="refuse a request that would take longer even at the fastest known speed (default 24)")
     s.add_argument("--json", action="store_true")
     c = sub.add_parser("calibrate", help="fit the material to a restitution table (CSV)")
-    c.add_argument("table", help="CSV with a header: speed,e_n[,contact_time][,angle,e_t]")
+    c.add_argument("table", help="CSV (UTF-8) with a header: speed,e_n[,contact_time][,angle,e_t]")
     c.add_argument("--fit", default=None, help="comma-separated among gamma_n,modulus,gamma_s,mu "
                    "(default gamma_n,modulus with contact times, else gamma_n)")
     c.add_argument("--radius", type=number("a radius in cm", lo=RADIUS_RANGE[0], hi=RADIUS_RANGE[1]), default=1.0)
+    c.add_argument("--accept-unconverged", action="store_true",
+                   help="exit 0 with a fit that did not converge or whose errors exceed its values (default: exit 3)")
+    c.add_argument("--max-hours", type=MAX_HOURS, default=DEFAULT_MAX_HOURS,
+                   help="refuse a table that would take longer even at the fastest known speed (default 24)")
     c.add_argument("--json", action="store_true")
     _design_parser(sub, grains, whole)
 
 
 def _bounds(text):
-    """argparse type: ``box_side=80:120,wall_radius=0.6:1.5`` -> {name: (lo, hi)}."""
-    from .sensitivity import PARAMETERS
+    """argparse type: ``box_side=80:120,wall_radius=0.6:1.5`` -> {name: (lo, hi)}, each bound a
+    value the parameter can take (:func:`granjax.sensitivity.check_value`: box_side > 0, ...)."""
+    from .scene import SceneError
+    from .sensitivity import PARAMETERS, check_value
 
     out = {}
     for item in text.split(","):
@@ -1059,6 +1088,11 @@ def _bounds(text):
         lo, hi = (number(f"a bound of {m.group(1)}")(v.strip()) for v in (m.group(2), m.group(3)))
         if not hi > lo:
             raise argparse.ArgumentTypeError(f"{m.group(1)}: the upper bound must exceed the lower, got {item!r}")
+        try:
+            check_value(m.group(1), lo)
+        except SceneError as e:
+            raise argparse.ArgumentTypeError(f"{item.strip()}: the lower bound is outside what {m.group(1)} can be: "
+                                             f"{e}") from None
         out[m.group(1)] = (lo, hi)
     return out
 
@@ -1094,6 +1128,30 @@ def _design_parser(sub, grains, whole):
     d.add_argument("--resume", action="store_true", help="continue the design in --out")
     d.add_argument("--plot", type=_png_path, default=None, help="draw the path and the confirmation (PNG)")
     d.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    d.add_argument("--max-hours", type=MAX_HOURS, default=DEFAULT_MAX_HOURS,
+                   help="refuse a design that would take longer even at the fastest known speed (default 24)")
+
+
+def _guard_design(args):
+    """Refuse before any compute a design whose bounds reach a bed that cannot exist (the
+    grains fill more of the smallest box, or at the largest radius_scale, than random placement
+    reaches: :func:`granjax.build.check_fill`) or whose cost is past --max-hours."""
+    from .build import check_fill
+    from .scene import PAPER_BOX, PAPER_RADII, SceneError
+
+    bounds = args.bounds or {n: (0.8 * v, 1.2 * v) for n, v in (("box_side", PAPER_BOX), ("radius_scale", 1.0))
+                             if n in args.params}  # the default: the baseline +- 20 %
+    box, scale = bounds.get("box_side", (PAPER_BOX,))[0], bounds.get("radius_scale", (1.0, 1.0))[1]
+    try:
+        check_fill(args.grains, (PAPER_RADII[0] * scale, PAPER_RADII[1] * scale), box)
+    except SceneError as e:
+        _refuse("design", f"--bounds reach a bed that cannot exist (box_side {box:g}, radius_scale {scale:g}): {e}")
+    seeds, members = len(args.seeds), 2 * len(args.params) + 1
+    confirm = args.confirm_seeds or seeds
+    runs = ([args.spinup] * seeds + [args.discard + args.average] * (seeds * members * args.iterations)
+            + [args.spinup + args.discard + args.average] * (2 * confirm))
+    _guard_cycles("design", args, runs, ("cycles (--spinup, --discard, --average)",
+                                         "--seeds, --params, --iterations, --confirm-seeds or cycles"))
 
 
 def _cmd_design(args):
@@ -1106,6 +1164,7 @@ def _cmd_design(args):
         _refuse("design", "--seeds: at least 2 (a standard error over seeds)")
     if args.bounds is not None and set(args.bounds) != set(args.params):
         _refuse("design", f"--bounds: give bounds for exactly the --params {','.join(args.params)}")
+    _guard_design(args)
     if os.path.exists(args.out) and not args.resume:
         _refuse("design", f"{args.out} exists: pass --resume to continue that design, or choose another --out")
     _check_output("design", args.out, schema=DESIGN_SCHEMA, overwrite=True, hint="")
@@ -1146,6 +1205,10 @@ def _cmd_sensitivity(args):
     _check_grains("sensitivity", args.grains)
     if len(args.seeds) < 2:
         _refuse("sensitivity", "--seeds: at least 2 (a standard error over seeds)")
+    seeds, members = len(args.seeds), 2 * len(args.params) + 1  # a seed's batch: the base and theta +- h
+    _guard_cycles("sensitivity", args, [args.spinup] * seeds + [args.discard + args.average] * (seeds * members),
+                  ("cycles (--spinup, --discard, --average)", "--seeds, --params or cycles (--spinup, --discard, "
+                                                              "--average)"))
     try:
         r = sensitivity(args.frequency, args.velocity, params=tuple(args.params), seeds=list(args.seeds),
                         spinup=args.spinup, discard=args.discard, average=args.average, rel_step=args.rel_step,
@@ -1164,22 +1227,35 @@ def _cmd_sensitivity(args):
 
 
 def _cmd_calibrate(args):
-    from .calibrate import MATERIAL, calibrate, read_table
+    from .calibrate import ITERATIONS, MATERIAL, calibrate, doubts, read_table, rollout_steps
 
-    table = read_table(args.table)
+    table = read_table(args.table)  # checked: UTF-8 text, columns, rows, physical ranges
     if args.fit is None:
         fit = ("gamma_n", "modulus") if "contact_time" in table else ("gamma_n",)
     else:
         fit = tuple(t.strip() for t in args.fit.split(","))
         if not fit or any(f not in MATERIAL for f in fit):
             _refuse("calibrate", f"--fit: names among {','.join(MATERIAL)}, got {args.fit!r}")
+    # every impact is a two-disk rollout at each L-BFGS iteration (at least one evaluation each)
+    _guard_steps("calibrate", [rollout_steps() * ITERATIONS] * table["speed"].size, 2, args.max_hours,
+                 fewer=("impacts", "impacts (rows of the table)"))
     r = calibrate(table, fit=fit, radius=args.radius)
+    doubt = doubts(r)
     if args.json:
         print(json.dumps(r))
+    else:
+        for name in r["fit"]:
+            print(f"{name:10s} {r['values'][name]:.6g} +- {r['stderr'][name]:.2g}")
+        print(f"residual rms {r['residual_rms']:.3g} over {r['n_values']} values"
+              + (f"; NOT TO BE TRUSTED: {'; '.join(doubt)}" if doubt else ""))
+    if not doubt:
         return 0
-    for name in r["fit"]:
-        print(f"{name:10s} {r['values'][name]:.6g} +- {r['stderr'][name]:.2g}")
-    print(f"residual rms {r['residual_rms']:.3g} over {r['n_values']} values")
+    accepted = " (accepted: --accept-unconverged)" if args.accept_unconverged else \
+        " (exit 3; --accept-unconverged takes it anyway)"
+    print(f"granjax calibrate: the fit is not to be trusted: {'; '.join(doubt)}{accepted}", file=sys.stderr)
+    return 0 if args.accept_unconverged else EXIT_UNSTABLE
+
+
 def _cmd_export(args):
     from .export import load_snapshots, output_path, write_extxyz, write_xdmf
     from .io import RUN_SCHEMA

@@ -27,7 +27,14 @@ import re
 import traceback
 from typing import Any, Callable, Optional, Sequence
 
+from .scene import SceneError
+
 RETRIES = 2  # a task whose worker died is run again at most this many times
+DASK_CONNECT_TIMEOUT = 5.0  # s: a Dask scheduler that has not answered by then is refused
+
+
+class ClusterError(SceneError):
+    """No Dask scheduler answers at the address given (one line)."""
 
 
 def usable_cores() -> int:
@@ -254,7 +261,70 @@ def dask_client(address: str):
         n = int(address.split(":", 1)[1])
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
         return Client(cluster), cluster
-    return Client(address), None
+    try:
+        return _client_within(Client, address, DASK_CONNECT_TIMEOUT), None
+    except (OSError, TimeoutError) as e:
+        raise ClusterError(f"no Dask scheduler answers at {address} within {DASK_CONNECT_TIMEOUT:g} s "
+                           f"({_first_line(e)})") from None
+    except Exception as e:  # noqa: BLE001 (a server there, but its handshake is not Dask's)
+        raise ClusterError(f"what answers at {address} is not a Dask scheduler ({type(e).__name__}: "
+                           f"{_first_line(e)[:120]})") from None
+
+
+def _client_within(client_class, address: str, timeout: float):
+    """``client_class(address)``, its handshake bounded too: Dask bounds the connection by
+    ``timeout`` but not the scheduler's reply, which a server that accepts and stays silent
+    never sends."""
+    import threading
+
+    made = {}
+
+    def make():
+        try:
+            made["client"] = client_class(address, timeout=timeout)
+        except BaseException as e:  # noqa: BLE001 (handed to the caller's thread)
+            made["error"] = e
+
+    worker = threading.Thread(target=make, name="dask-connect", daemon=True)
+    worker.start()
+    worker.join(timeout)
+    if worker.is_alive():
+        raise TimeoutError("it accepted the connection but sent no handshake")
+    if "error" in made:
+        raise made["error"]
+    return made["client"]
+
+
+def _first_line(error) -> str:
+    text = str(error).strip().splitlines()
+    return text[0] if text else type(error).__name__
+
+
+def check_scheduler(address: str, timeout: float = DASK_CONNECT_TIMEOUT):
+    """Refuse (ClusterError), within about ``timeout`` seconds, a scheduler address where no Dask
+    scheduler answers: nothing accepts a ``tcp://`` or ``tls://`` connection (refused at once),
+    or what accepts it does not complete Dask's handshake. ``local:N`` is not checked."""
+    if address.startswith("local:"):
+        return
+    _accepts(address, timeout)
+    client, _ = dask_client(address)
+    client.close()
+
+
+def _accepts(address: str, timeout: float):
+    """Refuse a ``tcp://`` or ``tls://`` address where nothing accepts a connection."""
+    import socket
+
+    m = re.fullmatch(r"(tcp|tls)://\[?([^\]/]+?)\]?:(\d+)/?", address)
+    if m is None:
+        if address.startswith(("tcp://", "tls://")):
+            raise ClusterError(f"expected tcp://HOST:PORT, got {address!r}")
+        return
+    try:
+        socket.create_connection((m.group(2), int(m.group(3))), timeout=timeout).close()
+    except (OSError, ValueError, OverflowError) as e:
+        reason = "no answer" if isinstance(e, TimeoutError) else (getattr(e, "strerror", None) or str(e))
+        raise ClusterError(f"no Dask scheduler answers at {address} within {timeout:g} s ({reason})") from None
 
 
 def run_dask(tasks, handlers: Handlers, address: str) -> dict:

@@ -85,6 +85,25 @@ def _cutoff(scene: Scene, radius, wall_radius) -> float:
     return max(scene.config.cutoff, round_up_2_digits(reach))
 
 
+# Parameters that may be 0 (no damping, no friction); every other one must be positive.
+MAY_BE_ZERO = ("gamma_n", "gamma_s", "mu")
+
+
+def check_value(name: str, value) -> float:
+    """``value`` as a float if parameter ``name`` can take it (finite; positive, or >= 0 for
+    :data:`MAY_BE_ZERO`), else a SceneError."""
+    try:
+        if isinstance(value, (bool, np.bool_)):
+            raise TypeError
+        value = float(value)
+    except (TypeError, ValueError):
+        raise SceneError(f"{name} = {value!r}: must be a number") from None
+    if not (math.isfinite(value) and (value > 0 or (value == 0 and name in MAY_BE_ZERO))):
+        rule = "non-negative" if name in MAY_BE_ZERO else "positive"
+        raise SceneError(f"{name} = {value!r}: must be a finite {rule} number")
+    return value
+
+
 def with_parameter(scene: Scene, name: str, value: float) -> Scene:
     """``scene`` with parameter ``name`` set to ``value``, its disks (the start state) mapped.
 
@@ -95,9 +114,7 @@ def with_parameter(scene: Scene, name: str, value: float) -> Scene:
     radii do. Material constants as they are.
     """
     p = scene.params
-    value = float(value)
-    if not (math.isfinite(value) and value > 0 or (value == 0 and name in ("gamma_n", "gamma_s", "mu"))):
-        raise SceneError(f"{name} = {value!r}: must be a finite positive number")
+    value = check_value(name, value)
     wide = p.amplitude.dtype
     if name in ("amplitude", "frequency"):
         changes = {name: jnp.asarray(value, wide)}
