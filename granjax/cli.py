@@ -430,25 +430,31 @@ def _guard_steps(cmd, steps, n_total, max_hours, *, fewer=("--cycles, or a longe
     """Refuse before any compute: a run past the int32 step counter, or (ETA guard) a total
     that would take more than ``max_hours`` even at FASTEST_RATE. ``steps``: one per run.
     ``fewer``: what the command can cut, for each refusal (its own options only)."""
-    worst = max(steps)
+    _guard_total(cmd, max(steps), sum(steps), n_total, max_hours, fewer)
+
+
+def _guard_total(cmd, worst, total, n_total, max_hours, fewer):
+    """:func:`_guard_steps` of runs whose longest has ``worst`` steps and all ``total``."""
     if worst > MAX_STEPS:
         _refuse(cmd, f"{worst:.3g} steps in one run exceed the step counter (at most {MAX_STEPS}, an int32): "
                      f"fewer {fewer[0]}")
-    hours = sum(steps) * n_total / FASTEST_RATE[cmd] / 3600.0
+    hours = total * n_total / FASTEST_RATE[cmd] / 3600.0
     if hours > max_hours:
-        _refuse(cmd, f"{sum(steps):.3g} steps of {n_total} disks would take at least {hours:.3g} h (at "
+        _refuse(cmd, f"{total:.3g} steps of {n_total} disks would take at least {hours:.3g} h (at "
                      f"{FASTEST_RATE[cmd]:.0e} particle-steps/s), over --max-hours {max_hours:g}: fewer "
                      f"{fewer[1]}, or a larger --max-hours")
 
 
 def _guard_cycles(cmd, args, runs, fewer):
     """The ETA guard (:func:`_guard_steps`) of a command whose runs are whole drive cycles of
-    the paper scene at --frequency, --velocity, --grains, --dtype; ``runs``: each run's cycles."""
+    the paper scene at --frequency, --velocity, --grains, --dtype; ``runs``: (cycles of a run,
+    how many such runs) pairs."""
     from . import paper_scene
 
     scene = paper_scene(args.frequency, args.velocity, seed=args.seeds[0], n_grains=args.grains, dtype=args.dtype)
-    _guard_steps(cmd, [c * scene.steps_per_cycle for c in runs] or [0], scene.config.n_total, args.max_hours,
-                 fewer=fewer)
+    per = scene.steps_per_cycle
+    _guard_total(cmd, max(c * per for c, _ in runs), sum(c * per * k for c, k in runs), scene.config.n_total,
+                 args.max_hours, fewer)
 
 
 def _check_output(cmd, path, *, schema, overwrite, hint):
@@ -827,9 +833,21 @@ def _check_dask(address):
         _refuse("sweep", f"--dask: {e}")
 
 
+def _stored_so_far(path) -> str:
+    """What an interrupted sweep leaves, read from the store on disk (the words after
+    "interrupted")."""
+    if not os.path.exists(path):
+        return " before the first batch was stored; nothing written"
+    from .sweep import read_store
+
+    counts = read_store(path).counts()
+    return f"; {counts['ok'] + counts['failed']} points are stored in {path}; rerun with --resume to continue"
+
+
 def _cmd_sweep(args):
     spec = _sweep_spec(args)
     store = _open_store(args, spec)  # the writer lock, held from here to the end
+    _on_interrupt(lambda: _stored_so_far(args.out))
     try:
         _sweep_plan(args, spec)
         if args.devices is not None:
@@ -1091,8 +1109,7 @@ def _bounds(text):
         try:
             check_value(m.group(1), lo)
         except SceneError as e:
-            raise argparse.ArgumentTypeError(f"{item.strip()}: the lower bound is outside what {m.group(1)} can be: "
-                                             f"{e}") from None
+            raise argparse.ArgumentTypeError(f"{item.strip()}: {e}") from None
         out[m.group(1)] = (lo, hi)
     return out
 
@@ -1148,8 +1165,8 @@ def _guard_design(args):
         _refuse("design", f"--bounds reach a bed that cannot exist (box_side {box:g}, radius_scale {scale:g}): {e}")
     seeds, members = len(args.seeds), 2 * len(args.params) + 1
     confirm = args.confirm_seeds or seeds
-    runs = ([args.spinup] * seeds + [args.discard + args.average] * (seeds * members * args.iterations)
-            + [args.spinup + args.discard + args.average] * (2 * confirm))
+    runs = [(args.spinup, seeds), (args.discard + args.average, seeds * members * args.iterations),
+            (args.spinup + args.discard + args.average, 2 * confirm)]
     _guard_cycles("design", args, runs, ("cycles (--spinup, --discard, --average)",
                                          "--seeds, --params, --iterations, --confirm-seeds or cycles"))
 
@@ -1206,7 +1223,7 @@ def _cmd_sensitivity(args):
     if len(args.seeds) < 2:
         _refuse("sensitivity", "--seeds: at least 2 (a standard error over seeds)")
     seeds, members = len(args.seeds), 2 * len(args.params) + 1  # a seed's batch: the base and theta +- h
-    _guard_cycles("sensitivity", args, [args.spinup] * seeds + [args.discard + args.average] * (seeds * members),
+    _guard_cycles("sensitivity", args, [(args.spinup, seeds), (args.discard + args.average, seeds * members)],
                   ("cycles (--spinup, --discard, --average)", "--seeds, --params or cycles (--spinup, --discard, "
                                                               "--average)"))
     try:
@@ -1237,8 +1254,9 @@ def _cmd_calibrate(args):
         if not fit or any(f not in MATERIAL for f in fit):
             _refuse("calibrate", f"--fit: names among {','.join(MATERIAL)}, got {args.fit!r}")
     # every impact is a two-disk rollout at each L-BFGS iteration (at least one evaluation each)
-    _guard_steps("calibrate", [rollout_steps() * ITERATIONS] * table["speed"].size, 2, args.max_hours,
-                 fewer=("impacts", "impacts (rows of the table)"))
+    per_impact = rollout_steps() * ITERATIONS
+    _guard_total("calibrate", per_impact, per_impact * table["speed"].size, 2, args.max_hours,
+                 ("impacts", "impacts (rows of the table)"))
     r = calibrate(table, fit=fit, radius=args.radius)
     doubt = doubts(r)
     if args.json:
@@ -1281,7 +1299,104 @@ def _cmd_export(args):
     return 0
 
 
+# --- interrupts ------------------------------------------------------------------------------
+
+COMMANDS = ("run", "collide", "bench", "sweep", "plot", "export", "sensitivity", "calibrate", "design")
+
+
+class Interrupts:
+    """SIGINT and SIGTERM at any moment of a command (JAX compiling included): one line on
+    stderr, the worker processes ended, exit 128 + the signal (130, 143).
+
+    Why not Python's KeyboardInterrupt: it is raised wherever the main thread next runs Python
+    code, which may be a garbage-collection callback of XLA (there it is swallowed with a
+    traceback and the run goes on) or the end of a long compilation; and a return from main()
+    then finalises the interpreter while XLA's threads still run, which can segfault. Here the
+    Python handlers do nothing: the signal's number wakes a watcher thread
+    (``signal.set_wakeup_fd``), which writes the line and leaves by ``os._exit``. A file being
+    written stays under its ``.partial`` name (removed at the next start); a finished one is
+    whole (written by rename). ``note``: a function giving the command's words after
+    "interrupted" (a sweep: how many points are stored)."""
+
+    active = None  # the instance main() installed, if any
+
+    def __init__(self, command=None):
+        self.command, self.note, self._old = command, None, None
+
+    def __enter__(self):
+        import signal
+        import socket
+        import threading
+
+        if threading.current_thread() is not threading.main_thread():
+            return self  # handlers can only be set from the main thread
+        self._read, self._write = socket.socketpair()
+        self._write.setblocking(False)
+        self._old_fd = signal.set_wakeup_fd(self._write.fileno(), warn_on_full_buffer=False)
+        self._old = {sig: signal.signal(sig, lambda *_: None) for sig in (signal.SIGINT, signal.SIGTERM)}
+        threading.Thread(target=self._watch, name="granjax-interrupts", daemon=True).start()
+        Interrupts.active = self
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        if self._old is not None:
+            for sig, handler in self._old.items():
+                signal.signal(sig, handler)
+            signal.set_wakeup_fd(self._old_fd)
+            self._write.close()  # the watcher reads the end of its socket and returns
+            Interrupts.active = None
+
+    def _watch(self):
+        import signal
+
+        while True:
+            try:
+                data = self._read.recv(64)
+            except OSError:
+                return
+            if not data:
+                self._read.close()
+                return
+            for signum in data:
+                if signum in (signal.SIGINT, signal.SIGTERM):
+                    self.leave(signum)
+
+    def leave(self, signum):
+        """Write the line, end the worker processes, exit 128 + ``signum`` (no finalisation)."""
+        import multiprocessing
+        import signal
+
+        try:
+            note = self.note() if self.note is not None else ""
+        except Exception:  # noqa: BLE001 (the line must come whatever the note does)
+            note = ""
+        name = f"granjax {self.command}" if self.command else "granjax"
+        how = "" if signum == signal.SIGINT else f" ({signal.Signals(signum).name})"
+        for child in multiprocessing.active_children():
+            child.terminate()
+        try:
+            sys.stdout.flush()
+            sys.stderr.write(("\n" if sys.stderr.isatty() else "") + f"{name}: interrupted{how}{note}\n")
+            sys.stderr.flush()
+        finally:
+            os._exit(128 + signum)
+
+
+def _on_interrupt(note):
+    """Let the line of an interrupt say ``note()`` after "interrupted" (when main() watches)."""
+    if Interrupts.active is not None:
+        Interrupts.active.note = note
+
+
 def main(argv=None) -> int:
+    words = sys.argv[1:] if argv is None else list(argv)
+    with Interrupts(next((w for w in words[:1] if w in COMMANDS), None)):
+        return _main(argv)
+
+
+def _main(argv=None) -> int:
     import jax
 
     # the command's own setting (importing granjax changes none): float64 scenes and the

@@ -105,7 +105,11 @@ def run_tasks(tasks: Sequence[Task], handlers: Handlers, *, workers: int = 1, da
 
 
 def worker_main(conn, core, x64):
-    """A worker process: one device, one core, then tasks from ``conn`` until None."""
+    """A worker process: one device, one core, then tasks from ``conn`` until None. Ctrl-C is
+    the parent's to act on (it ends the workers): a worker ignores SIGINT."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     flags = re.sub(r"--xla_force_host_platform_device_count=\d+", "", os.environ.get("XLA_FLAGS", ""))
     os.environ["XLA_FLAGS"] = flags.strip()
     if core is not None:
@@ -300,12 +304,14 @@ def _first_line(error) -> str:
     return text[0] if text else type(error).__name__
 
 
-def check_scheduler(address: str, timeout: float = DASK_CONNECT_TIMEOUT):
+def check_scheduler(address: str, timeout: Optional[float] = None):
     """Refuse (ClusterError), within about ``timeout`` seconds, a scheduler address where no Dask
     scheduler answers: nothing accepts a ``tcp://`` or ``tls://`` connection (refused at once),
-    or what accepts it does not complete Dask's handshake. ``local:N`` is not checked."""
+    or what accepts it does not complete Dask's handshake. ``local:N`` is not checked.
+    ``timeout``: default :data:`DASK_CONNECT_TIMEOUT`."""
     if address.startswith("local:"):
         return
+    timeout = DASK_CONNECT_TIMEOUT if timeout is None else timeout
     _accepts(address, timeout)
     client, _ = dask_client(address)
     client.close()
