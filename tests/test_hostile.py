@@ -169,6 +169,21 @@ PROBES = [  # (argv, exit code, a word of the message)
     ("bench --chart b.png", 2, "--batch"),
     ("plot field store.h5 --out a.png --x gamma", 2, "--x"),
     ("plot damping store.h5 --out a.png --point 1", 2, "--point"),
+    # cost guards of sensitivity, design and calibrate; design bounds; files calibrate reads; Dask
+    ("sensitivity --seeds 1000 --grains 1592 --spinup 10000", 2, "--max-hours"),
+    ("sensitivity --grains 30 --max-hours 1e-9", 2, "--seeds, --params or cycles"),
+    ("design --seeds 1000 --iterations 1000", 2, "--max-hours"),
+    ("design --bounds box_side=-100:120,wall_radius=0.6:1.5", 2, "finite positive"),
+    ("design --bounds box_side=0:120,wall_radius=0.6:1.5", 2, "finite positive"),
+    ("design --bounds box_side=20:120,wall_radius=0.6:1.5", 2, "cannot exist"),
+    ("design --params radius_scale --bounds radius_scale=0.9:3", 2, "cannot exist"),
+    ("design --params gamma_n --bounds gamma_n=-5:900", 2, "non-negative"),
+    ("calibrate random.h5", 2, "not a CSV table"),
+    ("calibrate store.h5", 2, "not a CSV table"),
+    ("calibrate folder.h5", 2, "folder"),
+    ("calibrate nothere.csv", 2, "cannot read"),
+    ("calibrate text.h5 --max-hours 0", 2, "--max-hours"),
+    ("sweep --frequencies 40 --velocities 300 --dask tcp://127.0.0.1:1", 2, "--dask"),
 ]
 PYTHON_SYNTAX = re.compile(r"\w=(None|True|False|'|\.\.\.)|\.state\b|\w\(\w+=")
 
