@@ -215,9 +215,18 @@ def test_a_signal_ends_the_command_with_its_line_its_code_and_its_workers(tmp_pa
     assert p.stderr.strip() == f"granjax sweep: interrupted{how}; the note"
     child = int(p.stdout.split()[0])
     deadline = time.time() + 60
-    while os.path.exists(f"/proc/{child}") and time.time() < deadline:
+    while _running(child) and time.time() < deadline:
         time.sleep(0.05)
-    assert not os.path.exists(f"/proc/{child}"), "the worker outlived the command"
+    assert not _running(child), "the worker outlived the command"
+
+
+def _running(pid) -> bool:
+    """Whether process ``pid`` runs (a zombie, dead and not yet reaped by init, does not)."""
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            return "\nState:\tZ" not in fh.read()
+    except FileNotFoundError:
+        return False
 
 
 # When to signal a small run: as JAX_LOG_COMPILES names a compilation starting (the first
