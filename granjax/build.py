@@ -260,7 +260,7 @@ def check_params(params: Params) -> None:
         bad = ~np.isfinite(v) | ((v <= 0) if rule == "positive" else (v < 0))
         if np.any(bad):
             value = float(v[np.argmax(bad)])
-            what = "finite" if not math.isfinite(value) else {"positive": "positive", "nonnegative": "non-negative"}[rule]
+            what = "finite" if not math.isfinite(value) else rule.replace("nonneg", "non-neg")
             raise SceneError(f"the scene's {name} must be {what}, got {value:g}: a bad parameter, refused before "
                              f"the run")
 
@@ -270,6 +270,20 @@ def check_seed(seed) -> int:
     if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise SceneError(f"seed must be a non-negative whole number, got {seed!r}")
     return int(seed)
+
+
+def check_recipe_types(variant, n_grains, seed, radius_range) -> int:
+    """Refuse (SceneError) arguments of :func:`paper_scene` of the wrong type: a variant not
+    among :data:`VARIANTS`, a count of grains that is not a whole number (True included), a
+    seed that is not a non-negative whole number, radii that are not a (min, max) pair.
+    Returns the seed."""
+    if not isinstance(variant, str) or variant not in VARIANTS:
+        raise SceneError(f"variant must be one of {tuple(VARIANTS)}, got {variant!r}")
+    if isinstance(n_grains, (bool, np.bool_)) or not isinstance(n_grains, (int, np.integer)):
+        raise SceneError(f"n_grains must be a positive integer, got {n_grains!r}")
+    if isinstance(radius_range, (str, bytes)) or not hasattr(radius_range, "__len__") or len(radius_range) != 2:
+        raise SceneError(f"radius range must be (min, max), got {radius_range!r}")
+    return check_seed(seed)
 
 
 def check_placement(position, radius, mass, velocity, spin, box_side, wall_radius, wall_per_side):
@@ -603,13 +617,7 @@ def paper_scene(
     the whole bed would slam into one wall at up to 2 A omega in the first half
     cycle.) Other keyword arguments go to :func:`make_scene`.
     """
-    if not isinstance(variant, str) or variant not in VARIANTS:
-        raise SceneError(f"variant must be one of {tuple(VARIANTS)}, got {variant!r}")
-    if isinstance(n_grains, (bool, np.bool_)) or not isinstance(n_grains, (int, np.integer)):
-        raise SceneError(f"n_grains must be a positive integer, got {n_grains!r}")
-    seed = check_seed(seed)
-    if isinstance(radius_range, (str, bytes)) or not hasattr(radius_range, "__len__") or len(radius_range) != 2:
-        raise SceneError(f"radius range must be (min, max), got {radius_range!r}")
+    seed = check_recipe_types(variant, n_grains, seed, radius_range)
     chosen = dict(VARIANTS[variant])
     if "n_grains" in chosen and n_grains == PAPER_N_GRAINS:
         n_grains = chosen.pop("n_grains")
