@@ -351,7 +351,8 @@ class Recorder:
         write_experiment(self.h5_path, attrs={
             "script": self.name, "argv": json.dumps(sys.argv),
             "parameters": json.dumps({k: v for k, v in vars(self.args).items()}),
-            "n_points": len(self.rows)}, columns=self.columns(), text_columns=TEXT_COLUMNS, fields=fields)
+            "n_points": len(self.rows)}, columns=self.columns(), text_columns=TEXT_COLUMNS, fields=fields,
+            overwrite=True)
 
 
 def _is_points_csv(path):

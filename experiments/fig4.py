@@ -83,6 +83,7 @@ def main(argv=None):
 
     from granjax import SceneError, plot
     from granjax import sweep as sw
+    from granjax.io import atomic_text
 
     amplitudes = np.geomspace(args.amplitudes[0], args.amplitudes[1], args.amplitudes[2])
     frequencies = np.geomspace(args.frequencies[0], args.frequencies[1], args.frequencies[2])
@@ -111,13 +112,14 @@ def main(argv=None):
 
     cols = sw.columns(store)
     csv_path = os.path.join(args.out_dir, "fig4.csv")
-    tmp = csv_path + ".partial"
-    with open(tmp, "w", newline="") as fh:
+
+    def write_csv(fh):
         w = csv.writer(fh)
         w.writerow(COLUMNS)
         for k in range(n):
             w.writerow([cols[c][k] if c in cols else "" for c in COLUMNS])
-    os.replace(tmp, csv_path)
+
+    atomic_text(csv_path, write_csv)
     png = os.path.join(args.out_dir, "fig4.png")
     plot.phase_diagram(cols, png)
     counts = store.counts()

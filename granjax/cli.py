@@ -27,6 +27,7 @@ import sys
 
 EXIT_USAGE = 2
 EXIT_UNSTABLE = 3
+EXIT_WRITE = 4  # an output could not be written (disk full, quota, folder gone); the result is rescued
 
 # Bounds on what the command line accepts, checked before any compute (docs/output-safety.md).
 MAX_SEED = 2**32 - 1  # numpy's seed words; the HDF5 attribute then always fits
@@ -439,6 +440,18 @@ def _guard_steps(cmd, steps, n_total, max_hours):
                      f"--cycles or points, or a larger --max-hours")
 
 
+# The writer locks this command holds (released when main returns).
+_HELD = []
+
+
+def _hold(path):
+    """Take the writer lock of an output (:class:`granjax.io.StoreLock`) until the command ends:
+    a second granjax process writing the same file is refused before it computes."""
+    from .io import StoreLock
+
+    _HELD.append(StoreLock(path).acquire())
+
+
 def _check_output(cmd, path, *, schema, overwrite, hint):
     from .io import FileError, check_output
 
@@ -500,6 +513,7 @@ def _resolve_run(args):
 
     _check_output("run", args.out, schema=RUN_SCHEMA, overwrite=args.overwrite,
                   hint="pass --overwrite to replace it (a granjax run file only), or choose another --out")
+    _hold(args.out)
 
 
 def _check_snapshot_rate(args):
@@ -562,7 +576,7 @@ def _cmd_run(args):
     except SimulationError as e:
         print(f"granjax run: {cli_terms(e)}", file=sys.stderr)
         return EXIT_UNSTABLE
-    write_run(args.out, result)
+    write_run(args.out, result, overwrite=args.overwrite)
     s = run_summary(result)
     s["out"] = args.out
     if args.json:
@@ -631,7 +645,7 @@ def _cmd_protocol(args):
     except SimulationError as e:
         print(f"granjax run: {cli_terms(e)}", file=sys.stderr)
         return EXIT_UNSTABLE
-    write_run(args.out, last["result"], extra_attrs={"point": json.dumps(summary)})
+    write_run(args.out, last["result"], extra_attrs={"point": json.dumps(summary)}, overwrite=args.overwrite)
     summary = dict(summary, out=args.out)
     if args.protocol == "slow":
         summary["points"] = points
@@ -1220,6 +1234,7 @@ def main(argv=None) -> int:
     except _UsageError as e:
         print(str(e), file=sys.stderr)
         return EXIT_USAGE
+    from .io import WriteError
     from .scene import SceneError
 
     try:
@@ -1227,6 +1242,9 @@ def main(argv=None) -> int:
                 "plot": _cmd_plot, "export": _cmd_export,
                 "sensitivity": _cmd_sensitivity, "calibrate": _cmd_calibrate,
                 "design": _cmd_design}[args.command](args)
+    except WriteError as e:  # the disk took nothing: the result is in the rescue folder
+        print(f"granjax {args.command}: {e}", file=sys.stderr)
+        return EXIT_WRITE
     except SceneError as e:  # io.FileError included
         print(f"granjax {args.command}: {cli_terms(e)}", file=sys.stderr)
         return EXIT_USAGE
@@ -1236,6 +1254,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print(f"granjax {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        while _HELD:
+            _HELD.pop().release()
 
 
 if __name__ == "__main__":

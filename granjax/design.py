@@ -13,6 +13,7 @@ forward runs on fresh seeds (paired: both designs from each fresh seed's bed).
 """
 from __future__ import annotations
 
+import json
 import math
 import os
 import time as _time
@@ -25,7 +26,7 @@ import optax
 
 from .build import paper_scene
 from .engine import run_scenes
-from .io import annotate_design, read_design, write_design
+from .io import StoreLock, annotate_design, read_design, write_design
 from .observables import damping
 from .scene import SceneError
 from .sensitivity import (DEFAULT_DISCARD, check_names, estimate, parameter_value, spun_up, steps_for,
@@ -52,15 +53,43 @@ def grain_mass(scene) -> float:
     return float(np.sum(np.asarray(scene.params.mass, np.float64)))
 
 
-def _resume(path, names, lo, hi, objective):
-    """(rows, optimiser leaves) from an existing store of the same design, else ([], None)."""
+def _stored_problem(d) -> dict:
+    """The problem a design store was written for (its ``problem`` attribute)."""
+    text = d["attrs"].get("problem")
+    return json.loads(text) if text else {}
+
+
+def _resume(path, problem: dict):
+    """(rows, optimiser leaves) from an existing store of the same problem, else ([], None).
+    A store of another problem is refused naming every field that differs."""
     if path is None or not os.path.exists(path):
         return [], None
     d = read_design(path)
-    if d["names"] != tuple(names) or d["attrs"].get("objective") != objective or \
-            not (np.allclose(d["lower"], lo) and np.allclose(d["upper"], hi)):
-        raise SceneError(f"{path} holds another design: give a new store (or remove it)")
+    stored = _stored_problem(d)
+    if not stored:
+        raise SceneError(f"{path} holds another design (its problem was not stored with it): give a new store")
+    differ = [k for k in sorted(set(stored) | set(problem)) if stored.get(k) != problem.get(k)]
+    if differ:
+        what = "; ".join(f"{k} {_show(stored.get(k))} there, {_show(problem.get(k))} here" for k in differ)
+        raise SceneError(f"{path} holds another design ({what}): resume with the same options, or give a "
+                         f"new store")
     return d["rows"], d["optimiser"]
+
+
+def _show(value) -> str:
+    if isinstance(value, list):
+        return ",".join(_show(v) for v in value)
+    return "none" if value is None else f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def problem_of(names, lower, upper, *, learning_rate, decay, meta) -> dict:
+    """Everything that defines a design's path, as plain JSON values: what a resumed store must
+    match (``meta`` holds the operating point, seeds, cycles, objective and scene options)."""
+    import json
+
+    problem = {"params": list(names), "lower": [float(x) for x in lower], "upper": [float(x) for x in upper],
+               "learning_rate": float(learning_rate), "decay": float(decay), **meta}
+    return json.loads(json.dumps(problem))  # tuples as lists, as the store gives them back
 
 
 def optimise(estimator: Callable, names, lower, upper, start, *, iterations: int = 5, learning_rate: float = 0.15,
@@ -78,9 +107,10 @@ def optimise(estimator: Callable, names, lower, upper, start, *, iterations: int
     if not np.all((u0 >= 0) & (u0 <= 1)):
         raise SceneError("the start lies outside the bounds")
     meta = dict(meta or {})
-    objective = str(meta.setdefault("objective", "damping"))
+    meta.setdefault("objective", "damping")
+    problem = problem_of(names, lo, hi, learning_rate=learning_rate, decay=decay, meta=meta)
     opt = optax.adam(optax.exponential_decay(learning_rate, 1, decay))
-    rows, leaves = _resume(store, names, lo, hi, objective)
+    rows, leaves = _resume(store, problem)
     u = jnp.asarray(u0)
     state = opt.init(u)
     if rows:  # resume: the optimiser's state and the next iterate as written
@@ -99,7 +129,9 @@ def optimise(estimator: Callable, names, lower, upper, start, *, iterations: int
                      "u_next": np.asarray(u_next)})
         if store is not None:
             write_design(store, names=names, lower=lo, upper=hi, rows=rows,
-                         optimiser=jax.tree_util.tree_leaves(state), attrs=meta)
+                         optimiser=jax.tree_util.tree_leaves(state), overwrite=True,
+                         attrs={**{k: v for k, v in meta.items() if isinstance(v, (int, float, str))},
+                                "problem": json.dumps(problem)})
         u = u_next
     return rows
 
@@ -175,13 +207,39 @@ def design(frequency: float = 20.0, velocity: float = 300.0, params=("box_side",
             raise SceneError(f"bounds of {n}: the upper must exceed the lower, got ({a:g}, {z:g})")
         if not a <= baseline[n] <= z:
             raise SceneError(f"bounds of {n}: the baseline {baseline[n]:g} lies outside ({a:g}, {z:g})")
-    _resume(store, names, lo, hi, objective)
-    starts = spun_up(frequency, velocity, seeds, spinup, **scene_kw)
-    meta = {"frequency": frequency, "velocity": velocity, "seeds": ",".join(map(str, seeds)), "spinup": spinup,
-            "discard": discard, "average": average, "objective": objective}
-    estimator = objective_estimator(starts, names, objective, discard=discard, average=average, rel_step=rel_step)
-    rows = optimise(estimator, names, lo, hi, [baseline[n] for n in names], iterations=iterations,
-                    learning_rate=learning_rate, decay=decay, store=store, meta=meta)
+    meta = {"frequency": float(frequency), "velocity": float(velocity), "seeds": ",".join(map(str, seeds)),
+            "spinup": spinup, "discard": discard, "average": average, "objective": objective,
+            "rel_step": rel_step, **scene_options(first, scene_kw)}
+    problem = problem_of(names, lo, hi, learning_rate=learning_rate, decay=decay, meta=meta)
+    lock = StoreLock(store).acquire() if store is not None else None
+    try:
+        _resume(store, problem)  # a store of another problem is refused before the spin-up
+        starts = spun_up(frequency, velocity, seeds, spinup, **scene_kw)
+        estimator = objective_estimator(starts, names, objective, discard=discard, average=average,
+                                        rel_step=rel_step)
+        rows = optimise(estimator, names, lo, hi, [baseline[n] for n in names], iterations=iterations,
+                        learning_rate=learning_rate, decay=decay, store=store, meta=meta)
+        out = _finish(rows, problem, baseline, store, confirm_seeds, scene_kw)
+    finally:
+        if lock is not None:
+            lock.release()
+    return dict(out, seeds=seeds, wall_seconds=_time.perf_counter() - t0)
+
+
+def scene_options(scene, scene_kw) -> dict:
+    """The scene options of a design as stored with it: the grains, the dtype and every other
+    option given (plain JSON values)."""
+    options = {k: (v if isinstance(v, (int, float, str, bool)) or v is None else repr(v))
+               for k, v in sorted(scene_kw.items())}
+    options.update(n_grains=int(scene.n_grains), dtype=str(scene.config.dtype))
+    return options
+
+
+def _finish(rows, problem, baseline, store, confirm_seeds, scene_kw) -> dict:
+    """The design's result: the best iterate confirmed against the baseline on fresh seeds."""
+    names, lo, hi = problem["params"], problem["lower"], problem["upper"]
+    frequency, velocity, objective = problem["frequency"], problem["velocity"], problem["objective"]
+    spinup, discard, average = problem["spinup"], problem["discard"], problem["average"]
     best = max(rows, key=lambda r: r["objective"])
     optimum = dict(zip(names, np.asarray(best["theta"]).tolist()))
     fresh = confirm_seeds if not isinstance(confirm_seeds, int) else [10_000 + k for k in range(confirm_seeds)]
@@ -195,10 +253,10 @@ def design(frequency: float = 20.0, velocity: float = 300.0, params=("box_side",
              "gradient": dict(zip(names, np.asarray(r["gradient"]).tolist())),
              "gradient_stderr": dict(zip(names, np.asarray(r["gradient_stderr"]).tolist()))} for r in rows]
     return {"frequency": frequency, "velocity": velocity, "params": list(names), "objective": objective,
-            "bounds": {n: [lo[k], hi[k]] for k, n in enumerate(names)}, "seeds": seeds,
+            "bounds": {n: [lo[k], hi[k]] for k, n in enumerate(names)},
             "cycles": {"spinup": spinup, "discard": discard, "average": average},
-            "learning_rate": learning_rate, "decay": decay, "path": path, "confirmation": confirmation,
-            "store": store, "wall_seconds": _time.perf_counter() - t0}
+            "learning_rate": problem["learning_rate"], "decay": problem["decay"], "path": path,
+            "confirmation": confirmation, "store": store}
 
 
 def confirm(frequency, velocity, baseline: dict, optimum: dict, seeds, *, spinup: int = 5,

@@ -37,10 +37,9 @@ import os
 import xml.etree.ElementTree as ET
 from typing import Optional
 
-import h5py
 import numpy as np
 
-from .io import GENERATOR, atomic_binary, atomic_text
+from .io import GENERATOR, RUN_SCHEMA, FileError, atomic_binary, atomic_text, open_checked
 from .scene import SceneError
 from .walls import scene_walls
 
@@ -104,25 +103,35 @@ def load_snapshots(path, *, which="snapshots") -> Snapshots:
         raise SceneError(f"no such run file: {path}")
     if which not in ("snapshots", "final", "initial"):
         raise SceneError(f"which must be 'snapshots', 'final' or 'initial', got {which!r}")
-    with h5py.File(path, "r") as f:
-        if "disks/radius" not in f or "amplitude" not in f.attrs:
-            raise SceneError(f"{path} is not a granjax run file (no disks/radius or drive attributes)")
-        if which == "snapshots":
-            if "snapshots" not in f or "snapshots/time" not in f or len(f["snapshots/time"]) == 0:
-                raise SceneError(f"{path} holds no snapshots: run with snapshots "
-                                 "(granjax.run(..., snapshot_every_chunk=True) or granjax run --snapshots)")
-            data = {k: f["snapshots/" + k][()] for k in _FIELDS}
-        else:
-            g = f[which]
-            step = int(g.attrs.get("step", 0))
-            t = float(g.attrs.get("time", step * _attr(f, "dt")))
-            data = {"time": np.array([t]), "step": np.array([step]),
-                    **{k: g[k][()][None] for k in ("position", "velocity", "spin")}}
-        walls = f["walls/position"][()] if "walls/position" in f else np.zeros((0, 2))
-        return Snapshots(path, np.asarray(data["time"], np.float64), np.asarray(data["step"]), data["position"],
-                         data["velocity"], data["spin"], f["disks/radius"][()], walls,
-                         _attr(f, "wall_radius"), _attr(f, "box_side"), _attr(f, "amplitude"),
-                         _attr(f, "omega"), _attr(f, "frequency"), which)
+    with open_checked(path, RUN_SCHEMA) as f:
+        try:
+            return _read_snapshots(f, path, which)
+        except SceneError:
+            raise
+        except (KeyError, OSError, ValueError, TypeError) as e:  # a file without a seal, damaged
+            raise FileError(f"{path} is a damaged run file ({type(e).__name__})", kind="damaged",
+                            path=path) from None
+
+
+def _read_snapshots(f, path, which) -> Snapshots:
+    if "disks/radius" not in f or "amplitude" not in f.attrs:
+        raise SceneError(f"{path} is not a granjax run file (no disks/radius or drive attributes)")
+    if which == "snapshots":
+        if "snapshots" not in f or "snapshots/time" not in f or len(f["snapshots/time"]) == 0:
+            raise SceneError(f"{path} holds no snapshots: run with snapshots "
+                             "(granjax.run(..., snapshot_every_chunk=True) or granjax run --snapshots)")
+        data = {k: f["snapshots/" + k][()] for k in _FIELDS}
+    else:
+        g = f[which]
+        step = int(g.attrs.get("step", 0))
+        t = float(g.attrs.get("time", step * _attr(f, "dt")))
+        data = {"time": np.array([t]), "step": np.array([step]),
+                **{k: g[k][()][None] for k in ("position", "velocity", "spin")}}
+    walls = f["walls/position"][()] if "walls/position" in f else np.zeros((0, 2))
+    return Snapshots(path, np.asarray(data["time"], np.float64), np.asarray(data["step"]), data["position"],
+                     data["velocity"], data["spin"], f["disks/radius"][()], walls,
+                     _attr(f, "wall_radius"), _attr(f, "box_side"), _attr(f, "amplitude"),
+                     _attr(f, "omega"), _attr(f, "frequency"), which)
 
 
 def output_path(run_path, fmt: str, out=None) -> str:
@@ -220,7 +229,7 @@ def write_xdmf(run_path, out=None) -> str:
     run_path = os.fspath(run_path)
     out = output_path(run_path, "xdmf", out)
     snaps = load_snapshots(run_path)  # checks that there are snapshots
-    with h5py.File(run_path, "r") as f:
+    with open_checked(run_path, RUN_SCHEMA) as f:
         shapes = {k: (f[k].shape, f[k].dtype) for k in _XDMF_DATASETS if k in f}
     h5name = os.path.relpath(os.path.abspath(run_path), os.path.dirname(os.path.abspath(out)))
     root = ET.Element("Xdmf", Version="2.0")

@@ -23,12 +23,17 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import fcntl
+import errno
 import glob
+import hashlib
+import io as _stdio
 import json
 import math
 import os
+import re
 import socket
 import tempfile
+import time as _time
 
 import h5py
 import numpy as np
@@ -88,11 +93,36 @@ class FileError(SceneError):
 
 # --- writing ---------------------------------------------------------------------------
 
+# A temporary file is named ``.NAME.granjax-PID-XXXXXXXX.partial`` beside its target: hidden, and
+# a name no user file has by accident; :func:`clean_partials` removes only names of that form.
+_PARTIAL_TAG = ".granjax-"
+# Where a result goes when its target cannot take it (disk full, quota, folder gone): this
+# folder, or ``$GRANJAX_RESCUE_DIR``.
+RESCUE_ENV = "GRANJAX_RESCUE_DIR"
+# The root attribute that seals an HDF5 file granjax writes: the SHA-256 of its data.
+CHECKSUM_ATTR = "checksum"
+# The first granjax version that seals every HDF5 file it writes: a file of this version or
+# later without a checksum was not written whole by granjax.
+SEALED_SINCE = (0, 2)
+
+
+class WriteError(FileError):
+    """A file could not be written (disk full, quota, folder removed): the target is untouched
+    and the bytes that were to go there are kept at ``rescued`` (None if even that failed)."""
+
+    def __init__(self, path, error, rescued):
+        reason = os.strerror(error.errno) if getattr(error, "errno", None) else str(error)
+        kept = (f"the result is kept in {rescued}" if rescued else
+                f"it could not be kept in the rescue folder either (set {RESCUE_ENV} to a folder with room)")
+        super().__init__(f"cannot write {path} ({reason}); {kept}", kind="write", path=path)
+        self.rescued = rescued
+
 
 def _partial(path):
     """A new temporary file beside ``path``, locked (flock) by this process while it writes."""
     folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=os.path.basename(path) + ".", suffix=".partial", dir=folder)
+    prefix = "." + os.path.basename(path) + _PARTIAL_TAG + f"{os.getpid()}-"
+    fd, tmp = tempfile.mkstemp(prefix=prefix, suffix=".partial", dir=folder)
     fcntl.flock(fd, fcntl.LOCK_EX)
     umask = os.umask(0)
     os.umask(umask)
@@ -112,64 +142,146 @@ def _commit(fd, tmp, path, write):
         os.close(fd)  # releases the flock
 
 
-def atomic_h5(path, write) -> None:
-    """Write an HDF5 file by ``write(h5py.File)`` under a temporary name, then rename it to ``path``.
+def _write_all(fd, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view):]
+    os.fsync(fd)
 
-    HDF5's own file locking is off for the temporary file: it would conflict with the
-    writer's flock on it (both are flock on Linux), and nothing else opens that file.
-    """
-    path = os.fspath(path)
+
+def _place(path, data: bytes) -> None:
+    """``data`` into ``path`` by a temporary file and a rename; OSError if the folder cannot
+    take it (the target is then untouched and no temporary file is left)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    st = os.statvfs(folder)
+    if len(data) > st.f_bavail * st.f_frsize:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), path)
     fd, tmp = _partial(path)
-
-    def body(name):
-        with h5py.File(name, "w", locking=False) as f:
-            write(f)
-
-    _commit(fd, tmp, path, body)
+    _commit(fd, tmp, path, lambda name: _write_all(fd, data))
 
 
-_atomic_h5 = atomic_h5  # the name this module used before
+def rescue_folder() -> str:
+    """Where results that could not be written are kept (``$GRANJAX_RESCUE_DIR`` or
+    ``granjax-rescued`` in the system's temporary folder)."""
+    return os.environ.get(RESCUE_ENV) or os.path.join(tempfile.gettempdir(), "granjax-rescued")
+
+
+def _rescue(path, data: bytes):
+    """Keep ``data`` meant for ``path`` in :func:`rescue_folder`; its path, or None."""
+    folder = rescue_folder()
+    stamp = _time.strftime("%Y%m%dT%H%M%S")
+    target = os.path.join(folder, f"{stamp}-{os.getpid()}-{os.path.basename(path)}")
+    try:
+        os.makedirs(folder, exist_ok=True)
+        _place(target, data)
+    except OSError:
+        return None
+    return target
+
+
+def write_bytes(path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically; :class:`WriteError` (the data rescued) if the
+    folder cannot take it."""
+    path = os.fspath(path)
+    try:
+        _place(path, data)
+    except OSError as e:
+        raise WriteError(path, e, _rescue(path, data)) from None
+
+
+def _digest(f) -> str:
+    """SHA-256 of an HDF5 file's content as read back: every dataset (name, dtype, shape,
+    values) and every attribute but the checksum itself, in name order."""
+    h = hashlib.sha256()
+
+    def value(v):
+        a = np.asarray(v)
+        if a.dtype.kind in "OSU":
+            return "\x1f".join(x.decode("utf-8", "surrogateescape") if isinstance(x, bytes) else str(x)
+                                for x in a.ravel()).encode("utf-8", "surrogateescape")
+        return a.dtype.str.encode() + a.tobytes()
+
+    def attrs(obj):
+        for k in sorted(obj.attrs):
+            if not (obj.name == "/" and k == CHECKSUM_ATTR):
+                h.update(b"@" + k.encode() + b"=" + value(obj.attrs[k]))
+
+    attrs(f)
+    names = []
+    f.visit(names.append)
+    for name in sorted(names):
+        obj = f[name]
+        h.update(b"/" + name.encode())
+        if isinstance(obj, h5py.Dataset):
+            h.update(f"{obj.dtype}{obj.shape}".encode() + value(obj[()]))
+        attrs(obj)
+    return "sha256:" + h.hexdigest()
+
+
+def seal(path) -> None:
+    """Seal an HDF5 file anew (its :data:`CHECKSUM_ATTR`) after a deliberate edit with h5py;
+    without it, every granjax reader refuses the edited file as damaged."""
+    with h5py.File(os.fspath(path), "r+") as f:
+        f.attrs[CHECKSUM_ATTR] = _digest(f)
+
+
+def h5_image(write) -> bytes:
+    """An HDF5 file made in memory by ``write(h5py.File)`` and sealed with its checksum."""
+    with h5py.File(f"granjax-{id(write)}.h5", "w", driver="core", backing_store=False) as f:
+        write(f)
+        f.attrs[CHECKSUM_ATTR] = _digest(f)
+        f.flush()
+        return f.id.get_file_image()
+
+
+def atomic_h5(path, write) -> None:
+    """Write an HDF5 file made by ``write(h5py.File)``: built and sealed in memory
+    (:func:`h5_image`), then :func:`write_bytes` (temporary name, rename). A full disk raises
+    :class:`WriteError` with the file kept in the rescue folder, never a half-written target."""
+    write_bytes(path, h5_image(write))
 
 
 def atomic_file(path, write) -> None:
     """Write a file by ``write(name)`` (a writer that opens the name itself: matplotlib's movie
     writers, ffmpeg) under a temporary name in the same folder, then rename it to ``path``.
-    The temporary name ends in ``.partial``: give the writer its format explicitly."""
+    The temporary name ends in ``.partial``: give the writer its format explicitly. A write
+    that fails for room raises :class:`WriteError` (nothing to rescue: the writer streams)."""
     path = os.fspath(path)
     fd, tmp = _partial(path)
-    _commit(fd, tmp, path, write)
+    try:
+        _commit(fd, tmp, path, write)
+    except OSError as e:
+        if e.errno in (errno.ENOSPC, errno.EDQUOT, errno.ENOENT, errno.EROFS, errno.EIO):
+            raise WriteError(path, e, None) from None
+        raise
 
 
 def atomic_text(path, write) -> None:
-    """Write a text file by ``write(file object)`` under a temporary name, then rename it."""
-    path = os.fspath(path)
-    fd, tmp = _partial(path)
-
-    def body(name):
-        with open(name, "w", newline="") as fh:
-            write(fh)
-
-    _commit(fd, tmp, path, body)
+    """Write a text file (UTF-8) by ``write(file object)``: made in memory, then :func:`write_bytes`."""
+    buffer = _stdio.StringIO(newline="")
+    write(buffer)
+    write_bytes(path, buffer.getvalue().encode("utf-8"))
 
 
 def atomic_binary(path, write) -> None:
-    """Write a binary file (a PNG figure) by ``write(file object)`` under a temporary name, then rename it."""
-    path = os.fspath(path)
-    fd, tmp = _partial(path)
-
-    def body(name):
-        with open(name, "wb") as fh:
-            write(fh)
-
-    _commit(fd, tmp, path, body)
+    """Write a binary file (a PNG figure) by ``write(file object)``: made in memory, then
+    :func:`write_bytes`."""
+    buffer = _stdio.BytesIO()
+    write(buffer)
+    write_bytes(path, buffer.getvalue())
 
 
 def clean_partials(path) -> list:
-    """Remove the temporary files a killed writer of ``path`` left; a live writer's are kept."""
+    """Remove the temporary files that killed writers of ``path`` left: only names of granjax's
+    form (``.NAME.granjax-PID-XXXXXXXX.partial``) that no live writer holds (flock)."""
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
+    base = os.path.basename(path)
+    own = re.compile(re.escape("." + base + _PARTIAL_TAG) + r"\d+-[A-Za-z0-9_]{8}\.partial\Z")
     removed = []
-    for tmp in glob.glob(os.path.join(glob.escape(folder), glob.escape(os.path.basename(path)) + ".*.partial")):
+    for tmp in glob.glob(os.path.join(glob.escape(folder), glob.escape("." + base + _PARTIAL_TAG) + "*.partial")):
+        if not own.match(os.path.basename(tmp)):
+            continue
         try:
             fd = os.open(tmp, os.O_RDONLY)
         except OSError:
@@ -380,8 +492,15 @@ def scene_attrs(scene) -> dict:
     return attrs
 
 
-def write_run(path, result, *, extra_attrs=None) -> None:
-    """Write a :class:`granjax.simulate.RunResult` to ``path`` (schema ``granjax.run/1``)."""
+def _write_h5(path, schema, overwrite, write) -> None:
+    """The output policy (:func:`check_output`: an existing file only with ``overwrite`` and
+    only granjax's own of ``schema``), then :func:`atomic_h5`."""
+    atomic_h5(check_output(path, schema=schema, overwrite=overwrite), write)
+
+
+def write_run(path, result, *, extra_attrs=None, overwrite=False) -> None:
+    """Write a :class:`granjax.engine.RunResult` to ``path`` (schema ``granjax.run/1``); an
+    existing file is replaced only with ``overwrite`` and only if it is a run file."""
     scene, state = result.scene, result.state
     summary = run_summary(result)
 
@@ -419,11 +538,39 @@ def write_run(path, result, *, extra_attrs=None) -> None:
             sn["container_position"] = float(scene.amplitude) * np.sin(omega * t)
             sn["container_velocity"] = float(scene.amplitude) * omega * np.cos(omega * t)
 
-    atomic_h5(path, write)
+    _write_h5(path, RUN_SCHEMA, overwrite, write)
 
 
-def _open_checked(path, schema):
-    """``h5py.File(path, "r")`` of a file that must be granjax's ``schema``; FileError if not."""
+def _version(text) -> tuple:
+    try:
+        return tuple(int(x) for x in str(text).split(".")[:2])
+    except ValueError:
+        return (0, 0)
+
+
+def verify(f, path) -> None:
+    """Check an open HDF5 file's seal (:data:`CHECKSUM_ATTR`) against its content; a file of a
+    sealing granjax version without one, or one whose data no longer match it, is refused
+    (:class:`FileError`, kind ``"damaged"``). Files of earlier versions carry none."""
+    stored = f.attrs.get(CHECKSUM_ATTR)
+    if stored is None:
+        if _version(f.attrs.get("granjax_version", "0.0")) >= SEALED_SINCE:
+            raise FileError(f"{path} is damaged: it carries no checksum", kind="damaged", path=path)
+        return
+    stored = stored.decode() if isinstance(stored, bytes) else str(stored)
+    try:
+        found = _digest(f)
+    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as e:
+        raise FileError(f"{path} is damaged: its data do not read ({type(e).__name__})", kind="damaged",
+                        path=path) from None
+    if found != stored:
+        raise FileError(f"{path} is damaged: its data do not match its checksum (changed or corrupted "
+                        f"since granjax wrote it)", kind="damaged", path=path)
+
+
+def open_checked(path, schema):
+    """``h5py.File(path, "r")`` of a file that must be granjax's ``schema``, its checksum
+    verified (:func:`verify`); :class:`FileError` (one line) if not."""
     path = os.fspath(path)
     if os.path.isdir(path):
         raise FileError(f"{path} is a folder, not {SCHEMA_NAMES[schema]}", kind="isdir", path=path)
@@ -434,19 +581,29 @@ def _open_checked(path, schema):
     except (OSError, ValueError) as e:
         raise FileError(f"{path} is not an HDF5 file (empty, truncated or another format: "
                         f"{str(e).splitlines()[0][:80]})", kind="damaged", path=path) from None
-    found = f.attrs.get("schema")
-    found = found.decode() if isinstance(found, bytes) else found
-    if found != schema:
+    try:
+        found = f.attrs.get("schema")
+        found = found.decode() if isinstance(found, bytes) else found
+        if found != schema:
+            what = SCHEMA_NAMES.get(found, "not a granjax file" if found is None else f"of schema {found}")
+            raise FileError(f"{path} is {what}, not {SCHEMA_NAMES[schema]}", kind="schema", path=path)
+        verify(f, path)
+    except FileError:
         f.close()
-        what = SCHEMA_NAMES.get(found, "not a granjax file" if found is None else f"of schema {found}")
-        raise FileError(f"{path} is {what}, not {SCHEMA_NAMES[schema]}", kind="schema", path=path)
+        raise
+    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as e:
+        f.close()
+        raise FileError(f"{path} is damaged ({type(e).__name__})", kind="damaged", path=path) from None
+    except BaseException:
+        f.close()
+        raise
     return f
 
 
 def read_run(path) -> dict:
     """Everything in a run file as plain Python / numpy objects."""
     out = {}
-    with _open_checked(path, RUN_SCHEMA) as f:
+    with open_checked(path, RUN_SCHEMA) as f:
         out["attrs"] = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
         out["summary"] = json.loads(out["attrs"]["summary"])
         out["config"] = json.loads(out["attrs"]["config"])
@@ -462,8 +619,9 @@ def read_run(path) -> dict:
 # --- the sweep store -----------------------------------------------------------------------
 
 
-def write_sweep(path, *, spec_json, records, chain_states, capacities, field_cells) -> None:
-    """The whole sweep store (schema ``granjax.sweep/1``), atomically."""
+def write_sweep(path, *, spec_json, records, chain_states, capacities, field_cells, overwrite=False) -> None:
+    """The whole sweep store (schema ``granjax.sweep/1``), atomically; an existing file is
+    replaced only with ``overwrite`` and only if it is a sweep store."""
     n = len(records)
 
     def write(f):
@@ -494,7 +652,7 @@ def write_sweep(path, *, spec_json, records, chain_states, capacities, field_cel
                 h[k] = np.asarray(st[k], np.float64)
             h.attrs["rung"] = int(st["rung"])
 
-    atomic_h5(path, write)
+    _write_h5(path, SWEEP_SCHEMA, overwrite, write)
 
 
 def write_final_states(group, records) -> None:
@@ -521,7 +679,7 @@ def read_sweep(path) -> dict:
     """
     path = os.fspath(path)
     try:
-        with _open_checked(path, SWEEP_SCHEMA) as f:
+        with open_checked(path, SWEEP_SCHEMA) as f:
             spec = json.loads(f.attrs["spec"])
             capacities = np.asarray(f.attrs.get("capacities", np.zeros((0, 3))), np.int64).reshape(-1, 3)
             cols = {k: f["points"][k][()] for k in f["points"]}
@@ -585,8 +743,9 @@ def _check_sweep(path, spec, cols, chains):
 # --- the experiment file -----------------------------------------------------------------------
 
 
-def write_experiment(path, *, attrs, columns, text_columns, fields) -> None:
-    """A figure script's points (schema ``granjax.experiment/1``), atomically.
+def write_experiment(path, *, attrs, columns, text_columns, fields, overwrite=False) -> None:
+    """A figure script's points (schema ``granjax.experiment/1``), atomically (an existing file
+    only with ``overwrite``, and only an experiment file).
 
     ``columns``: name -> list of values per point (``text_columns`` as strings, the rest as
     float64); ``fields``: point index -> dict of velocity-field arrays and scalars.
@@ -613,15 +772,16 @@ def write_experiment(path, *, attrs, columns, text_columns, fields) -> None:
                 for key in ("max_collective_velocity", "frequency", "velocity"):
                     g.attrs[key] = float(field[key])
 
-    atomic_h5(path, write)
+    _write_h5(path, EXPERIMENT_SCHEMA, overwrite, write)
 
 
 # --- the design store ----------------------------------------------------------------------
 
 
-def write_design(path, *, names, lower, upper, rows, optimiser, attrs) -> None:
+def write_design(path, *, names, lower, upper, rows, optimiser, attrs, overwrite=False) -> None:
     """A design's path so far (schema ``granjax.design/1``), atomically: ``rows`` (one dict of
-    :data:`DESIGN_PATH_KEYS` per iteration), the optimiser's state leaves, the bounds."""
+    :data:`DESIGN_PATH_KEYS` per iteration), the optimiser's state leaves, the bounds. An
+    existing file is replaced only with ``overwrite`` and only if it is a design store."""
     def write(f):
         f.attrs["schema"] = DESIGN_SCHEMA
         f.attrs["granjax_version"] = __version__
@@ -635,13 +795,13 @@ def write_design(path, *, names, lower, upper, rows, optimiser, attrs) -> None:
         for k, leaf in enumerate(optimiser):
             f[f"optimiser/{k}"] = np.asarray(leaf)
 
-    atomic_h5(path, write)
+    _write_h5(path, DESIGN_SCHEMA, overwrite, write)
 
 
 def annotate_design(path, **attrs) -> None:
     """Add attributes (JSON-able values, stored as JSON text) to a design store, atomically."""
     def write(f):
-        with h5py.File(path, "r") as src:
+        with open_checked(path, DESIGN_SCHEMA) as src:
             for k, v in src.attrs.items():
                 f.attrs[k] = v
             for k in src:
@@ -649,13 +809,13 @@ def annotate_design(path, **attrs) -> None:
         for k, v in attrs.items():
             f.attrs[k] = json.dumps(v)
 
-    atomic_h5(path, write)
+    _write_h5(path, DESIGN_SCHEMA, True, write)
 
 
 def read_design(path) -> dict:
     """``names``, ``lower``, ``upper``, ``attrs``, ``rows`` and ``optimiser`` (leaves) of a
     design store; :class:`FileError` for another schema or a damaged store."""
-    f = _open_checked(path, DESIGN_SCHEMA)
+    f = open_checked(path, DESIGN_SCHEMA)
     try:
         with f:
             names = tuple(str(f.attrs["names"]).split(","))

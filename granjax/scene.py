@@ -27,7 +27,7 @@ import numpy as np
 
 from ._pytree import pytree_dataclass
 
-__version__ = "0.1.0"  # granjax's version, written into every file it makes
+__version__ = "0.2.0"  # granjax's version, written into every file it makes
 
 # --- the paper's constants (eqs. 1-2 and note [3]) --------------------------
 PAPER_MODULUS = 7.5e7  # Y* = Y/(1-nu^2), dyn/cm^2

@@ -252,7 +252,7 @@ class SweepStore:
             self._lock = StoreLock(self.path).acquire()
         write_sweep(self.path, spec_json=self.spec.to_json(), records=self.records,
                     chain_states=self.chain_states, capacities=self.capacities,
-                    field_cells=self.spec.field_cells)
+                    field_cells=self.spec.field_cells, overwrite=True)
 
     def close(self):
         """Release the writer lock (the store stays readable in memory)."""

@@ -85,3 +85,16 @@ def dtype(request):
 def relerr(a, b):
     a, b = np.asarray(a, float), np.asarray(b, float)
     return np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-300))
+
+
+def as_written_by_0_1(path):
+    """Make a granjax file look as granjax 0.1 wrote it (no seal): for tests of the files
+    written before a field existed, made by deleting that field."""
+    import h5py
+
+    from granjax import io
+
+    with h5py.File(path, "a") as f:
+        if io.CHECKSUM_ATTR in f.attrs:
+            del f.attrs[io.CHECKSUM_ATTR]
+        f.attrs["granjax_version"] = "0.1.0"

@@ -33,6 +33,14 @@ def test_ascent_reaches_the_optimum_within_bounds_and_resumes(tmp_path):
         assert f["path/objective"].shape == (40,) and f.attrs["schema"] == gj.io.DESIGN_SCHEMA
     with pytest.raises(gj.SceneError, match="another design"):
         D.optimise(quadratic, names, lo, [6.0, 9.0], [1.0, 2.0], iterations=41, store=store)
+    before = open(store, "rb").read()
+    for change, field in ((dict(learning_rate=0.2), "learning_rate 0.1 there, 0.2 here"),
+                          (dict(decay=0.8), "decay 0.9 there, 0.8 here"),
+                          (dict(meta={"seeds": "0,1"}), "seeds none there, 0,1 here")):
+        kw = dict(dict(learning_rate=0.1, decay=0.9), **change)
+        with pytest.raises(gj.SceneError, match=field):
+            D.optimise(quadratic, names, lo, hi, [1.0, 2.0], iterations=41, store=store, **kw)
+    assert open(store, "rb").read() == before
 
 
 def test_per_mass_objective_follows_the_chain_rule(monkeypatch):
@@ -111,6 +119,15 @@ def test_design_command_writes_a_resumable_store_and_a_plot(tmp_path, capsys):
     first = io.read_design(out)
     assert len(first["rows"]) == 1 and "confirmation" in first["attrs"]
     assert cli.main(argv + ["--iterations", "1"]) == 2  # exists, no --resume
+    stored = out.read_bytes()
+    for change, field in ((["--seeds", "3"], "seeds 0,1 there, 0,1,2 here"), (["--grains", "41"], "--grains 40 there, 41 here"),
+                          (["--dtype", "float32"], "dtype float64 there, float32 here"), (["--learning-rate", "0.2"], "learning_rate"),
+                          (["--average", "2"], "average 1 there, 2 here"), (["--frequency", "70"], "frequency")):
+        capsys.readouterr()
+        assert cli.main(argv + change + ["--iterations", "2", "--resume"]) == 2
+        err = capsys.readouterr().err
+        assert field in err and len(err.strip().splitlines()) == 1, err
+    assert out.read_bytes() == stored  # refused before compute, the store untouched
     assert cli.main(argv + ["--iterations", "2", "--resume", "--plot", str(png), "--json"]) == 0
     again = io.read_design(out)
     assert len(again["rows"]) == 2

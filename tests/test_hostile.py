@@ -20,7 +20,7 @@ from granjax import sweep as sw
 SPEC = sw.grid_spec([40.0], [150.0, 300.0], discard=1, average=1, n_grains=30, field_cells=3)
 
 
-def _store(path, **change):
+def _store(path, overwrite=False, **change):
     """A finished two-point sweep store for SPEC, written without compute; ``change`` sets
     point 0's values (a damaged store)."""
     recs = [dict(frequency=40.0, velocity=v, amplitude=v / (2 * np.pi * 40.0), chain=-1, rung=-1, chain_start=0,
@@ -29,7 +29,7 @@ def _store(path, **change):
                  field_occupancy=np.ones((3, 3))) for v in SPEC.velocities]
     recs[0].update(change)
     io.write_sweep(path, spec_json=SPEC.to_json(), records=recs, chain_states={}, capacities=[],
-                   field_cells=3)
+                   field_cells=3, overwrite=overwrite)
 
 
 @pytest.fixture
@@ -41,8 +41,16 @@ def workspace(tmp_path, monkeypatch):
                          ("nan.h5", dict(damping=np.nan))):
         _store(name, **change)
     _store("body.h5")
-    with h5py.File("body.h5", "a") as f:  # header intact, a dataset gone
-        del f["points/status"]
+    with h5py.File("body.h5", "a") as f:  # header intact, a dataset gone, the seal removed (as written
+        del f["points/status"]              # by a granjax before checksums): the structure is checked
+        del f.attrs[io.CHECKSUM_ATTR]
+        f.attrs["granjax_version"] = "0.1.0"
+    _store("edited.h5")
+    with h5py.File("edited.h5", "a") as f:  # a value changed after granjax wrote it: the seal breaks
+        f["points/damping"][0] = 2.5
+    _store("unsealed.h5")
+    with h5py.File("unsealed.h5", "a") as f:  # a store of a sealing version without its seal
+        del f.attrs[io.CHECKSUM_ATTR]
     data = open("store.h5", "rb").read()
     open("truncated.h5", "wb").write(data[: len(data) // 2])
     open("random.h5", "wb").write(np.random.default_rng(0).bytes(4096))
@@ -106,6 +114,9 @@ PROBES = [  # (argv, exit code, a word of the message)
     ("plot damping negative.h5 --out a.png", 2, "damping"),
     ("plot damping nan.h5 --out a.png", 2, "damping"),
     ("plot damping body.h5 --out a.png", 2, "status"),
+    ("plot damping edited.h5 --out a.png", 2, "checksum"),
+    ("plot damping unsealed.h5 --out a.png", 2, "no checksum"),
+    (" ".join(SWEEP) + " --out edited.h5 --resume", 2, "checksum"),
     (" ".join(SWEEP) + " --out body.h5 --resume", 2, "damaged"),
     (" ".join(SWEEP) + " --out nan.h5 --resume", 2, "damping"),
     (" ".join(SWEEP) + " --out run.h5 --resume", 2, "run file"),
@@ -226,8 +237,8 @@ def test_leftover_partials_are_cleaned_but_a_live_writers_are_kept(tmp_path):
     import fcntl
 
     target = tmp_path / "x.h5"
-    dead = tmp_path / "x.h5.abc123.partial"
-    live = tmp_path / "x.h5.def456.partial"
+    dead = tmp_path / ".x.h5.granjax-123-abcd1234.partial"
+    live = tmp_path / ".x.h5.granjax-456-efgh5678.partial"
     dead.write_bytes(b"left by a killed run")
     live.write_bytes(b"being written")
     fd = os.open(live, os.O_RDONLY)
@@ -239,6 +250,103 @@ def test_leftover_partials_are_cleaned_but_a_live_writers_are_kept(tmp_path):
         os.close(fd)
     io.check_output(target, schema=io.RUN_SCHEMA)
     assert not live.exists()
+
+
+@pytest.mark.parametrize("name", ["res.h5.mybackup.partial", "res.h5.1.partial", ".res.h5.granjax-1-x.partial",
+                                  ".res.h5.granjax-abc-abcd1234.partial", "res.h5.granjax-1-abcd1234.partial"])
+def test_a_users_partial_file_is_never_removed(tmp_path, name):
+    """Only names of granjax's own form (.NAME.granjax-PID-XXXXXXXX.partial) are cleaned."""
+    keep = tmp_path / name
+    keep.write_bytes(b"precious")
+    io.check_output(tmp_path / "res.h5", schema=io.RUN_SCHEMA)
+    io.atomic_text(tmp_path / "res.h5", lambda fh: fh.write("x"))
+    assert keep.read_bytes() == b"precious"
+
+
+def test_the_library_writers_keep_the_output_policy(tmp_path):
+    """write_run and every writer refuse a file they were not asked to replace, and replace
+    only their own schema when asked."""
+    _store(tmp_path / "store.h5")
+    before = (tmp_path / "store.h5").read_bytes()
+    row = {k: np.zeros(1) for k in io.DESIGN_PATH_KEYS}
+    design = dict(names=("gamma_n",), lower=[500.0], upper=[900.0], rows=[row], optimiser=[], attrs={})
+    with pytest.raises(io.FileError, match="exists"):
+        io.write_design(tmp_path / "store.h5", **design)
+    with pytest.raises(io.FileError, match="sweep store; granjax replaces only a granjax design store"):
+        io.write_design(tmp_path / "store.h5", overwrite=True, **design)
+    (tmp_path / "mine.txt").write_text("a user's file")
+    with pytest.raises(io.FileError, match="not a granjax file"):
+        io.write_experiment(tmp_path / "mine.txt", attrs={}, columns={}, text_columns=(), fields={},
+                            overwrite=True)
+    assert (tmp_path / "store.h5").read_bytes() == before
+    assert (tmp_path / "mine.txt").read_text() == "a user's file"
+    io.write_design(tmp_path / "d.h5", **design)
+    io.write_design(tmp_path / "d.h5", overwrite=True, **design)  # its own kind, asked: replaced
+
+
+def test_a_full_disk_keeps_the_old_file_and_rescues_the_new(tmp_path, monkeypatch):
+    """A write that the folder cannot take (simulated ENOSPC at the write) leaves the old file
+    byte-identical, no temporary file, and the new file whole in the rescue folder."""
+    import errno
+
+    rescue = tmp_path / "rescue"
+    monkeypatch.setenv(io.RESCUE_ENV, str(rescue))
+    target = tmp_path / "store.h5"
+    _store(target)
+    before = target.read_bytes()
+    real = io._write_all
+
+    def full(fd, data):
+        if str(rescue) not in os.readlink(f"/proc/self/fd/{fd}"):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        real(fd, data)
+
+    monkeypatch.setattr(io, "_write_all", full)
+    with pytest.raises(io.WriteError, match=r"No space left on device\); the result is kept in") as e:
+        _store(target, overwrite=True)
+    assert target.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".partial")] == []
+    assert io.read_sweep(e.value.rescued)["columns"]["damping"].tolist() == [1.5, 1.5]
+
+
+def _small_tmpfs(path, size="200k"):
+    os.makedirs(path, exist_ok=True)
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+                      capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a small tmpfs here (needs root)")
+
+
+def test_a_run_on_a_real_full_disk_ends_in_one_line_and_rescues_the_result(tmp_path):
+    """A real small tmpfs filled with an older file: the run ends with exit 4 and one line, the
+    older file intact, no partial file, and the run file whole in the rescue folder."""
+    disk = tmp_path / "disk"
+    _small_tmpfs(disk)
+    try:
+        (disk / "older.bin").write_bytes(b"o" * 190_000)
+        env = dict(os.environ, GRANJAX_RESCUE_DIR=str(tmp_path / "rescue"))
+        p = subprocess.run([sys.executable, "-m", "granjax", "run", "--grains", "30", "--frequency", "40",
+                            "--velocity", "300", "--cycles", "0.3", "--no-progress", "--out", str(disk / "r.h5")],
+                           capture_output=True, text=True, env=env, timeout=HANG_TIMEOUT)
+        assert p.returncode == 4, p.stderr
+        assert len(p.stderr.strip().splitlines()) == 1 and "No space left" in p.stderr, p.stderr
+        assert sorted(x.name for x in disk.iterdir()) == ["older.bin"]
+        assert (disk / "older.bin").read_bytes() == b"o" * 190_000
+        (kept,) = list((tmp_path / "rescue").iterdir())
+        assert io.read_run(kept)["attrs"]["n_grains"] == 30
+    finally:
+        subprocess.run(["umount", str(disk)], capture_output=True)
+
+
+def test_two_designs_on_one_store_the_second_is_refused(tmp_path):
+    from granjax import design as _  # noqa: F401
+    import importlib
+
+    design = importlib.import_module("granjax.design")
+    store = tmp_path / "d.h5"
+    with io.StoreLock(store):
+        with pytest.raises(io.FileError, match="being written by another granjax process"):
+            design.design(80.0, 300.0, params=("gamma_n",), seeds=2, n_grains=30, store=str(store))
+    assert not store.exists()
 
 
 def test_a_killed_writers_lock_is_free_again(tmp_path):

@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 
-from conftest import HANG_TIMEOUT
+from conftest import HANG_TIMEOUT, as_written_by_0_1
 from granjax import schedule
 from granjax import sweep as sw
 
@@ -132,6 +132,7 @@ def test_seed_ensembles_keep_every_record_and_columns_give_mean_and_stderr(tmp_p
     sw.SweepStore.open(old, one, resume=False).flush()
     with h5py.File(old, "a") as f:
         del f["points/seed"]
+    as_written_by_0_1(old)
     r = sw.read_store(old)
     assert r.records[0]["seed"] == 7 and np.isnan(sw.columns(r)["damping_stderr"][0])
     with pytest.raises(Exception, match="distinct"):

@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 
 from granjax.cli import main
+from conftest import as_written_by_0_1
+from granjax import io
 from granjax.io import read_sweep
 
 K = 8  # snapshots a cycle: the time series then has lcm(20, 8) = 40 rows a cycle
@@ -44,6 +46,7 @@ def files(tmp_path_factory):
     shutil.copy(run, bare)
     with h5py.File(bare, "a") as f:
         del f["snapshots"]
+    io.seal(bare)  # a deliberate edit
     sweep = folder / "s.h5"
     assert main(["sweep", "--frequencies", "40", "--velocities", "300", "--cycles", "1", "--grains", "30",
                  "--dtype", "float64", "--no-progress", "--out", str(sweep)]) == 0
@@ -228,6 +231,7 @@ def test_a_sweep_point_not_run_is_refused(files, tmp_path, capsys):
     with h5py.File(older, "a") as f:
         for k in ("final_position", "final_velocity", "final_spin", "final_time"):
             del f["points/" + k]
+    as_written_by_0_1(older)
     assert len(read_store(older).records) == 1  # still reads
     refused(capsys, "plot", "bed", older, "--point", "0", "--out", out, words=["keeps no end state"])
     assert sorted(os.listdir(tmp_path)) == ["older.h5", "pending.h5"]
