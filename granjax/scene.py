@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._pytree import pytree_dataclass
+from .errors import SceneError  # noqa: F401  (re-exported: granjax.scene.SceneError)
 
 __version__ = "0.2.0"  # granjax's version, written into every file it makes
 
@@ -71,10 +72,6 @@ def require_x64(what: str):
     if not jax.config.read("jax_enable_x64"):
         raise SceneError(f"{what} needs JAX's 64-bit types: call jax.config.update('jax_enable_x64', True) "
                          f"before making any array (or set JAX_ENABLE_X64=1)")
-
-
-class SceneError(ValueError):
-    """The scene as asked for cannot be built or run (bad user input)."""
 
 
 @dataclasses.dataclass(frozen=True)

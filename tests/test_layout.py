@@ -10,7 +10,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1] / "granjax"
 # Floors, lowest first. The configuration at the ground; kernels; the step; batching; the one
 # host driver; observables; protocols and tools on the engine; sweeps and views; the CLI on top.
 FLOORS = [
-    ("_pytree",),
+    ("_pytree", "errors"),
     ("scene",),
     ("contact", "walls", "integrators", "neighbors.capacity"),
     ("neighbors.pairs",),
