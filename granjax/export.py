@@ -1,30 +1,33 @@
-"""Snapshots of a run for the viewers DEM users already have: ParaView/VisIt (XDMF) and OVITO (extended XYZ).
+"""Snapshots of a run for the viewers DEM users already have: ParaView/VisIt (XDMF), OVITO and ASE (extended XYZ).
 
 A run file (:func:`granjax.io.write_run`) keeps its snapshots under ``snapshots/``:
 ``time`` (S,), ``step`` (S,), ``position`` (S, N, 2), ``velocity`` (S, N, 2), ``spin`` (S, N),
 in the *container frame* (the frame the grains are integrated in, where the walls are fixed).
-The container's lab position is not stored: it is x(t) = A sin(omega t), with A and omega the
-file's ``amplitude`` and ``omega`` attributes, and :class:`Snapshots` computes it
+The container's lab position is x(t) = A sin(omega t), with A and omega the file's
+``amplitude`` and ``omega`` attributes; :class:`Snapshots` computes it
 (:meth:`Snapshots.container_x`, :meth:`Snapshots.lab_position`).
 
 Two exports:
 
-- :func:`write_xdmf`: an XDMF 2 sidecar (``run.xdmf`` next to ``run.h5``) that *copies no data*:
-  every array it names is a dataset of the run file, sliced per snapshot with XDMF hyperslabs.
-  A Temporal collection of Polyvertex grids, one per snapshot (grain centres in the container
-  frame, attributes Radius, Velocity (2 components), Spin, Speed is left to the viewer), and a
-  second, static grid ``walls`` (``walls/position``, the wall disks' Radius written inline).
-  Each grain grid carries the container's lab offset as a grid attribute ``container_x``, so a
-  Calculator (``coords + container_x*iHat``) moves the bed to the lab frame.
-- :func:`write_extxyz`: extended XYZ frames in one file (OVITO reads a multi-frame file as a
-  trajectory): species ``G`` (grain) and ``W`` (wall disk), ``pos`` (z = 0), ``radius``,
-  ``velo`` (z = 0), ``spin``, ``id``; ``Lattice`` is the box; ``frame="lab"`` shifts x by the
-  container position (and velocities by its velocity) and puts the box at ``Origin``.
+- :func:`write_xdmf`: a self-contained XDMF 3 file (the arrays as XML text, each number the
+  shortest decimal that reads back to the stored one) that ParaView's three XDMF readers
+  (``XDMF Reader``, ``Xdmf3 Reader (S)`` and ``(T)``) and VTK's ``vtkXdmfReader`` open alike.
+  A Temporal collection, one Spatial collection a snapshot (its ``Time``) of two Polyvertex
+  grids: ``grains`` (point arrays Radius, Velocity (2 components), Spin, container_x) and
+  ``walls`` (Radius, container_x). ``container_x`` = x(t) on every point, so ParaView's
+  Calculator ``coords + container_x*iHat`` (coordinate results) moves both to the lab frame.
+  Why not name slices of the run file (XDMF hyperslabs, no copy): the Xdmf3 readers cannot read
+  a hyperslab (an attribute is skipped, a geometry crashes ParaView), nor a Function item.
+- :func:`write_extxyz`: extended-XYZ frames in one file, which OVITO and ASE read as a
+  trajectory: ``species`` (chemical symbols, :data:`SPECIES`: Si for grains, Fe for wall disks,
+  labels only), ``pos`` and ``velo`` (z = 0; OVITO's Position and Velocity), ``radius``,
+  ``spin``, ``id``, and ``masses`` and ``momenta``, from which ASE's ``get_velocities()``
+  gives the velocities; ``Lattice`` is the box, ``Origin`` its corner; ``frame="lab"`` shifts
+  x by the container position (and velocities by its velocity) and moves ``Origin`` with it.
 
-Why no library (meshio, ASE, OVITO's Python module): the XDMF sidecar is a few dozen lines of
-XML built with :mod:`xml.etree`, and a library would either copy the arrays into its own HDF5
-(meshio's time-series writer does) or add a large dependency for one text format; writing both
-formats here keeps granjax's dependencies as they are and leaves the run file the only copy.
+Why no writer library (meshio, ASE, OVITO's Python module): both formats are text that a few
+dozen lines build (:mod:`xml.etree` for the XDMF), and the libraries are large dependencies
+for it; the tests read the files back with the real readers where installed (tests/test_viewers.py).
 
 Both are written under a temporary name and renamed when whole (:mod:`granjax.io`), and both
 name granjax as their generator (an XDMF ``Information`` element, an extended-XYZ header key),
@@ -66,6 +69,11 @@ class Snapshots:
     omega: float  # 2 pi f, rad/s
     frequency: float  # Hz
     source: str = "snapshots"  # "snapshots", "final" or "initial"
+    mass: Optional[np.ndarray] = None  # (N,) g; None: unknown (pi r^2, a unit areal density, stands in)
+
+    def __post_init__(self):
+        if self.mass is None:
+            self.mass = np.pi * np.asarray(self.radius, np.float64) ** 2
 
     def __len__(self):
         return len(self.time)
@@ -122,7 +130,8 @@ def load_snapshots(path, *, which="snapshots") -> Snapshots:
         return Snapshots(path, np.asarray(data["time"], np.float64), np.asarray(data["step"]), data["position"],
                          data["velocity"], data["spin"], f["disks/radius"][()], walls,
                          _attr(f, "wall_radius"), _attr(f, "box_side"), _attr(f, "amplitude"),
-                         _attr(f, "omega"), _attr(f, "frequency"), which)
+                         _attr(f, "omega"), _attr(f, "frequency"), which,
+                         f["disks/mass"][()] if "disks/mass" in f else None)
 
 
 def output_path(run_path, fmt: str, out=None) -> str:
@@ -145,94 +154,80 @@ def _number_type(dtype) -> dict:
     dtype = np.dtype(dtype)
     kind = {"f": "Float", "i": "Int", "u": "UInt"}.get(dtype.kind)
     if kind is None:
-        raise SceneError(f"cannot describe a dataset of type {dtype} in XDMF")
+        raise SceneError(f"cannot describe an array of type {dtype} in XDMF")
     return {"NumberType": kind, "Precision": str(dtype.itemsize)}
 
 
-def _dims(shape) -> str:
-    return " ".join(str(int(n)) for n in shape)
+def _numbers(values) -> str:
+    """The values as text, each the shortest decimal that reads back to the same number of its type."""
+    return " ".join(map(str, np.asarray(values).ravel()))
 
 
-def _hdf_item(parent, h5name: str, dataset: str, shape, dtype):
-    """A DataItem naming ``dataset`` of the run file (``h5name`` relative to the XDMF file)."""
-    item = ET.SubElement(parent, "DataItem", Dimensions=_dims(shape), Format="HDF", **_number_type(dtype))
-    item.text = f"{h5name}:/{dataset}"
+def _xml_item(parent, values):
+    """A DataItem holding ``values`` as XML text, with their shape and number type."""
+    values = np.asarray(values)
+    item = ET.SubElement(parent, "DataItem", Dimensions=" ".join(str(n) for n in values.shape), Format="XML",
+                         **_number_type(values.dtype))
+    item.text = _numbers(values)
     return item
 
 
-def _slab(parent, h5name: str, dataset: str, shape, dtype, index: int, component: Optional[int] = None):
-    """Snapshot ``index`` of the (S, N[, 2]) ``dataset`` (one component of it if given), as a HyperSlab."""
-    start = [index] + [0] * (len(shape) - 1)
-    count = [1] + list(shape[1:])
-    if component is not None:
-        start[-1], count[-1] = component, 1
-    slab = ET.SubElement(parent, "DataItem", ItemType="HyperSlab", Type="HyperSlab", Dimensions=_dims(count))
-    sel = ET.SubElement(slab, "DataItem", Dimensions=f"3 {len(shape)}", Format="XML")
-    sel.text = " ".join(str(v) for v in (*start, *([1] * len(shape)), *count))
-    _hdf_item(slab, h5name, dataset, shape, dtype)
-    return slab
+def _attribute(grid, name: str, values, kind: str = "Scalar"):
+    _xml_item(ET.SubElement(grid, "Attribute", Name=name, AttributeType=kind, Center="Node"), values)
 
 
-def _attribute(grid, name: str, kind: str = "Scalar", center: str = "Node"):
-    return ET.SubElement(grid, "Attribute", Name=name, AttributeType=kind, Center=center)
-
-
-def _grain_grid(parent, h5name: str, shapes: dict, s: int, time: float, container_x: float):
-    """One snapshot's grains: Polyvertex grid with Radius, Velocity, vx, vy, Spin, container_x."""
-    n = shapes["disks/radius"][0][0]
-    grid = ET.SubElement(parent, "Grid", Name=f"grains_{s:05d}", GridType="Uniform")
-    ET.SubElement(grid, "Time", Value=repr(float(time)))
-    ET.SubElement(grid, "Topology", TopologyType="Polyvertex", NumberOfElements=str(n), NodesPerElement="1")
-    geometry = ET.SubElement(grid, "Geometry", GeometryType="XY")
-    _slab(geometry, h5name, "snapshots/position", *shapes["snapshots/position"], s)
-    _hdf_item(_attribute(grid, "Radius"), h5name, "disks/radius", *shapes["disks/radius"])
-    _slab(_attribute(grid, "Velocity", "Vector"), h5name, "snapshots/velocity", *shapes["snapshots/velocity"], s)
-    for c, name in enumerate(("vx", "vy")):
-        _slab(_attribute(grid, name), h5name, "snapshots/velocity", *shapes["snapshots/velocity"], s, c)
-    _slab(_attribute(grid, "Spin"), h5name, "snapshots/spin", *shapes["snapshots/spin"], s)
-    offset = ET.SubElement(_attribute(grid, "container_x", center="Grid"), "DataItem", Dimensions="1",
-                           Format="XML", NumberType="Float", Precision="8")
-    offset.text = repr(float(container_x))
+def _disk_grid(parent, name: str, position, radius, container_x: float):
+    """A Polyvertex grid of disks (one vertex each, connectivity written out for Xdmf3) with
+    their Radius and the container's lab offset as a per-disk ``container_x``."""
+    n = len(position)
+    grid = ET.SubElement(parent, "Grid", Name=name, GridType="Uniform")
+    topology = ET.SubElement(grid, "Topology", TopologyType="Polyvertex", NumberOfElements=str(n),
+                             NodesPerElement="1")
+    _xml_item(topology, np.arange(n, dtype=np.int32))
+    _xml_item(ET.SubElement(grid, "Geometry", GeometryType="XY"), position)
+    _attribute(grid, "Radius", radius)
+    _attribute(grid, "container_x", np.full(n, container_x, np.float64))
     return grid
 
 
-def _wall_grid(parent, h5name: str, shapes: dict, wall_radius: float):
-    """The wall disks (fixed in the container frame): a static Polyvertex grid with Radius."""
-    n = shapes["walls/position"][0][0]
-    grid = ET.SubElement(parent, "Grid", Name="walls", GridType="Uniform")
-    ET.SubElement(grid, "Topology", TopologyType="Polyvertex", NumberOfElements=str(n), NodesPerElement="1")
-    _hdf_item(ET.SubElement(grid, "Geometry", GeometryType="XY"), h5name, "walls/position", *shapes["walls/position"])
-    radius = ET.SubElement(_attribute(grid, "Radius"), "DataItem", Dimensions=str(n), Format="XML",
-                           NumberType="Float", Precision="8")
-    radius.text = " ".join([repr(float(wall_radius))] * n)
-    return grid
+def _snapshot_grid(series, snaps: "Snapshots", s: int):
+    """Snapshot ``s``: a spatial collection of the grains (Velocity, Spin) and the wall disks."""
+    x0 = float(snaps.container_x()[s])
+    step = ET.SubElement(series, "Grid", Name=f"snapshot_{s:05d}", GridType="Collection",
+                         CollectionType="Spatial")
+    ET.SubElement(step, "Time", Value=repr(float(snaps.time[s])))
+    grains = _disk_grid(step, "grains", snaps.position[s], snaps.radius, x0)
+    _attribute(grains, "Velocity", snaps.velocity[s], "Vector")
+    _attribute(grains, "Spin", snaps.spin[s])
+    if len(snaps.walls):
+        wall_radius = np.full(len(snaps.walls), snaps.wall_radius, np.asarray(snaps.radius).dtype)
+        _disk_grid(step, "walls", snaps.walls, wall_radius, x0)
+    return step
 
 
-_XDMF_DATASETS = ("snapshots/position", "snapshots/velocity", "snapshots/spin", "disks/radius", "walls/position")
+def xdmf_tree(snaps: "Snapshots") -> ET.ElementTree:
+    """The XDMF document of ``snaps``: a Temporal collection, one spatial collection a snapshot."""
+    root = ET.Element("Xdmf", Version="3.0")
+    domain = ET.SubElement(root, "Domain")
+    ET.SubElement(domain, "Information", Name="generator", Value=GENERATOR)  # the output policy's mark
+    series = ET.SubElement(domain, "Grid", Name="bed", GridType="Collection", CollectionType="Temporal")
+    for s in range(len(snaps)):
+        _snapshot_grid(series, snaps, s)
+    ET.indent(root)
+    return ET.ElementTree(root)
 
 
 def write_xdmf(run_path, out=None) -> str:
-    """An XDMF sidecar for a run file's snapshots (no data copied); returns its path.
+    """An XDMF file of a run file's snapshots, self-contained (the arrays as XML text); returns its path.
 
-    ``out`` defaults to the run file with the suffix ``.xdmf``. The sidecar names the run file by
-    its path relative to the sidecar's folder, so keep the two together when moving them.
+    ``out`` defaults to the run file with the suffix ``.xdmf``. Every snapshot is a spatial
+    collection of two Polyvertex grids, ``grains`` and ``walls``, at its ``Time``; the values
+    are written as the shortest decimals that read back to the stored numbers.
     """
     run_path = os.fspath(run_path)
     out = output_path(run_path, "xdmf", out)
-    snaps = load_snapshots(run_path)  # checks that there are snapshots
-    with h5py.File(run_path, "r") as f:
-        shapes = {k: (f[k].shape, f[k].dtype) for k in _XDMF_DATASETS if k in f}
-    h5name = os.path.relpath(os.path.abspath(run_path), os.path.dirname(os.path.abspath(out)))
-    root = ET.Element("Xdmf", Version="2.0")
-    domain = ET.SubElement(root, "Domain")
-    ET.SubElement(domain, "Information", Name="generator", Value=GENERATOR)  # the output policy's mark
-    series = ET.SubElement(domain, "Grid", Name="grains", GridType="Collection", CollectionType="Temporal")
-    for s, (t, x0) in enumerate(zip(snaps.time, snaps.container_x())):
-        _grain_grid(series, h5name, shapes, s, t, x0)
-    if "walls/position" in shapes and shapes["walls/position"][0][0] > 0:
-        _wall_grid(domain, h5name, shapes, snaps.wall_radius)
-    ET.indent(root)
-    tree = ET.ElementTree(root)
+    tree = xdmf_tree(load_snapshots(run_path))  # checks that there are snapshots
+
     def write(fh):
         fh.write(b'<?xml version="1.0" ?>\n<!DOCTYPE Xdmf SYSTEM "Xdmf.dtd" []>\n')
         tree.write(fh, encoding="utf-8", xml_declaration=False)
@@ -242,37 +237,69 @@ def write_xdmf(run_path, out=None) -> str:
     return out
 
 
-EXTXYZ_PROPERTIES = "species:S:1:pos:R:3:radius:R:1:velo:R:3:spin:R:1:id:I:1"
+# Chemical symbols as ASE requires them, naming the two kinds of disk (OVITO shows them as two
+# particle types); only labels: radii and masses are granjax's own columns.
+SPECIES = {"grain": "Si", "wall": "Fe"}
+EXTXYZ_PROPERTIES = ("species:S:1:pos:R:3:radius:R:1:velo:R:3:spin:R:1:id:I:1:"
+                     "masses:R:1:momenta:R:3")
+
+
+def _wall_mass(snaps: Snapshots) -> float:
+    """The mass of a grain of the wall disks' radius (the grains' mean areal density); walls are
+    fixed in the container, so it only lets ASE divide momenta by masses."""
+    radius = np.asarray(snaps.radius, np.float64)
+    density = np.mean(np.asarray(snaps.mass, np.float64) / (np.pi * radius**2))
+    return float(density * np.pi * snaps.wall_radius**2)
+
+
+def _extxyz_columns(snaps: Snapshots, s: int, frame: str, walls: bool) -> list:
+    """Snapshot ``s``'s disks as the columns of :data:`EXTXYZ_PROPERTIES` (lists of strings):
+    grains, then the wall disks, positions and velocities in ``frame``."""
+    lab = frame == "lab"
+    dx = float(snaps.container_x()[s]) if lab else 0.0
+    du = float(snaps.container_vx()[s]) if lab else 0.0
+    pos, vel = np.asarray(snaps.position[s]), np.asarray(snaps.velocity[s])
+    kind = [SPECIES["grain"]] * len(pos)
+    radius, mass, spin = np.asarray(snaps.radius), np.asarray(snaps.mass), np.asarray(snaps.spin[s])
+    if walls and len(snaps.walls):
+        w = len(snaps.walls)
+        kind += [SPECIES["wall"]] * w
+        pos = np.concatenate([pos, np.asarray(snaps.walls, pos.dtype)])
+        vel = np.concatenate([vel, np.zeros((w, 2), vel.dtype)])
+        radius = np.concatenate([radius, np.full(w, snaps.wall_radius, radius.dtype)])
+        mass = np.concatenate([mass, np.full(w, _wall_mass(snaps), mass.dtype)])
+        spin = np.concatenate([spin, np.zeros(w, spin.dtype)])
+    x = pos[:, 0].astype(np.float64) + dx if lab else pos[:, 0]  # float64 where shifted: the sum unrounded
+    vx = vel[:, 0].astype(np.float64) + du if lab else vel[:, 0]
+    text = lambda a: list(map(str, a))  # numpy scalars: the shortest decimal that reads back
+    masses = text(mass)
+    # momenta by the masses as a reader parses them, so that momenta / masses gives back the velocities
+    momenta = np.asarray(masses, np.float64)[:, None] * np.stack([vx, vel[:, 1]], -1).astype(np.float64)
+    zero = ["0"] * len(kind)
+    return [kind, text(x), text(pos[:, 1]), zero, text(radius), text(vx), text(vel[:, 1]), zero, text(spin),
+            text(range(1, len(kind) + 1)), masses, text(momenta[:, 0]), text(momenta[:, 1]), zero]
 
 
 def _extxyz_frame(snaps: Snapshots, s: int, frame: str, walls: bool) -> str:
-    """One extended-XYZ frame: grains (G) then wall disks (W), positions and velocities in ``frame``."""
+    """One extended-XYZ frame: the count, the header (cell, time, drive offset), a line a disk."""
+    columns = _extxyz_columns(snaps, s, frame, walls)
     dx = float(snaps.container_x()[s]) if frame == "lab" else 0.0
-    du = float(snaps.container_vx()[s]) if frame == "lab" else 0.0
-    pos, vel = snaps.position[s].astype(np.float64), snaps.velocity[s].astype(np.float64)
-    n = len(pos)
-    rows = [("G", pos[i, 0] + dx, pos[i, 1], snaps.radius[i], vel[i, 0] + du, vel[i, 1], snaps.spin[s, i], i + 1)
-            for i in range(n)]
-    if walls:
-        rows += [("W", w[0] + dx, w[1], snaps.wall_radius, du, 0.0, 0.0, n + k + 1)
-                 for k, w in enumerate(snaps.walls)]
     L, depth = snaps.box_side, 2.0 * float(max(np.max(snaps.radius), snaps.wall_radius))
     header = (f'Lattice="{L!r} 0.0 0.0 0.0 {L!r} 0.0 0.0 0.0 {depth!r}" Origin="{dx!r} 0.0 {-depth / 2!r}" '
               f'Properties={EXTXYZ_PROPERTIES} Time={float(snaps.time[s])!r} step={int(snaps.step[s])} '
-              f'container_x={dx if frame == "lab" else float(snaps.container_x()[s])!r} frame={frame} '
+              f'container_x={float(snaps.container_x()[s])!r} frame={frame} '
               f'pbc="F F F" units=CGS generator={GENERATOR}')
-    lines = [str(len(rows)), header]
-    lines += [f"{sp} {x:.9g} {y:.9g} 0 {r:.9g} {vx:.9g} {vy:.9g} 0 {w:.9g} {i}" for sp, x, y, r, vx, vy, w, i in rows]
-    return "\n".join(lines) + "\n"
+    rows = [" ".join(row) for row in zip(*columns)]
+    return "\n".join([str(len(rows)), header, *rows]) + "\n"
 
 
 def write_extxyz(run_path, out=None, *, frame: str = "container", walls: bool = True) -> str:
-    """Every snapshot of a run file as an extended-XYZ frame, in one file OVITO reads as a
-    trajectory; returns its path.
+    """Every snapshot of a run file as an extended-XYZ frame, in one file that OVITO and ASE read
+    as a trajectory; returns its path.
 
     ``frame``: "container" (as stored; the box fixed at [0, L]^2) or "lab" (x shifted by
     x(t) = A sin(omega t), x-velocities by x'(t), the box's ``Origin`` moving with it).
-    ``walls``: also write the wall disks (species W, ids after the grains').
+    ``walls``: also write the wall disks (species ``SPECIES["wall"]``, ids after the grains').
     """
     if frame not in ("container", "lab"):
         raise SceneError(f"frame must be 'container' or 'lab', got {frame!r}")
@@ -295,7 +322,8 @@ def scene_snapshots(scene, time, step, position, velocity, spin, *, path="<memor
     return Snapshots(path, np.asarray(time, np.float64).reshape(-1), np.asarray(step).reshape(-1),
                      np.asarray(position), np.asarray(velocity), np.asarray(spin),
                      np.asarray(p.radius), np.asarray(scene_walls(scene)), float(p.wall_radius),
-                     float(p.box_side), float(scene.amplitude), float(p.omega), float(scene.frequency), source)
+                     float(p.box_side), float(scene.amplitude), float(p.omega), float(scene.frequency), source,
+                     np.asarray(p.mass))
 
 
 def snapshots_of(result) -> Snapshots:

@@ -8,8 +8,11 @@ x(t) = A sin(omega t) (computed from the snapshot times and the drive, see
 stands still. Every frame shows the time, the drive cycle and the drive phase omega t.
 
 A movie is written with matplotlib's writers: MP4 through :class:`~matplotlib.animation.FFMpegWriter`
-where ``ffmpeg`` is on PATH, otherwise GIF through :class:`~matplotlib.animation.PillowWriter`
-(a ``.mp4`` asked for without ffmpeg becomes a ``.gif`` beside it, with a warning), under a
+with the ffmpeg :func:`ffmpeg_executable` finds (matplotlib's: on PATH or
+``rcParams["animation.ffmpeg_path"]``; else the binary the optional ``imageio-ffmpeg`` package
+ships, ``pip install "granjax[video]"``), otherwise GIF through
+:class:`~matplotlib.animation.PillowWriter` (a ``.mp4`` asked for without any ffmpeg becomes a
+``.gif`` beside it, with a warning), under a
 temporary name in the same folder and renamed when whole (:func:`granjax.io.atomic_file`). Figures are
 built on ``FigureCanvasAgg``, never pyplot, so a notebook's or GUI's backend is left alone.
 """
@@ -154,18 +157,49 @@ def _even(n) -> int:
     return n + (n % 2)  # H.264 wants even sizes
 
 
-def movie_path(out) -> str:
-    """Where :func:`movie` writes ``out``: ``out`` itself, or for a ``.mp4`` without ``ffmpeg``
-    on PATH the ``.gif`` beside it; any suffix but .mp4 and .gif is refused."""
+def ffmpeg_executable():
+    """The ffmpeg an MP4 is written with: matplotlib's (``ffmpeg`` on PATH, or
+    ``rcParams["animation.ffmpeg_path"]``), else the binary of the ``imageio-ffmpeg`` package
+    where it is installed, else None."""
+    import matplotlib
     from matplotlib.animation import FFMpegWriter
 
+    if FFMpegWriter.isAvailable():
+        return FFMpegWriter.bin_path()
+    try:
+        import imageio_ffmpeg
+
+        exe = imageio_ffmpeg.get_ffmpeg_exe()
+    except (ImportError, RuntimeError):  # not installed, or no binary for this platform
+        return None
+    with matplotlib.rc_context({"animation.ffmpeg_path": exe}):  # matplotlib's own check, on that binary
+        return exe if FFMpegWriter.isAvailable() else None
+
+
+def movie_path(out) -> str:
+    """Where :func:`movie` writes ``out``: ``out`` itself, or for a ``.mp4`` without any ffmpeg
+    (:func:`ffmpeg_executable`) the ``.gif`` beside it; any suffix but .mp4 and .gif is refused."""
     out = os.fspath(out)
     suffix = os.path.splitext(out)[1].lower()
     if suffix not in MOVIE_FORMATS:
         raise SceneError(f"unknown movie format {suffix or out!r}: the output must end in .mp4 or .gif")
-    if suffix == ".mp4" and not FFMpegWriter.isAvailable():
+    if suffix == ".mp4" and ffmpeg_executable() is None:
         return os.path.splitext(out)[0] + ".gif"
     return out
+
+
+def _mp4_writer(fps, exe: str):
+    """matplotlib's FFMpegWriter running ``exe`` (H.264, yuv420p, MP4 whatever the file's name),
+    with granjax in the MP4's comment; matplotlib's settings are left as they are."""
+    from matplotlib.animation import FFMpegWriter
+
+    class Mp4Writer(FFMpegWriter):
+        @classmethod
+        def bin_path(cls):
+            return exe
+
+    return Mp4Writer(fps=fps, codec="h264", metadata={"comment": "granjax"},
+                     extra_args=["-pix_fmt", "yuv420p", "-f", "mp4"])
 
 
 def _gif_writer(fps):
@@ -182,11 +216,9 @@ def _gif_writer(fps):
 
 
 def movie_writer(out, fps: float):
-    """(path, writer, name) for ``out``: FFMpegWriter for .mp4 where ffmpeg is on PATH (else a
+    """(path, writer, name) for ``out``: FFMpegWriter for .mp4 where an ffmpeg is found (else a
     .gif beside it, with a warning), PillowWriter for .gif; any other suffix is refused. The
     writers are told their format, so they may write to any name (:func:`granjax.io.atomic_file`)."""
-    from matplotlib.animation import FFMpegWriter
-
     path = movie_path(out)
     if not (fps > 0):
         raise SceneError(f"fps must be positive, got {fps!r}")
@@ -194,10 +226,10 @@ def movie_writer(out, fps: float):
     if not os.path.isdir(folder):
         raise SceneError(f"no such folder for the movie: {folder}")
     if path.lower().endswith(".mp4"):
-        return path, FFMpegWriter(fps=fps, codec="h264", metadata={"comment": "granjax"},
-                                  extra_args=["-pix_fmt", "yuv420p", "-f", "mp4"]), "ffmpeg"
+        return path, _mp4_writer(fps, ffmpeg_executable()), "ffmpeg"
     if os.fspath(out) != path:
-        warnings.warn(f"ffmpeg is not on PATH: writing a GIF ({path}) instead of {os.fspath(out)}", stacklevel=3)
+        warnings.warn(f"no ffmpeg (none on PATH; pip install \"granjax[video]\" brings one): writing a GIF "
+                      f"({path}) instead of {os.fspath(out)}", stacklevel=3)
     return path, _gif_writer(fps), "pillow"
 
 

@@ -78,6 +78,28 @@ def test_mp4_without_ffmpeg_falls_back_to_gif(run_file, tmp_path, monkeypatch):
         assert im.n_frames == m.frames
 
 
+def test_mp4_without_a_system_ffmpeg_uses_imageio_ffmpeg(run_file, tmp_path, monkeypatch):
+    """With no ffmpeg on PATH, the binary of the optional imageio-ffmpeg package writes the MP4:
+    H.264, one frame per snapshot, at the asked rate and size."""
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg", reason="the [video] extra (imageio-ffmpeg) is not installed")
+    monkeypatch.setenv("PATH", os.fspath(tmp_path))  # no ffmpeg here
+    monkeypatch.delenv("IMAGEIO_FFMPEG_EXE", raising=False)
+    assert shutil.which("ffmpeg") is None
+    exe = imageio_ffmpeg.get_ffmpeg_exe()
+    assert movie.ffmpeg_executable() == exe
+    n = len(_snapshots(run_file)[0]["time"])
+    m = movie.movie(run_file, tmp_path / "bed.mp4", fps=5, width=320, height=240, progress=False)
+    assert m.path == os.fspath(tmp_path / "bed.mp4") and m.writer == "ffmpeg" and m.frames == n
+    assert (tmp_path / "bed.mp4").read_bytes()[4:8] == b"ftyp"
+    frames = imageio_ffmpeg.read_frames(m.path)
+    meta = next(frames)
+    assert meta["codec"] == "h264" and meta["fps"] == 5 and tuple(meta["size"]) == (320, 240)
+    assert sum(1 for _ in frames) == n
+    import matplotlib
+
+    assert matplotlib.rcParams["animation.ffmpeg_path"] == "ffmpeg"  # matplotlib's settings untouched
+
+
 def test_bed_picture_of_a_snapshot_and_of_the_final_state(run_file, bare_file, tmp_path):
     from PIL import Image
 
@@ -106,84 +128,62 @@ def test_quantities_are_what_they_say(run_file):
 
 # ---------------------------------------------------------------- XDMF
 
-def _hdf_items(root):
-    return [d for d in root.iter("DataItem") if d.get("Format") == "HDF"]
+def _read_item(item):
+    """The array an XDMF DataItem (Format XML) holds, in its declared shape and type."""
+    assert item.get("Format") == "XML", "the XDMF names no other file"
+    kind = {"Float": "f", "Int": "i", "UInt": "u"}[item.get("NumberType")]
+    dims = [int(n) for n in item.get("Dimensions").split()]
+    values = np.array(item.text.split(), dtype=f"{kind}{item.get('Precision')}")
+    assert values.size == np.prod(dims)
+    return values.reshape(dims)
 
 
-def _read_item(item, folder):
-    """The array an XDMF DataItem stands for (HDF, XML or a HyperSlab of an HDF item)."""
-    if item.get("ItemType") == "HyperSlab":
-        sel, src = list(item)
-        rank = len(src.get("Dimensions").split())
-        start, stride, count = np.array(sel.text.split(), int).reshape(3, rank)
-        data = _read_item(src, folder)
-        index = tuple(slice(a, a + s * c, s) for a, s, c in zip(start, stride, count))
-        return data[index]
-    if item.get("Format") == "XML":
-        return np.array(item.text.split(), float).reshape([int(n) for n in item.get("Dimensions").split()])
-    name, dataset = item.text.strip().split(":")
-    with h5py.File(os.path.join(folder, name), "r") as f:
-        return f[dataset][()]
+def _xdmf_steps(path):
+    root = ET.parse(path).getroot()
+    series = [g for g in root.iter("Grid") if g.get("CollectionType") == "Temporal"]
+    assert len(series) == 1
+    return [g for g in series[0] if g.tag == "Grid"]
 
 
-def test_xdmf_names_only_datasets_that_exist_with_their_shapes(run_file):
+def test_xdmf_is_self_contained_and_declares_every_shape(run_file):
     out = export.export(run_file, "xdmf")
     assert out == os.path.splitext(os.fspath(run_file))[0] + ".xdmf"
     root = ET.parse(out).getroot()
-    folder = os.path.dirname(out)
-    items = _hdf_items(root)
-    assert items
-    with h5py.File(run_file, "r") as f:
-        for item in items:
-            name, dataset = item.text.strip().split(":")
-            assert os.path.exists(os.path.join(folder, name))
-            assert dataset.lstrip("/") in f, dataset
-            ds = f[dataset]
-            assert tuple(int(n) for n in item.get("Dimensions").split()) == ds.shape
-            assert int(item.get("Precision")) == ds.dtype.itemsize
-    for slab in root.iter("DataItem"):
-        if slab.get("ItemType") == "HyperSlab":
-            declared = [int(n) for n in slab.get("Dimensions").split()]
-            assert list(_read_item(slab, folder).shape) == declared
+    assert root.get("Version") == "3.0"
+    items = list(root.iter("DataItem"))
+    assert items and all(i.get("Format") == "XML" and i.get("ItemType") is None for i in items)
+    for item in items:
+        _read_item(item)  # as many numbers as its Dimensions say
 
 
-def test_xdmf_time_steps_are_the_snapshots(run_file):
+def test_xdmf_time_steps_hold_the_snapshots_exactly(run_file):
     snaps, attrs = _snapshots(run_file)
-    out = export.write_xdmf(run_file)
-    root = ET.parse(out).getroot()
-    series = [g for g in root.iter("Grid") if g.get("CollectionType") == "Temporal"]
-    assert len(series) == 1
-    steps = [g for g in series[0] if g.tag == "Grid"]
-    assert len(steps) == len(snaps["time"])
-    times = [float(g.find("Time").get("Value")) for g in steps]
-    np.testing.assert_array_equal(times, snaps["time"])
-    folder = os.path.dirname(out)
-    for s, grid in enumerate(steps):
-        n = int(grid.find("Topology").get("NumberOfElements"))
-        assert grid.find("Topology").get("TopologyType") == "Polyvertex" and n == attrs["n_grains"]
-        xy = _read_item(grid.find("Geometry/DataItem"), folder).reshape(n, 2)
-        np.testing.assert_array_equal(xy, snaps["position"][s])
-        attr = {a.get("Name"): _read_item(a.find("DataItem"), folder) for a in grid.findall("Attribute")}
-        assert set(attr) >= {"Radius", "Velocity", "Spin"}
-        np.testing.assert_array_equal(attr["Velocity"].reshape(n, 2), snaps["velocity"][s])
-        np.testing.assert_array_equal(attr["vy"].reshape(n), snaps["velocity"][s][:, 1])
-        np.testing.assert_array_equal(attr["Spin"].reshape(n), snaps["spin"][s])
-        x0 = attrs["amplitude"] * np.sin(attrs["omega"] * snaps["time"][s])
-        assert float(attr["container_x"][0]) == pytest.approx(x0, abs=1e-12)
-    walls = [g for g in root.iter("Grid") if g.get("Name") == "walls"]
-    assert len(walls) == 1
     with h5py.File(run_file, "r") as f:
-        n_walls = f["walls/position"].shape[0]
-    assert int(walls[0].find("Topology").get("NumberOfElements")) == n_walls
-    assert _read_item(walls[0].find("Attribute/DataItem"), folder).shape == (n_walls,)
-
-
-def test_xdmf_elsewhere_names_the_run_file_relative_to_itself(run_file, tmp_path):
-    (tmp_path / "sub").mkdir()
-    out = export.write_xdmf(run_file, tmp_path / "sub" / "bed.xdmf")
-    item = _hdf_items(ET.parse(out).getroot())[0]
-    name = item.text.split(":")[0]
-    assert os.path.samefile(os.path.join(tmp_path / "sub", name), run_file)
+        radius, walls = f["disks/radius"][()], f["walls/position"][()]
+    steps = _xdmf_steps(export.write_xdmf(run_file))
+    assert len(steps) == len(snaps["time"])
+    np.testing.assert_array_equal([float(g.find("Time").get("Value")) for g in steps], snaps["time"])
+    n = attrs["n_grains"]
+    for s, step in enumerate(steps):
+        assert step.get("CollectionType") == "Spatial"
+        grids = {g.get("Name"): g for g in step if g.tag == "Grid"}
+        assert set(grids) == {"grains", "walls"}
+        x0 = attrs["amplitude"] * np.sin(attrs["omega"] * snaps["time"][s])
+        for name, xy, r in (("grains", snaps["position"][s], radius), ("walls", walls, None)):
+            grid = grids[name]
+            topology = grid.find("Topology")
+            assert topology.get("TopologyType") == "Polyvertex" and int(topology.get("NumberOfElements")) == len(xy)
+            np.testing.assert_array_equal(_read_item(topology.find("DataItem")), np.arange(len(xy)))
+            np.testing.assert_array_equal(_read_item(grid.find("Geometry/DataItem")), xy)
+            attr = {a.get("Name"): _read_item(a.find("DataItem")) for a in grid.findall("Attribute")}
+            assert all(a.get("Center") == "Node" for a in grid.findall("Attribute"))
+            np.testing.assert_allclose(attr["container_x"], np.full(len(xy), x0), rtol=0, atol=1e-12)
+            if r is not None:
+                np.testing.assert_array_equal(attr["Radius"], r)
+        attr = {a.get("Name"): _read_item(a.find("DataItem")) for a in grids["grains"].findall("Attribute")}
+        assert set(attr) == {"Radius", "Velocity", "Spin", "container_x"} and len(attr["Radius"]) == n
+        np.testing.assert_array_equal(attr["Velocity"], snaps["velocity"][s])
+        np.testing.assert_array_equal(attr["Spin"], snaps["spin"][s])
 
 
 # ---------------------------------------------------------------- extended XYZ
@@ -218,22 +218,49 @@ def _pairs(text):
 @pytest.mark.parametrize("frame", ["container", "lab"])
 def test_extxyz_reads_back_with_the_snapshot_positions(run_file, tmp_path, frame):
     snaps, attrs = _snapshots(run_file)
+    with h5py.File(run_file, "r") as f:
+        mass = f["disks/mass"][()]
     out = export.write_extxyz(run_file, tmp_path / f"bed_{frame}.xyz", frame=frame)
     frames = _read_extxyz(out)
     assert len(frames) == len(snaps["time"])
     n = attrs["n_grains"]
+    omega, amplitude = attrs["omega"], attrs["amplitude"]
     for s, (header, cols) in enumerate(frames):
-        assert float(header["Time"]) == pytest.approx(snaps["time"][s], rel=1e-12, abs=1e-15)
-        grains = cols["species"][:, 0] == "G"
-        assert grains.sum() == n and (cols["species"][:, 0] == "W").sum() == len(cols["species"]) - n
-        x0 = attrs["amplitude"] * np.sin(attrs["omega"] * snaps["time"][s]) if frame == "lab" else 0.0
-        expected = snaps["position"][s] + np.array([x0, 0.0])
-        np.testing.assert_allclose(cols["pos"][grains][:, :2], expected, rtol=1e-8, atol=1e-8)
+        assert float(header["Time"]) == snaps["time"][s]
+        species = cols["species"][:, 0]
+        grains = species == export.SPECIES["grain"]
+        assert grains[:n].all() and (species[n:] == export.SPECIES["wall"]).all() and len(species) > n
+        lab = frame == "lab"
+        x0 = amplitude * np.sin(omega * snaps["time"][s]) if lab else 0.0
+        u0 = amplitude * omega * np.cos(omega * snaps["time"][s]) if lab else 0.0
+        expected = snaps["position"][s].astype(np.float64) + np.array([x0, 0.0])
+        np.testing.assert_allclose(cols["pos"][grains][:, :2], expected, rtol=1e-15, atol=1e-13)
+        if not lab:  # the stored float32 numbers, exactly
+            np.testing.assert_array_equal(cols["pos"][grains][:, :2].astype(snaps["position"].dtype),
+                                          snaps["position"][s])
         np.testing.assert_array_equal(cols["pos"][:, 2], 0.0)
-        np.testing.assert_allclose(cols["spin"][grains][:, 0], snaps["spin"][s], rtol=1e-8, atol=1e-6)
+        np.testing.assert_array_equal(cols["spin"][grains][:, 0].astype(snaps["spin"].dtype), snaps["spin"][s])
+        velocity = snaps["velocity"][s].astype(np.float64) + np.array([u0, 0.0])
+        np.testing.assert_allclose(cols["velo"][grains][:, :2], velocity, rtol=1e-15, atol=1e-12)
+        np.testing.assert_array_equal(cols["masses"][grains][:, 0].astype(mass.dtype), mass)
+        np.testing.assert_allclose(cols["momenta"] / cols["masses"], cols["velo"], rtol=1e-14, atol=1e-12)
         np.testing.assert_array_equal(cols["id"][:, 0], np.arange(1, len(cols["id"]) + 1))
         lattice = np.array(header["Lattice"].split(), float).reshape(3, 3)
         assert lattice[0, 0] == lattice[1, 1] == attrs["box_side"]
+        origin = np.array(header["Origin"].split(), float)
+        assert origin[0] == pytest.approx(x0, abs=1e-12) and origin[2] == -lattice[2, 2] / 2
+
+
+def test_extxyz_wall_disks_have_a_grain_like_mass_and_the_container_velocity(run_file, tmp_path):
+    s = export.load_snapshots(run_file)
+    cols = _read_extxyz(export.write_extxyz(run_file, tmp_path / "lab.xyz", frame="lab"))[1][1]
+    walls = cols["species"][:, 0] == export.SPECIES["wall"]
+    density = np.mean(s.mass / (np.pi * s.radius.astype(np.float64) ** 2))
+    np.testing.assert_allclose(cols["masses"][walls], density * np.pi * s.wall_radius**2, rtol=1e-6)
+    np.testing.assert_allclose(cols["velo"][walls][:, 0], s.container_vx()[1], rtol=1e-12)
+    np.testing.assert_array_equal(cols["radius"][walls], s.wall_radius)
+    bare = _read_extxyz(export.write_extxyz(run_file, tmp_path / "bare.xyz", walls=False))[0][1]
+    assert (bare["species"][:, 0] == export.SPECIES["grain"]).all() and len(bare["species"]) == len(s.radius)
 
 
 # ---------------------------------------------------------------- errors

@@ -113,12 +113,9 @@ def test_export_xdmf_and_extxyz_from_the_cli(files, tmp_path, capsys):
     series = [g for g in root.iter("Grid") if g.get("CollectionType") == "Temporal"][0]
     steps = [g for g in series if g.tag == "Grid"]
     assert [float(g.find("Time").get("Value")) for g in steps] == list(snaps["time"])
-    with h5py.File(run, "r") as f:
-        for item in root.iter("DataItem"):
-            if item.get("Format") == "HDF":
-                name, dataset = item.text.strip().split(":")
-                assert name == "run.h5"
-                assert tuple(int(n) for n in item.get("Dimensions").split()) == f[dataset].shape
+    assert all(item.get("Format") == "XML" for item in root.iter("DataItem"))  # self-contained
+    last = [g for g in steps[-1] if g.get("Name") == "grains"][0].find("Geometry/DataItem")
+    np.testing.assert_array_equal(np.array(last.text.split(), float).reshape(-1, 2), snaps["position"][-1])
 
     out = tmp_path / "lab.xyz"
     assert cli(capsys, "export", run, "--format", "extxyz", "--out", out, "--frame", "lab", "--no-walls")[0] == 0
@@ -129,7 +126,7 @@ def test_export_xdmf_and_extxyz_from_the_cli(files, tmp_path, capsys):
         block = lines[s * (n + 2):(s + 1) * (n + 2)]
         assert int(block[0]) == n and "frame=lab" in block[1]
         rows = np.array([line.split()[1:3] for line in block[2:]], float)
-        assert {line.split()[0] for line in block[2:]} == {"G"}
+        assert {line.split()[0] for line in block[2:]} == {"Si"}  # grains only
         x0 = attrs["amplitude"] * np.sin(attrs["omega"] * snaps["time"][s])
         np.testing.assert_allclose(rows, snaps["position"][s] + [x0, 0.0], rtol=1e-8, atol=1e-8)
 
