@@ -1,0 +1,292 @@
+"""The exports opened by the programs users open them with: ASE and OVITO (extended XYZ), VTK's
+XDMF reader (the one behind ParaView's "XDMF Reader") and, where ParaView is installed, ParaView
+itself (its three XDMF readers and the Calculator of the lab-frame recipe).
+
+Each reader is a real install (``pip install "granjax[viewers]"``: ase, vtk, ovito; ParaView
+from its own installer or the system's packages, run as ``pvbatch``); a test whose reader is
+missing is skipped and says which. Every test compares what the reader shows with the run
+file's HDF5 arrays: frame counts, particle counts, positions, velocities, spins, radii, times.
+"""
+import importlib
+import json
+import os
+import shutil
+import subprocess
+import textwrap
+
+import h5py
+import numpy as np
+import pytest
+
+import granjax
+from granjax import export
+from granjax.io import write_run
+
+SNAPSHOTS_PER_CYCLE = 4
+
+
+def _require(module: str, what: str):
+    """``module`` imported, or the test skipped naming ``what`` to install."""
+    try:
+        return importlib.import_module(module)
+    except (ImportError, OSError) as e:  # OSError: a wheel whose system libraries are missing
+        pytest.skip(f"{what} is not installed here ({type(e).__name__}: {e}); pip install \"granjax[viewers]\"")
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """A small float32 run with snapshots, its arrays as stored, and its three exports."""
+    scene = granjax.paper_scene(frequency=40, velocity=300, n_grains=40, box_side=25.0, dtype="float32")
+    result = granjax.run(scene, cycles=1, snapshot_every_chunk=True, snapshots_per_cycle=SNAPSHOTS_PER_CYCLE)
+    folder = tmp_path_factory.mktemp("viewers")
+    path = folder / "run.h5"
+    write_run(path, result)
+    with h5py.File(path, "r") as f:
+        h5 = {k: f["snapshots/" + k][()] for k in ("time", "position", "velocity", "spin", "container_position",
+                                                    "container_velocity")}
+        h5.update(radius=f["disks/radius"][()], mass=f["disks/mass"][()], walls=f["walls/position"][()],
+                  wall_radius=float(f.attrs["wall_radius"]), box_side=float(f.attrs["box_side"]))
+    files = {"h5": path, "xdmf": export.write_xdmf(path),
+             "xyz": export.write_extxyz(path, folder / "container.xyz"),
+             "lab": export.write_extxyz(path, folder / "lab.xyz", frame="lab")}
+    return h5, files
+
+
+def _assert_lab(xy, stored, shift):
+    """Lab-frame ``xy`` (n, 2) read back: x the stored float32 plus ``shift`` (summed in float64),
+    y the stored float32 itself."""
+    np.testing.assert_allclose(xy[:, 0], stored[:, 0].astype(np.float64) + shift, rtol=1e-15, atol=1e-12)
+    np.testing.assert_array_equal(xy[:, 1].astype(np.float32), stored[:, 1])
+
+
+# ---------------------------------------------------------------- ASE
+
+def test_ase_reads_the_trajectory_with_velocities_radii_spins_and_the_cell(run):
+    ase_io = _require("ase.io", "ASE")
+    h5, files = run
+    n, w = len(h5["radius"]), len(h5["walls"])
+    frames = ase_io.read(files["xyz"], index=":")
+    assert len(frames) == len(h5["time"])
+    for s, atoms in enumerate(frames):
+        assert len(atoms) == n + w
+        assert atoms.get_chemical_symbols() == ["Si"] * n + ["Fe"] * w
+        assert atoms.info["Time"] == h5["time"][s]
+        np.testing.assert_array_equal(atoms.positions[:n, :2].astype(np.float32), h5["position"][s])
+        np.testing.assert_array_equal(atoms.positions[n:, :2].astype(np.float32), h5["walls"])
+        np.testing.assert_array_equal(atoms.positions[:, 2], 0.0)
+        velocities = atoms.get_velocities()  # momenta / masses
+        np.testing.assert_array_equal(velocities[:n, :2].astype(np.float32), h5["velocity"][s])
+        np.testing.assert_array_equal(velocities[n:], 0.0)
+        np.testing.assert_array_equal(atoms.get_masses()[:n].astype(np.float32), h5["mass"])
+        np.testing.assert_array_equal(atoms.arrays["radius"][:n].astype(np.float32), h5["radius"])
+        np.testing.assert_array_equal(atoms.arrays["radius"][n:], h5["wall_radius"])
+        np.testing.assert_array_equal(atoms.arrays["spin"][:n].astype(np.float32), h5["spin"][s])
+        assert atoms.cell.lengths()[:2] == pytest.approx([h5["box_side"]] * 2, rel=1e-15)
+        assert not atoms.pbc.any()
+
+
+def test_ase_reads_the_lab_frame_and_its_moving_cell(run):
+    ase_io = _require("ase.io", "ASE")
+    h5, files = run
+    n = len(h5["radius"])
+    frames = ase_io.read(files["lab"], index=":")
+    assert len(frames) == len(h5["time"])
+    for s, atoms in enumerate(frames):
+        _assert_lab(atoms.positions[:n, :2], h5["position"][s], h5["container_position"][s])
+        _assert_lab(atoms.get_velocities()[:n, :2], h5["velocity"][s], h5["container_velocity"][s])
+        np.testing.assert_allclose(atoms.get_velocities()[n:, 0], h5["container_velocity"][s], rtol=1e-12,
+                                   atol=1e-9)  # the wall disks move with the container
+        assert atoms.info["container_x"] == pytest.approx(h5["container_position"][s], abs=1e-12)
+        atoms.set_celldisp(atoms.info["Origin"])  # ASE keeps a cell's corner as celldisp, not read from XYZ
+        assert np.ravel(atoms.get_celldisp())[0] == pytest.approx(h5["container_position"][s], abs=1e-12)
+
+
+# ---------------------------------------------------------------- OVITO
+
+def _ovito_frames(path):
+    ovito_io = _require("ovito.io", "OVITO (the ovito package)")
+    pipeline = ovito_io.import_file(os.fspath(path))
+    return [pipeline.compute(s) for s in range(pipeline.source.num_frames)]
+
+
+def test_ovito_reads_the_trajectory_with_types_radii_velocities_and_ids(run):
+    h5, files = run
+    n, w = len(h5["radius"]), len(h5["walls"])
+    frames = _ovito_frames(files["xyz"])
+    assert len(frames) == len(h5["time"])
+    for s, data in enumerate(frames):
+        p = data.particles
+        assert p.count == n + w
+        assert {"Position", "Radius", "Velocity", "Spin", "Particle Identifier", "Particle Type"} <= set(p.keys())
+        names = {t.id: t.name for t in p.particle_types.types}
+        kinds = np.array([names[i] for i in p.particle_types[...]])
+        assert (kinds[:n] == "Si").all() and (kinds[n:] == "Fe").all()
+        np.testing.assert_array_equal(np.asarray(p.positions)[:n, :2].astype(np.float32), h5["position"][s])
+        np.testing.assert_array_equal(np.asarray(p["Velocity"])[:n, :2].astype(np.float32), h5["velocity"][s])
+        # OVITO keeps Radius in float32, parsed to within one unit in the last place
+        np.testing.assert_array_max_ulp(np.asarray(p["Radius"])[:n].astype(np.float32), h5["radius"], maxulp=1)
+        np.testing.assert_array_equal(np.asarray(p["Spin"])[:n].astype(np.float32), h5["spin"][s])
+        np.testing.assert_array_equal(np.asarray(p["Particle Identifier"]), np.arange(1, n + w + 1))
+        assert data.attributes["Time"] == h5["time"][s]
+        cell = np.asarray(data.cell[...])
+        assert cell[0, 0] == cell[1, 1] == h5["box_side"] and cell[0, 3] == 0.0
+
+
+def test_ovito_lab_frame_cell_follows_the_container(run):
+    h5, files = run
+    n = len(h5["radius"])
+    for s, data in enumerate(_ovito_frames(files["lab"])):
+        _assert_lab(np.asarray(data.particles.positions)[:n, :2], h5["position"][s], h5["container_position"][s])
+        _assert_lab(np.asarray(data.particles["Velocity"])[:n, :2], h5["velocity"][s], h5["container_velocity"][s])
+        assert data.cell[0, 3] == pytest.approx(h5["container_position"][s], abs=1e-12)
+
+
+# ---------------------------------------------------------------- VTK's XDMF reader
+
+def _vtk_blocks(reader, time):
+    """{block name: vtkDataSet} of the reader's output at ``time``."""
+    reader.UpdateTimeStep(time)
+    out = reader.GetOutputDataObject(0)
+    it = out.NewIterator()
+    it.InitTraversal()
+    blocks = {}
+    while not it.IsDoneWithTraversal():
+        name = it.GetCurrentMetaData().Get(out.NAME())
+        blocks[name.split("[")[0]] = it.GetCurrentDataObject()
+        it.GoToNextItem()
+    return blocks
+
+
+def _vtk_arrays(block):
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+
+    data = block.GetPointData()
+    arrays = {data.GetArrayName(i): vtk_to_numpy(data.GetArray(i)) for i in range(data.GetNumberOfArrays())}
+    return vtk_to_numpy(block.GetPoints().GetData()), arrays
+
+
+def test_vtk_xdmf_reader_shows_every_snapshot_as_stored(run):
+    xdmf = _require("vtkmodules.vtkIOXdmf2", "VTK (the vtk package)")
+    from vtkmodules.vtkCommonCore import vtkOutputWindow, vtkStringOutputWindow
+    from vtkmodules.vtkCommonExecutionModel import vtkStreamingDemandDrivenPipeline
+
+    h5, files = run
+    messages = vtkStringOutputWindow()
+    vtkOutputWindow.SetInstance(messages)
+    reader = xdmf.vtkXdmfReader()
+    reader.SetFileName(os.fspath(files["xdmf"]))
+    reader.UpdateInformation()
+    times = reader.GetOutputInformation(0).Get(vtkStreamingDemandDrivenPipeline.TIME_STEPS())
+    np.testing.assert_array_equal(times, h5["time"])
+    for s, t in enumerate(times):
+        blocks = _vtk_blocks(reader, t)
+        assert set(blocks) == {"grains", "walls"}
+        points, arrays = _vtk_arrays(blocks["grains"])
+        np.testing.assert_array_equal(points[:, :2], h5["position"][s])
+        np.testing.assert_array_equal(points[:, 2], 0.0)
+        np.testing.assert_array_equal(arrays["Velocity"][:, :2], h5["velocity"][s])
+        np.testing.assert_array_equal(arrays["Spin"], h5["spin"][s])
+        np.testing.assert_array_equal(arrays["Radius"], h5["radius"])
+        np.testing.assert_allclose(arrays["container_x"], h5["container_position"][s], rtol=0, atol=1e-12)
+        points, arrays = _vtk_arrays(blocks["walls"])
+        np.testing.assert_array_equal(points[:, :2], h5["walls"])
+        np.testing.assert_array_equal(arrays["Radius"], h5["wall_radius"])
+    assert messages.GetOutput() == "", messages.GetOutput()
+
+
+def test_vtk_calculator_moves_grains_and_walls_to_the_lab_frame(run):
+    """The lab-frame recipe of docs/visualisation.md: Calculator, coords + container_x*iHat."""
+    xdmf = _require("vtkmodules.vtkIOXdmf2", "VTK (the vtk package)")
+    from vtkmodules.vtkFiltersCore import vtkArrayCalculator
+
+    h5, files = run
+    reader = xdmf.vtkXdmfReader()
+    reader.SetFileName(os.fspath(files["xdmf"]))
+    reader.UpdateInformation()
+    s = 1  # a quarter cycle: the container at +A
+    blocks = _vtk_blocks(reader, h5["time"][s])
+    for name, stored in (("grains", h5["position"][s]), ("walls", h5["walls"])):
+        calc = vtkArrayCalculator()
+        calc.SetInputData(blocks[name])
+        calc.AddCoordinateVectorVariable("coords")
+        calc.AddScalarArrayName("container_x")
+        calc.SetFunction("coords + container_x*iHat")
+        calc.SetCoordinateResults(True)
+        calc.Update()
+        points, _ = _vtk_arrays(calc.GetOutput())
+        expected = stored.astype(np.float64) + [h5["container_position"][s], 0.0]
+        np.testing.assert_allclose(points[:, :2], expected, rtol=1e-6, atol=1e-5)  # VTK's float32 points
+
+
+# ---------------------------------------------------------------- ParaView (pvbatch)
+
+PARAVIEW_SCRIPT = textwrap.dedent('''
+    import json, sys
+    import numpy as np
+    from paraview import servermanager as sm
+    from paraview import simple
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+
+    path, out = sys.argv[1], sys.argv[2]
+    readers = {"XDMFReader": lambda: simple.XDMFReader(FileNames=[path]),
+               "Xdmf3ReaderS": lambda: simple.Xdmf3ReaderS(FileName=[path]),
+               "Xdmf3ReaderT": lambda: simple.Xdmf3ReaderT(FileName=[path])}
+    arrays, times = {}, {}
+    for name, make in readers.items():
+        reader = make()
+        reader.UpdatePipelineInformation()
+        times[name] = list(reader.TimestepValues)
+        lab = simple.Calculator(Input=reader, Function="coords + container_x*iHat", CoordinateResults=1,
+                                ResultArrayName="lab")
+        for s, t in enumerate(times[name]):
+            for tag, source in (("", reader), ("lab_", lab)):
+                source.UpdatePipeline(t)
+                data = sm.Fetch(source)
+                it = data.NewIterator()
+                it.InitTraversal()
+                k = 0
+                while not it.IsDoneWithTraversal():
+                    block = it.GetCurrentDataObject()
+                    key = f"{name}/{s}/{k}/"
+                    arrays[key + tag + "points"] = vtk_to_numpy(block.GetPoints().GetData())
+                    point_data = block.GetPointData()
+                    for i in range(point_data.GetNumberOfArrays()):
+                        arrays[key + tag + point_data.GetArrayName(i)] = vtk_to_numpy(point_data.GetArray(i))
+                    k += 1
+                    it.GoToNextItem()
+    np.savez(out, **arrays)
+    print(json.dumps(times))
+''')
+
+
+def test_paraview_xdmf_readers_and_the_lab_frame_calculator(run, tmp_path):
+    """ParaView's XDMF Reader, Xdmf3 Reader (S) and (T) each show every snapshot as stored, and its
+    Calculator moves the bed to the lab frame."""
+    pvbatch = shutil.which("pvbatch")
+    if pvbatch is None:
+        pytest.skip("ParaView is not installed here (no pvbatch on PATH)")
+    h5, files = run
+    script, out = tmp_path / "read.py", tmp_path / "arrays.npz"
+    script.write_text(PARAVIEW_SCRIPT)
+    done = subprocess.run([pvbatch, "--force-offscreen-rendering", os.fspath(script),
+                           os.path.abspath(files["xdmf"]), os.fspath(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "ERR|" not in done.stderr, done.stderr[-2000:]
+    times = json.loads(done.stdout.strip().splitlines()[-1])
+    arrays = np.load(out)
+    n = len(h5["radius"])
+    for reader, steps in times.items():
+        np.testing.assert_array_equal(steps, h5["time"], err_msg=reader)
+        for s in range(len(steps)):
+            grains, walls = (f"{reader}/{s}/{k}/" for k in (0, 1))
+            np.testing.assert_array_equal(arrays[grains + "points"][:, :2], h5["position"][s], err_msg=reader)
+            np.testing.assert_array_equal(arrays[grains + "Velocity"][:, :2], h5["velocity"][s], err_msg=reader)
+            np.testing.assert_array_equal(arrays[grains + "Spin"], h5["spin"][s], err_msg=reader)
+            np.testing.assert_array_equal(arrays[grains + "Radius"], h5["radius"], err_msg=reader)
+            np.testing.assert_array_equal(arrays[walls + "points"][:, :2], h5["walls"], err_msg=reader)
+            assert len(arrays[grains + "points"]) == n
+            x0 = [h5["container_position"][s], 0.0]
+            for key, stored in ((grains, h5["position"][s]), (walls, h5["walls"])):
+                np.testing.assert_allclose(arrays[key + "lab_points"][:, :2], stored.astype(np.float64) + x0,
+                                           rtol=1e-6, atol=1e-5, err_msg=reader)
