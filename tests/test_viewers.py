@@ -33,6 +33,21 @@ def _require(module: str, what: str):
         pytest.skip(f"{what} is not installed here ({type(e).__name__}: {e}); pip install \"granjax[viewers]\"")
 
 
+@pytest.fixture(scope="module")  # before the run: a missing reader skips at once
+def ase_io():
+    return _require("ase.io", "ASE")
+
+
+@pytest.fixture(scope="module")  # before the run: a missing reader skips at once
+def ovito_io():
+    return _require("ovito.io", "OVITO (the ovito package)")
+
+
+@pytest.fixture(scope="module")  # before the run: a missing reader skips at once
+def vtk_xdmf():
+    return _require("vtkmodules.vtkIOXdmf2", "VTK (the vtk package)")
+
+
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     """A small float32 run with snapshots, its arrays as stored, and its three exports."""
@@ -61,8 +76,7 @@ def _assert_lab(xy, stored, shift):
 
 # ---------------------------------------------------------------- ASE
 
-def test_ase_reads_the_trajectory_with_velocities_radii_spins_and_the_cell(run):
-    ase_io = _require("ase.io", "ASE")
+def test_ase_reads_the_trajectory_with_velocities_radii_spins_and_the_cell(ase_io, run):
     h5, files = run
     n, w = len(h5["radius"]), len(h5["walls"])
     frames = ase_io.read(files["xyz"], index=":")
@@ -85,8 +99,7 @@ def test_ase_reads_the_trajectory_with_velocities_radii_spins_and_the_cell(run):
         assert not atoms.pbc.any()
 
 
-def test_ase_reads_the_lab_frame_and_its_moving_cell(run):
-    ase_io = _require("ase.io", "ASE")
+def test_ase_reads_the_lab_frame_and_its_moving_cell(ase_io, run):
     h5, files = run
     n = len(h5["radius"])
     frames = ase_io.read(files["lab"], index=":")
@@ -103,16 +116,15 @@ def test_ase_reads_the_lab_frame_and_its_moving_cell(run):
 
 # ---------------------------------------------------------------- OVITO
 
-def _ovito_frames(path):
-    ovito_io = _require("ovito.io", "OVITO (the ovito package)")
+def _ovito_frames(ovito_io, path):
     pipeline = ovito_io.import_file(os.fspath(path))
     return [pipeline.compute(s) for s in range(pipeline.source.num_frames)]
 
 
-def test_ovito_reads_the_trajectory_with_types_radii_velocities_and_ids(run):
+def test_ovito_reads_the_trajectory_with_types_radii_velocities_and_ids(ovito_io, run):
     h5, files = run
     n, w = len(h5["radius"]), len(h5["walls"])
-    frames = _ovito_frames(files["xyz"])
+    frames = _ovito_frames(ovito_io, files["xyz"])
     assert len(frames) == len(h5["time"])
     for s, data in enumerate(frames):
         p = data.particles
@@ -132,10 +144,10 @@ def test_ovito_reads_the_trajectory_with_types_radii_velocities_and_ids(run):
         assert cell[0, 0] == cell[1, 1] == h5["box_side"] and cell[0, 3] == 0.0
 
 
-def test_ovito_lab_frame_cell_follows_the_container(run):
+def test_ovito_lab_frame_cell_follows_the_container(ovito_io, run):
     h5, files = run
     n = len(h5["radius"])
-    for s, data in enumerate(_ovito_frames(files["lab"])):
+    for s, data in enumerate(_ovito_frames(ovito_io, files["lab"])):
         _assert_lab(np.asarray(data.particles.positions)[:n, :2], h5["position"][s], h5["container_position"][s])
         _assert_lab(np.asarray(data.particles["Velocity"])[:n, :2], h5["velocity"][s], h5["container_velocity"][s])
         assert data.cell[0, 3] == pytest.approx(h5["container_position"][s], abs=1e-12)
@@ -165,15 +177,14 @@ def _vtk_arrays(block):
     return vtk_to_numpy(block.GetPoints().GetData()), arrays
 
 
-def test_vtk_xdmf_reader_shows_every_snapshot_as_stored(run):
-    xdmf = _require("vtkmodules.vtkIOXdmf2", "VTK (the vtk package)")
+def test_vtk_xdmf_reader_shows_every_snapshot_as_stored(vtk_xdmf, run):
     from vtkmodules.vtkCommonCore import vtkOutputWindow, vtkStringOutputWindow
     from vtkmodules.vtkCommonExecutionModel import vtkStreamingDemandDrivenPipeline
 
     h5, files = run
     messages = vtkStringOutputWindow()
     vtkOutputWindow.SetInstance(messages)
-    reader = xdmf.vtkXdmfReader()
+    reader = vtk_xdmf.vtkXdmfReader()
     reader.SetFileName(os.fspath(files["xdmf"]))
     reader.UpdateInformation()
     times = reader.GetOutputInformation(0).Get(vtkStreamingDemandDrivenPipeline.TIME_STEPS())
@@ -194,13 +205,12 @@ def test_vtk_xdmf_reader_shows_every_snapshot_as_stored(run):
     assert messages.GetOutput() == "", messages.GetOutput()
 
 
-def test_vtk_calculator_moves_grains_and_walls_to_the_lab_frame(run):
+def test_vtk_calculator_moves_grains_and_walls_to_the_lab_frame(vtk_xdmf, run):
     """The lab-frame recipe of docs/visualisation.md: Calculator, coords + container_x*iHat."""
-    xdmf = _require("vtkmodules.vtkIOXdmf2", "VTK (the vtk package)")
     from vtkmodules.vtkFiltersCore import vtkArrayCalculator
 
     h5, files = run
-    reader = xdmf.vtkXdmfReader()
+    reader = vtk_xdmf.vtkXdmfReader()
     reader.SetFileName(os.fspath(files["xdmf"]))
     reader.UpdateInformation()
     s = 1  # a quarter cycle: the container at +A
@@ -259,12 +269,17 @@ PARAVIEW_SCRIPT = textwrap.dedent('''
 ''')
 
 
-def test_paraview_xdmf_readers_and_the_lab_frame_calculator(run, tmp_path):
+@pytest.fixture(scope="module")  # before the run: a missing reader skips at once
+def pvbatch():
+    path = shutil.which("pvbatch")
+    if path is None:
+        pytest.skip("ParaView is not installed here (no pvbatch on PATH)")
+    return path
+
+
+def test_paraview_xdmf_readers_and_the_lab_frame_calculator(pvbatch, run, tmp_path):
     """ParaView's XDMF Reader, Xdmf3 Reader (S) and (T) each show every snapshot as stored, and its
     Calculator moves the bed to the lab frame."""
-    pvbatch = shutil.which("pvbatch")
-    if pvbatch is None:
-        pytest.skip("ParaView is not installed here (no pvbatch on PATH)")
     h5, files = run
     script, out = tmp_path / "read.py", tmp_path / "arrays.npz"
     script.write_text(PARAVIEW_SCRIPT)
