@@ -27,7 +27,7 @@ import re
 import traceback
 from typing import Any, Callable, Optional, Sequence
 
-from .scene import SceneError
+from .errors import SceneError
 
 RETRIES = 2  # a task whose worker died is run again at most this many times
 DASK_CONNECT_TIMEOUT = 5.0  # s: a Dask scheduler that has not answered by then is refused

@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 
 from granjax.cli import main
+from conftest import as_written_by_0_1
+from granjax import io
 from granjax.io import read_sweep
 
 K = 8  # snapshots a cycle: the time series then has lcm(20, 8) = 40 rows a cycle
@@ -44,6 +46,7 @@ def files(tmp_path_factory):
     shutil.copy(run, bare)
     with h5py.File(bare, "a") as f:
         del f["snapshots"]
+    io.seal(bare)  # a deliberate edit
     sweep = folder / "s.h5"
     assert main(["sweep", "--frequencies", "40", "--velocities", "300", "--cycles", "1", "--grains", "30",
                  "--dtype", "float64", "--no-progress", "--out", str(sweep)]) == 0
@@ -113,12 +116,9 @@ def test_export_xdmf_and_extxyz_from_the_cli(files, tmp_path, capsys):
     series = [g for g in root.iter("Grid") if g.get("CollectionType") == "Temporal"][0]
     steps = [g for g in series if g.tag == "Grid"]
     assert [float(g.find("Time").get("Value")) for g in steps] == list(snaps["time"])
-    with h5py.File(run, "r") as f:
-        for item in root.iter("DataItem"):
-            if item.get("Format") == "HDF":
-                name, dataset = item.text.strip().split(":")
-                assert name == "run.h5"
-                assert tuple(int(n) for n in item.get("Dimensions").split()) == f[dataset].shape
+    assert all(item.get("Format") == "XML" for item in root.iter("DataItem"))  # self-contained
+    last = [g for g in steps[-1] if g.get("Name") == "grains"][0].find("Geometry/DataItem")
+    np.testing.assert_array_equal(np.array(last.text.split(), float).reshape(-1, 2), snaps["position"][-1])
 
     out = tmp_path / "lab.xyz"
     assert cli(capsys, "export", run, "--format", "extxyz", "--out", out, "--frame", "lab", "--no-walls")[0] == 0
@@ -129,7 +129,7 @@ def test_export_xdmf_and_extxyz_from_the_cli(files, tmp_path, capsys):
         block = lines[s * (n + 2):(s + 1) * (n + 2)]
         assert int(block[0]) == n and "frame=lab" in block[1]
         rows = np.array([line.split()[1:3] for line in block[2:]], float)
-        assert {line.split()[0] for line in block[2:]} == {"G"}
+        assert {line.split()[0] for line in block[2:]} == {"Si"}  # grains only
         x0 = attrs["amplitude"] * np.sin(attrs["omega"] * snaps["time"][s])
         np.testing.assert_allclose(rows, snaps["position"][s] + [x0, 0.0], rtol=1e-8, atol=1e-8)
 
@@ -228,6 +228,7 @@ def test_a_sweep_point_not_run_is_refused(files, tmp_path, capsys):
     with h5py.File(older, "a") as f:
         for k in ("final_position", "final_velocity", "final_spin", "final_time"):
             del f["points/" + k]
+    as_written_by_0_1(older)
     assert len(read_store(older).records) == 1  # still reads
     refused(capsys, "plot", "bed", older, "--point", "0", "--out", out, words=["keeps no end state"])
     assert sorted(os.listdir(tmp_path)) == ["older.h5", "pending.h5"]
