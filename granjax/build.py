@@ -25,12 +25,12 @@ from typing import Optional
 import jax.numpy as jnp
 import numpy as np
 
-from .integrators import SCHEMES, STABILITY_LIMIT
-from .scene import (
+from .constants import (
+    DEFAULT_INTEGRATOR,
+    DEFAULT_STEPS_PER_CONTACT,
     DTYPES,
-    FLOAT32_MIN_SPACINGS,
     GRAVITY,
-    NEIGHBOR_MODES,
+    MAX_FILL,
     PAPER_BOX,
     PAPER_DENSITY,
     PAPER_GAMMA_N,
@@ -39,6 +39,12 @@ from .scene import (
     PAPER_MU,
     PAPER_N_GRAINS,
     PAPER_RADII,
+    fill_fraction,
+)
+from .integrators import SCHEMES, STABILITY_LIMIT
+from .scene import (
+    FLOAT32_MIN_SPACINGS,
+    NEIGHBOR_MODES,
     WALL_KINDS,
     Config,
     Params,
@@ -49,7 +55,7 @@ from .scene import (
 )
 from .walls import wall_positions
 
-INTEGRATORS = tuple(SCHEMES)  # ("verlet", "gear", "euler"), see granjax.integrators
+INTEGRATORS = tuple(SCHEMES)  # granjax.constants.INTEGRATORS, see granjax.integrators
 # Hertz: t_c = 3.218065 (m^2 / (k^2 v))^(1/5), k = (2/3) Y* sqrt(R_eff).
 HERTZ_TC = 3.218065
 
@@ -117,9 +123,9 @@ class Numerics:
     """
 
     dtype: str = "float32"
-    integrator: str = "verlet"
+    integrator: str = DEFAULT_INTEGRATOR
     dt: Optional[float] = None
-    steps_per_contact: float = 50.0
+    steps_per_contact: float = DEFAULT_STEPS_PER_CONTACT
     allow_unstable_dt: bool = False
     allow_coarse_float32: bool = False
     records_per_cycle: int = 20
@@ -197,7 +203,7 @@ def expected_impact_speed(amplitude, omega, gravity_on, g, box_side, velocity):
 
 
 def time_step_rule(radius, mass, modulus, wall_radius, walls, impact_speed, steps_per_contact,
-                   integrator="verlet"):
+                   integrator=DEFAULT_INTEGRATOR):
     """dt = t_c / steps_per_contact, and the stability bound dt_max.
 
     t_c is the undamped Hertz contact time of the stiffest, lightest pair at
@@ -468,15 +474,11 @@ def make_params(disks, mat: Material, box: Container, drv: Drive, prt: Parts, dt
                   box_side=arr(box.box_side), wall_radius=arr(box.wall_radius), dt=arr(dt))
 
 
-MAX_FILL = 0.55  # area fraction random sequential addition can reach in reasonable time
-
-
 def check_fill(n, radius_range, box_side):
     """Refuse, before any allocation, a fill that random sequential addition cannot place
-    (its jamming limit in 2D is about 0.547 for equal disks)."""
+    (more than :data:`granjax.constants.MAX_FILL` of the box)."""
     lo, hi = radius_range
-    mean_area = math.pi * (lo * lo + lo * hi + hi * hi) / 3.0  # E[pi R^2], R ~ U[lo, hi]
-    fill = n * mean_area / box_side**2
+    fill = fill_fraction(n, (lo, hi), box_side)
     if fill > MAX_FILL:
         raise SceneError(f"{n} disks of radii {lo:g}-{hi:g} cm would fill {fill:.0%} of a box of side "
                          f"{box_side:g} cm: at most {MAX_FILL:.0%} can be placed at random")
@@ -521,8 +523,8 @@ def random_disks(n, radius_range, box_side, margin, seed, *, gap=0.05, max_attem
     return placed_pos[inverse], radius
 
 
-# Named readings of the paper where it is ambiguous (issue: "which reading reproduces its
-# magnitudes"); each is a set of scene options, never a constant tuned to match.
+# Named readings of the paper where it is ambiguous (granjax.constants.VARIANT_NAMES, in that
+# order); each is a set of scene options, never a constant tuned to match.
 PAPER_FILL_GRAINS = 606  # 500 disks with R ~ U[0.6, 1.4] fill 16.5 % of the box; 606 fill 20 %
 VARIANTS = {
     "literal": {},  # eqs. (1)-(3) as printed, rough walls of touching disks, 500 grains

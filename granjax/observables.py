@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from .scene import GRAVITY
+from .constants import gamma, scaled_units  # noqa: F401  (one formula each; re-exported: granjax.gamma)
 
 # The four parts of the contact dissipation in the ledger (estimate (ii)).
 DISSIPATION_PARTS = ("normal_gg", "tangential_gg", "normal_gw", "tangential_gw")
@@ -68,20 +68,6 @@ def run_summary(result) -> dict:
 
 
 # --- the paper's observables ---------------------------------------------------
-
-
-def gamma(amplitude, omega, g=GRAVITY):
-    """Gamma = A omega^2 / g, the peak drive acceleration in units of g."""
-    return amplitude * omega**2 / g
-
-
-def scaled_units(amplitude, omega, box_side, g=GRAVITY):
-    """The paper's note [10]: A / L, omega / sqrt(g / L), A omega / sqrt(L g)."""
-    return {
-        "amplitude": amplitude / box_side,
-        "frequency": omega / math.sqrt(g / box_side),
-        "velocity": amplitude * omega / math.sqrt(box_side * g),
-    }
 
 
 def _rows(result):

@@ -3,8 +3,8 @@
 Units are CGS throughout granjax: lengths in cm, masses in g, times in s,
 forces in dyn, energies in erg.
 
-This module is the ground floor: it imports nothing else of granjax but the pytree
-helper. Three kinds of data are kept apart:
+This module imports nothing else of granjax but the pytree helper, the errors and the
+constants. Three kinds of data are kept apart:
 - :class:`Config` is static and hashable (counts, capacities, integrator, which
   model parts are on); changing it recompiles.
 - :class:`Params` holds the physical parameters as array leaves (material
@@ -26,22 +26,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._pytree import pytree_dataclass
+# re-exported: granjax.scene.PAPER_BOX, granjax.scene.__version__, ... (granjax.constants holds them)
+from .constants import DTYPES, GRAVITY, PAPER_BOX, PAPER_DENSITY, PAPER_GAMMA_N, PAPER_GAMMA_S  # noqa: F401
+from .constants import PAPER_MODULUS, PAPER_MU, PAPER_N_GRAINS, PAPER_RADII, __version__  # noqa: F401
 from .errors import SceneError  # noqa: F401  (re-exported: granjax.scene.SceneError)
 
-__version__ = "0.2.0"  # granjax's version, written into every file it makes
-
-# --- the paper's constants (eqs. 1-2 and note [3]) --------------------------
-PAPER_MODULUS = 7.5e7  # Y* = Y/(1-nu^2), dyn/cm^2
-PAPER_GAMMA_N = 7.0e2  # a Y/(1-nu^2)
-PAPER_GAMMA_S = 30.0  # 1/s
-PAPER_MU = 0.5
-GRAVITY = 981.0  # cm/s^2
-PAPER_DENSITY = 2.0  # g/cm^2 (areal)
-PAPER_N_GRAINS = 500
-PAPER_RADII = (0.6, 1.4)  # cm, uniform
-PAPER_BOX = 100.0  # cm
-
-DTYPES = ("float32", "float64")
 NEIGHBOR_MODES = ("list", "all_pairs")
 # A float32 scene is refused when its container moves fewer float32 spacings of the
 # box side than this in one step at peak speed A omega. Measured (experiments/stability.py,
