@@ -25,26 +25,16 @@ import os
 import re
 import sys
 
+# Bounds on what the command line accepts, checked before any compute (docs/output-safety.md);
+# granjax.constants holds them (JAX-free), and they are named here as well for the front ends.
+from .constants import MAX_BATCH, MAX_BENCH_STEPS, MAX_CYCLES, MAX_DT, MAX_FPS, MAX_FREQUENCY  # noqa: F401
+from .constants import MAX_POINTS, MAX_REPEATS, MAX_SEED, MAX_SEED_COUNT, MAX_SPEED, MAX_STEPS  # noqa: F401
+from .constants import MAX_FILL, MAX_STEPS_PER_CONTACT, MAX_VELOCITY, RADIUS_RANGE, VARIANT_NAMES  # noqa: F401
+
 EXIT_USAGE = 2
 EXIT_UNSTABLE = 3
 EXIT_WRITE = 4  # an output could not be written (disk full, quota, folder gone); the result is rescued
 
-# Bounds on what the command line accepts, checked before any compute (docs/output-safety.md).
-MAX_SEED = 2**32 - 1  # numpy's seed words; the HDF5 attribute then always fits
-MAX_SEED_COUNT = 1000  # --seeds N
-MAX_STEPS = 2**31 - 1  # the step counter of one run is an int32
-MAX_FREQUENCY = 1e4  # Hz (the paper: 2.5-80 Hz)
-MAX_VELOCITY = 1e5  # cm/s, A omega (the paper: up to 2000; grains crush through each other long before)
-MAX_CYCLES = 1e7
-MAX_POINTS = 10_000  # points of one sweep
-MAX_BATCH = 4096  # scenes per batch
-MAX_BENCH_STEPS = 10**7
-MAX_REPEATS = 100
-RADIUS_RANGE = (1e-3, 1e3)  # cm, collide
-MAX_SPEED = 1e7  # cm/s, collide (a pass-through long before: exit 3 with the reason)
-MAX_STEPS_PER_CONTACT = 1e6
-MAX_DT = 1.0  # s
-MAX_FPS = 1000.0  # frames a second of a movie
 # The rows of a run's time series a drive cycle with --snapshots-per-cycle K: the least common
 # multiple of these and K, so that any K divides them (granjax.engine.plan_by_cycles).
 RECORDS_PER_CYCLE = 20
@@ -53,8 +43,6 @@ RECORDS_PER_CYCLE = 20
 # --max-hours. It refuses what is certainly absurd, never a run that is merely long.
 FASTEST_RATE = {"run": 3e7, "sweep": 1e8}
 DEFAULT_MAX_HOURS = 24.0
-# The densest random fill of the paper's recipe: random sequential addition jams near 55 %.
-MAX_FILL = 0.55
 
 
 class _UsageError(Exception):
@@ -364,8 +352,7 @@ def _sweep_parser(sub, seed, grains, max_hours):
     w.add_argument("--seed", type=seed, default=0, help=f"0 to {MAX_SEED} (default 0)")
     w.add_argument("--grains", type=grains, default=500)
     w.add_argument("--dtype", choices=("float32", "float64"), default="float32")
-    w.add_argument("--variant", choices=("literal", "shear_without_meff", "smooth_walls", "fill_20", "stiff_10",
-                            "stiff_10_gamma_kept", "stiff_100"),
+    w.add_argument("--variant", choices=VARIANT_NAMES,
                    default="literal", help="a reading of the paper where it is ambiguous (README, 'Variants')")
     w.add_argument("--integrator", choices=("verlet", "gear", "euler"), default="verlet",
                    help="time-stepping scheme (default verlet; 'gear' with --steps-per-contact 20 is the "
@@ -410,14 +397,11 @@ def _given_without(cmd, args, names, needed):
 
 
 def max_grains() -> int:
-    """The most grains random sequential addition can place in the paper's box (a 55 % fill of
-    its inside: the recipe jams near there)."""
-    from .scene import PAPER_BOX, PAPER_RADII
+    """The most grains random sequential addition can place in the paper's box (a MAX_FILL fill
+    of its inside: the recipe jams near there)."""
+    from .constants import PAPER_RADII, most_grains, paper_box_inside
 
-    lo, hi = PAPER_RADII
-    mean_area = math.pi * (hi**3 - lo**3) / (3 * (hi - lo))  # pi <R^2>, R uniform in [lo, hi]
-    inside = (PAPER_BOX - 2 * (1.0 + 0.05)) ** 2  # within the wall disks (radius 1 cm) and the gap
-    return int(MAX_FILL * inside / mean_area)
+    return most_grains(PAPER_RADII, paper_box_inside())
 
 
 def _check_grains(cmd, n):
@@ -576,9 +560,9 @@ def _cmd_run(args):
     except SimulationError as e:
         print(f"granjax run: {cli_terms(e)}", file=sys.stderr)
         return EXIT_UNSTABLE
-    write_run(args.out, result, overwrite=args.overwrite)
     s = run_summary(result)
-    s["out"] = args.out
+    write_run(args.out, result, summary=s, overwrite=args.overwrite)
+    s = dict(s, out=args.out)
     if args.json:
         print(json.dumps(s))
     else:

@@ -26,7 +26,8 @@ import optax
 
 from .build import paper_scene
 from .engine import run_scenes
-from .io import StoreLock, annotate_design, read_design, write_design
+from .files import StoreLock
+from .io import annotate_design, read_design, write_design
 from .observables import damping
 from .scene import SceneError
 from .sensitivity import (DEFAULT_DISCARD, check_names, estimate, parameter_value, spun_up, steps_for,

@@ -26,9 +26,9 @@ XML built with :mod:`xml.etree`, and a library would either copy the arrays into
 (meshio's time-series writer does) or add a large dependency for one text format; writing both
 formats here keeps granjax's dependencies as they are and leaves the run file the only copy.
 
-Both are written under a temporary name and renamed when whole (:mod:`granjax.io`), and both
+Both are written under a temporary name and renamed when whole (:mod:`granjax.files`), and both
 name granjax as their generator (an XDMF ``Information`` element, an extended-XYZ header key),
-by which the output policy (:func:`granjax.io.check_output`) knows granjax's own file.
+by which the output policy (:func:`granjax.files.check_output`) knows granjax's own file.
 """
 from __future__ import annotations
 
@@ -39,7 +39,8 @@ from typing import Optional
 
 import numpy as np
 
-from .io import GENERATOR, RUN_SCHEMA, FileError, atomic_binary, atomic_text, open_checked
+from .constants import RUN_SCHEMA
+from .files import GENERATOR, FileError, atomic_binary, atomic_text, open_checked
 from .scene import SceneError
 from .walls import scene_walls
 

@@ -10,7 +10,7 @@ stands still. Every frame shows the time, the drive cycle and the drive phase om
 A movie is written with matplotlib's writers: MP4 through :class:`~matplotlib.animation.FFMpegWriter`
 where ``ffmpeg`` is on PATH, otherwise GIF through :class:`~matplotlib.animation.PillowWriter`
 (a ``.mp4`` asked for without ffmpeg becomes a ``.gif`` beside it, with a warning), under a
-temporary name in the same folder and renamed when whole (:func:`granjax.io.atomic_file`). Figures are
+temporary name in the same folder and renamed when whole (:func:`granjax.files.atomic_file`). Figures are
 built on ``FigureCanvasAgg``, never pyplot, so a notebook's or GUI's backend is left alone.
 """
 from __future__ import annotations
@@ -22,7 +22,7 @@ import warnings
 import numpy as np
 
 from .export import Snapshots, as_snapshots
-from .io import atomic_binary, atomic_file, check_target
+from .files import atomic_binary, atomic_file, check_target
 from .scene import SceneError
 
 # name -> (label, signed): what a frame can be coloured by; container-frame velocities unless "_lab".
@@ -184,7 +184,7 @@ def _gif_writer(fps):
 def movie_writer(out, fps: float):
     """(path, writer, name) for ``out``: FFMpegWriter for .mp4 where ffmpeg is on PATH (else a
     .gif beside it, with a warning), PillowWriter for .gif; any other suffix is refused. The
-    writers are told their format, so they may write to any name (:func:`granjax.io.atomic_file`)."""
+    writers are told their format, so they may write to any name (:func:`granjax.files.atomic_file`)."""
     from matplotlib.animation import FFMpegWriter
 
     path = movie_path(out)

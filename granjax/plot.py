@@ -31,9 +31,9 @@ def new_figure(width=6.0, height=4.5):
 
 
 def save_figure(fig, path):
-    """Save as PNG under a temporary name and rename (:func:`granjax.io.atomic_binary`): an
+    """Save as PNG under a temporary name and rename (:func:`granjax.files.atomic_binary`): an
     existing figure is replaced only by a whole new one."""
-    from .io import atomic_binary
+    from .files import atomic_binary
 
     folder = os.path.dirname(os.path.abspath(os.fspath(path)))
     os.makedirs(folder, exist_ok=True)

@@ -32,12 +32,15 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from .constants import DEFAULT_INTEGRATOR, DEFAULT_STEPS_PER_CONTACT, DEFAULT_VARIANT, GRAVITY, PAPER_BOX
+from .constants import INTEGRATORS, PAPER_N_GRAINS, STATUS, VARIANT_NAMES
+from .constants import SWEEP_FIELDS as FIELDS  # noqa: F401  (the observables a point record holds)
+from .constants import SWEEP_SCHEMA as SCHEMA
 from .engine import run_scenes
-from .io import STATUS, FileError, StoreLock, check_output, check_target, clean_partials, read_sweep, write_sweep
-from .io import SWEEP_FIELDS as FIELDS  # noqa: F401  (the observables a point record holds)
-from .io import SWEEP_SCHEMA as SCHEMA
+from .files import FileError, StoreLock, check_output, check_target, clean_partials
+from .io import read_sweep, write_sweep
 from .protocols import Chain, HostState, point_summary, run_chains
-from .scene import GRAVITY, PAPER_BOX, SceneError
+from .scene import SceneError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,20 +53,20 @@ class SweepSpec:
     discard: int = 30
     average: int = 30
     seed: int = 0
-    n_grains: int = 500
+    n_grains: int = PAPER_N_GRAINS
     dtype: str = "float32"
     field_cells: int = 20
-    variant: str = "literal"  # a reading of the paper, granjax.build.VARIANTS
+    variant: str = DEFAULT_VARIANT  # a reading of the paper, granjax.build.VARIANTS
     # the time stepping (granjax.build.make_scene): the defaults are the library's; README,
     # "Speed against accuracy", names gear at 20 steps a contact as the fast setting for b
-    integrator: str = "verlet"
-    steps_per_contact: float = 50.0
+    integrator: str = DEFAULT_INTEGRATOR
+    steps_per_contact: float = DEFAULT_STEPS_PER_CONTACT
     # a seed ensemble: every point once per seed (empty: the one ``seed``); a store keeps a
     # record per point and seed, granjax.sweep.columns gives their mean and standard error
     seeds: tuple = ()
     # the square box's side L in cm (the paper's 100); the wall disks keep their spacing, so
     # their number grows with L; n_grains is the caller's (the same fill: n_grains ~ L^2)
-    box_side: float = 100.0
+    box_side: float = PAPER_BOX
 
     def __post_init__(self):
         for name in ("steps_per_contact", "box_side"):  # 20 and 20.0: one spec
@@ -104,7 +107,7 @@ class SweepSpec:
 
     def scene_options(self) -> dict:
         """The keyword arguments of :func:`granjax.build.paper_scene` this spec sets."""
-        kw = {} if self.variant == "literal" else {"variant": self.variant}
+        kw = {} if self.variant == DEFAULT_VARIANT else {"variant": self.variant}
         kw.update(integrator=self.integrator, steps_per_contact=float(self.steps_per_contact))
         if self.box_side != _LATER_DEFAULTS["box_side"]:
             kw["box_side"] = float(self.box_side)
@@ -162,12 +165,8 @@ def check_spec(spec: SweepSpec):
         raise SceneError("need at least one grain")
     if any(not 0 <= s < 2**32 for s in spec.seeds) or len(set(spec.seeds)) != len(spec.seeds):
         raise SceneError(f"seeds must be distinct whole numbers in 0..{2**32 - 1}, got {list(spec.seeds)}")
-    from .build import VARIANTS
-
-    if spec.variant not in VARIANTS:
-        raise SceneError(f"variant must be one of {', '.join(VARIANTS)}, got {spec.variant!r}")
-    from .build import INTEGRATORS
-
+    if spec.variant not in VARIANT_NAMES:
+        raise SceneError(f"variant must be one of {', '.join(VARIANT_NAMES)}, got {spec.variant!r}")
     if spec.integrator not in INTEGRATORS:
         raise SceneError(f"integrator must be one of {', '.join(INTEGRATORS)}, got {spec.integrator!r}")
     k = spec.steps_per_contact
@@ -181,7 +180,7 @@ class SweepStore:
     """The points of a sweep and their results, in memory and in one HDF5 file.
 
     A store opened for writing (:meth:`open`) holds the file's writer lock
-    (:class:`granjax.io.StoreLock`) until :meth:`close` (or until it is garbage collected,
+    (:class:`granjax.files.StoreLock`) until :meth:`close` (or until it is garbage collected,
     or the process ends): a second writer of the same file is refused with the holder's
     pid and host. Use it as a context manager to release the lock at the end of a block.
     """
@@ -203,7 +202,7 @@ class SweepStore:
     def open(cls, path, spec: SweepSpec, *, resume: bool, overwrite: bool = False):
         """A fresh store, or (``resume``) the one at ``path`` if it was written for ``spec``.
 
-        Checked before any compute (:func:`granjax.io.check_target`): the folder takes a file,
+        Checked before any compute (:func:`granjax.files.check_target`): the folder takes a file,
         the name is not a folder; then the writer lock is taken. An existing file is refused
         unless ``resume`` (it must be a sweep store of ``spec``) or ``overwrite`` (it must be
         a sweep store; it is replaced at the first flush). ``resume`` with no file yet starts
@@ -269,7 +268,7 @@ class SweepStore:
 
 def read_store(path) -> SweepStore:
     """A store as written (for plots and for resuming), checked on open
-    (:func:`granjax.io.read_sweep`: one-line :class:`granjax.io.FileError` if damaged)."""
+    (:func:`granjax.io.read_sweep`: one-line :class:`granjax.files.FileError` if damaged)."""
     from .neighbors import Capacity
 
     d = read_sweep(path)
@@ -287,7 +286,6 @@ def read_store(path) -> SweepStore:
         for k, v in cols.items():
             x = v[i]
             r[k] = x.decode() if isinstance(x, bytes) else (x if np.ndim(x) else x.item())
-        r.setdefault("seed", int(spec.seed))  # a store written before seed ensembles
         records.append(r)
     return SweepStore(path, spec, records, d["chains"], capacities)
 

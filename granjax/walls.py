@@ -64,14 +64,14 @@ def scene_walls(scene):
     return np.asarray(wall_positions(scene.params.box_side, scene.config.wall_per_side))
 
 
-def container_position(t, amplitude, omega):
-    """x(t) = A sin(omega t), lab frame."""
-    return amplitude * jnp.sin(omega * t)
+def container_position(t, amplitude, omega, xp=jnp):
+    """x(t) = A sin(omega t), lab frame. ``xp``: the array module (``numpy`` for host arrays)."""
+    return amplitude * xp.sin(omega * t)
 
 
-def container_velocity(t, amplitude, omega):
-    """x'(t) = A omega cos(omega t)."""
-    return amplitude * omega * jnp.cos(omega * t)
+def container_velocity(t, amplitude, omega, xp=jnp):
+    """x'(t) = A omega cos(omega t). ``xp``: the array module (``numpy`` for host arrays)."""
+    return amplitude * omega * xp.cos(omega * t)
 
 
 def container_acceleration(t, amplitude, omega):

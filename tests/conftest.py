@@ -92,9 +92,9 @@ def as_written_by_0_1(path):
     written before a field existed, made by deleting that field."""
     import h5py
 
-    from granjax import io
+    from granjax import files
 
     with h5py.File(path, "a") as f:
-        if io.CHECKSUM_ATTR in f.attrs:
-            del f.attrs[io.CHECKSUM_ATTR]
+        if files.CHECKSUM_ATTR in f.attrs:
+            del f.attrs[files.CHECKSUM_ATTR]
         f.attrs["granjax_version"] = "0.1.0"

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from conftest import HANG_TIMEOUT
-from granjax.io import SCHEMA, atomic_h5, read_run
+from granjax.files import atomic_h5
+from granjax.io import SCHEMA, read_run
 
 
 def granjax(*args, cwd=None):

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from conftest import HANG_TIMEOUT
-from granjax import cli, io
+from granjax import cli, files, io
 from granjax import sweep as sw
 
 SPEC = sw.grid_spec([40.0], [150.0, 300.0], discard=1, average=1, n_grains=30, field_cells=3)
@@ -43,14 +43,14 @@ def workspace(tmp_path, monkeypatch):
     _store("body.h5")
     with h5py.File("body.h5", "a") as f:  # header intact, a dataset gone, the seal removed (as written
         del f["points/status"]              # by a granjax before checksums): the structure is checked
-        del f.attrs[io.CHECKSUM_ATTR]
+        del f.attrs[files.CHECKSUM_ATTR]
         f.attrs["granjax_version"] = "0.1.0"
     _store("edited.h5")
     with h5py.File("edited.h5", "a") as f:  # a value changed after granjax wrote it: the seal breaks
         f["points/damping"][0] = 2.5
     _store("unsealed.h5")
     with h5py.File("unsealed.h5", "a") as f:  # a store of a sealing version without its seal
-        del f.attrs[io.CHECKSUM_ATTR]
+        del f.attrs[files.CHECKSUM_ATTR]
     data = open("store.h5", "rb").read()
     open("truncated.h5", "wb").write(data[: len(data) // 2])
     open("random.h5", "wb").write(np.random.default_rng(0).bytes(4096))
@@ -244,11 +244,11 @@ def test_leftover_partials_are_cleaned_but_a_live_writers_are_kept(tmp_path):
     fd = os.open(live, os.O_RDONLY)
     fcntl.flock(fd, fcntl.LOCK_EX)
     try:
-        io.check_output(target, schema=io.RUN_SCHEMA)
+        files.check_output(target, schema=io.RUN_SCHEMA)
         assert not dead.exists() and live.exists()
     finally:
         os.close(fd)
-    io.check_output(target, schema=io.RUN_SCHEMA)
+    files.check_output(target, schema=io.RUN_SCHEMA)
     assert not live.exists()
 
 
@@ -258,8 +258,8 @@ def test_a_users_partial_file_is_never_removed(tmp_path, name):
     """Only names of granjax's own form (.NAME.granjax-PID-XXXXXXXX.partial) are cleaned."""
     keep = tmp_path / name
     keep.write_bytes(b"precious")
-    io.check_output(tmp_path / "res.h5", schema=io.RUN_SCHEMA)
-    io.atomic_text(tmp_path / "res.h5", lambda fh: fh.write("x"))
+    files.check_output(tmp_path / "res.h5", schema=io.RUN_SCHEMA)
+    files.atomic_text(tmp_path / "res.h5", lambda fh: fh.write("x"))
     assert keep.read_bytes() == b"precious"
 
 
@@ -270,12 +270,12 @@ def test_the_library_writers_keep_the_output_policy(tmp_path):
     before = (tmp_path / "store.h5").read_bytes()
     row = {k: np.zeros(1) for k in io.DESIGN_PATH_KEYS}
     design = dict(names=("gamma_n",), lower=[500.0], upper=[900.0], rows=[row], optimiser=[], attrs={})
-    with pytest.raises(io.FileError, match="exists"):
+    with pytest.raises(files.FileError, match="exists"):
         io.write_design(tmp_path / "store.h5", **design)
-    with pytest.raises(io.FileError, match="sweep store; granjax replaces only a granjax design store"):
+    with pytest.raises(files.FileError, match="sweep store; granjax replaces only a granjax design store"):
         io.write_design(tmp_path / "store.h5", overwrite=True, **design)
     (tmp_path / "mine.txt").write_text("a user's file")
-    with pytest.raises(io.FileError, match="not a granjax file"):
+    with pytest.raises(files.FileError, match="not a granjax file"):
         io.write_experiment(tmp_path / "mine.txt", attrs={}, columns={}, text_columns=(), fields={},
                             overwrite=True)
     assert (tmp_path / "store.h5").read_bytes() == before
@@ -290,19 +290,19 @@ def test_a_full_disk_keeps_the_old_file_and_rescues_the_new(tmp_path, monkeypatc
     import errno
 
     rescue = tmp_path / "rescue"
-    monkeypatch.setenv(io.RESCUE_ENV, str(rescue))
+    monkeypatch.setenv(files.RESCUE_ENV, str(rescue))
     target = tmp_path / "store.h5"
     _store(target)
     before = target.read_bytes()
-    real = io._write_all
+    real = files._write_all
 
     def full(fd, data):
         if str(rescue) not in os.readlink(f"/proc/self/fd/{fd}"):
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         real(fd, data)
 
-    monkeypatch.setattr(io, "_write_all", full)
-    with pytest.raises(io.WriteError, match=r"No space left on device\); the result is kept in") as e:
+    monkeypatch.setattr(files, "_write_all", full)
+    with pytest.raises(files.WriteError, match=r"No space left on device\); the result is kept in") as e:
         _store(target, overwrite=True)
     assert target.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".partial")] == []
@@ -343,8 +343,8 @@ def test_two_designs_on_one_store_the_second_is_refused(tmp_path):
 
     design = importlib.import_module("granjax.design")
     store = tmp_path / "d.h5"
-    with io.StoreLock(store):
-        with pytest.raises(io.FileError, match="being written by another granjax process"):
+    with files.StoreLock(store):
+        with pytest.raises(files.FileError, match="being written by another granjax process"):
             design.design(80.0, 300.0, params=("gamma_n",), seeds=2, n_grains=30, store=str(store))
     assert not store.exists()
 
@@ -352,17 +352,17 @@ def test_two_designs_on_one_store_the_second_is_refused(tmp_path):
 def test_a_killed_writers_lock_is_free_again(tmp_path):
     path = tmp_path / "s.h5"
     holder = subprocess.Popen([sys.executable, "-c", (
-        "import sys, time; from granjax.io import StoreLock; lock = StoreLock(sys.argv[1]).acquire(); "
+        "import sys, time; from granjax.files import StoreLock; lock = StoreLock(sys.argv[1]).acquire(); "
         "print('held', flush=True); time.sleep(600)"), str(path)], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "held"
-        with pytest.raises(io.FileError, match=f"pid {holder.pid} on host"):
-            io.StoreLock(path).acquire()
+        with pytest.raises(files.FileError, match=f"pid {holder.pid} on host"):
+            files.StoreLock(path).acquire()
     finally:
         os.kill(holder.pid, signal.SIGKILL)
         holder.wait()
     assert os.path.exists(str(path) + ".lock")  # stale, and free: the OS released it
-    with io.StoreLock(path):
+    with files.StoreLock(path):
         pass
     assert not os.path.exists(str(path) + ".lock")
 

@@ -7,11 +7,12 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1] / "granjax"
 
-# Floors, lowest first. The configuration at the ground; kernels; the step; batching; the one
+# Floors, lowest first. The configuration at the ground (the constants and errors, JAX-free),
+# and the file safety beside the scene (JAX-free too); kernels; the step; batching; the one
 # host driver; observables; protocols and tools on the engine; sweeps and views; the CLI on top.
 FLOORS = [
-    ("_pytree", "errors"),
-    ("scene",),
+    ("_pytree", "errors", "constants"),
+    ("scene", "files"),
     ("contact", "walls", "integrators", "neighbors.capacity"),
     ("neighbors.pairs",),
     ("neighbors.jaxmd",),
@@ -70,3 +71,31 @@ def test_imports_only_reach_down(path):
     up = [(target, line) for target, line in _imports(path)
           if target in FLOOR and target != name and FLOOR[target] >= FLOOR[name]]
     assert not up, f"{name or 'granjax'} imports upwards or sideways: {up}"
+
+
+# The modules a front end may import before JAX starts: they import no JAX, directly or not.
+JAX_FREE = ("errors", "constants", "files")
+
+
+def test_the_jax_free_modules_start_no_jax():
+    """Loaded on their own (the package's __init__, which imports the engine, left out),
+    granjax.errors, granjax.constants and granjax.files leave JAX unimported."""
+    import subprocess
+    import sys
+
+    code = ("import sys, types; pkg = types.ModuleType('granjax'); pkg.__path__ = [sys.argv[1]]; "
+            "sys.modules['granjax'] = pkg; "
+            + "; ".join(f"import granjax.{name}" for name in JAX_FREE)
+            + "; print(sorted(m for m in sys.modules if m == 'jax' or m.startswith('jax.')))")
+    out = subprocess.run([sys.executable, "-c", code, str(ROOT)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+
+
+def test_the_names_in_constants_are_the_ones_the_modules_define():
+    """granjax.constants' variant and integrator names are the keys of the tables that define
+    them (granjax.build.VARIANTS, granjax.integrators.SCHEMES)."""
+    from granjax import build, constants, integrators
+
+    assert tuple(build.VARIANTS) == constants.VARIANT_NAMES
+    assert tuple(integrators.SCHEMES) == constants.INTEGRATORS == build.INTEGRATORS

@@ -31,7 +31,7 @@ def bare_file(run_file, tmp_path):
     shutil.copy(run_file, path)
     with h5py.File(path, "a") as f:
         del f["snapshots"]
-    granjax.io.seal(path)  # a deliberate edit
+    granjax.files.seal(path)  # a deliberate edit
     return path
 
 
