@@ -23,8 +23,13 @@ jax.config.update("jax_enable_x64", True)  # the scripts' own setting: float64 s
 
 import numpy as np
 
+from granjax.constants import DEFAULT_INTEGRATOR, DEFAULT_STEPS_PER_CONTACT, DEFAULT_VARIANT, DTYPES, GRAVITY
+from granjax.constants import EXPERIMENT_SCHEMA as SCHEMA
+from granjax.constants import INTEGRATORS, MAX_DAMPING, PAPER_BOX, VARIANT_NAMES, gamma, scaled_units
+# Bounds of the options, as the granjax command's (granjax.cli).
+from granjax.constants import MAX_BATCH, MAX_CYCLES, MAX_SEED, MAX_STEPS_PER_CONTACT
+
 DEFAULT_OUT_DIR = os.path.join("experiments", "results")
-SCHEMA = "granjax.experiment/1"  # granjax.io.EXPERIMENT_SCHEMA (not imported here: JAX must not start yet)
 
 # One row per point; every script writes these columns (NaN / "" where a point has no value).
 COLUMNS = (
@@ -37,14 +42,13 @@ COLUMNS = (
     "integrator", "steps_per_contact", "n_seeds", "damping_stderr",
 )
 TEXT_COLUMNS = ("protocol", "dtype", "status", "error", "variant", "integrator")
-# What a CSV written before a column existed stands for (the library's defaults then, and the
-# scripts' defaults now: granjax.sweep.SweepSpec's; not imported here, JAX must not start yet).
-COLUMN_DEFAULTS = {"integrator": "verlet", "steps_per_contact": 50.0, "n_seeds": 1.0, "damping_stderr": math.nan}
+# What a points CSV without a column (one of an earlier granjax) stands for: the library's
+# defaults (granjax.sweep.SweepSpec's), one seed; see _upgrade_row.
+COLUMN_DEFAULTS = {"integrator": DEFAULT_INTEGRATOR, "steps_per_contact": DEFAULT_STEPS_PER_CONTACT, "n_seeds": 1.0,
+                   "damping_stderr": math.nan}
 # Eq. (4) is a steady-state rate: a point counts as steady (for the fits and the onset of
 # convection) when its two dissipation estimates agree this well.
 STEADY_MISMATCH = 0.1
-# Bounds of the options, as the granjax command's (granjax.cli).
-MAX_SEED, MAX_CYCLES, MAX_BATCH, MAX_STEPS_PER_CONTACT = 2**32 - 1, 1e7, 4096, 1e6
 
 
 def number(what, **bounds):
@@ -116,7 +120,7 @@ def parser(description, *, quick, full):
                         "seeds with its standard error (damping_stderr)")
     # float64: the slowest drives of the paper (A omega below ~24 cm/s) are refused in float32
     # (positions in a 100 cm box cannot resolve a step of the container there)
-    p.add_argument("--dtype", choices=("float32", "float64"), default="float64", help="default float64")
+    p.add_argument("--dtype", choices=DTYPES, default="float64", help="default float64")
     p.add_argument("--out-dir", default=DEFAULT_OUT_DIR, help=f"output folder (default {DEFAULT_OUT_DIR})")
     p.add_argument("--batch-size", type=number("a batch size", lo=1, hi=MAX_BATCH, integer=True), default=None,
                    help="points per batch of the sweep engine (default: on a CPU one per host device, "
@@ -124,11 +128,9 @@ def parser(description, *, quick, full):
     p.add_argument("--devices", type=devices, default=None,
                    help="on a CPU with --workers 1: host devices to shard each batch over in one process")
     add_workers(p)
-    p.add_argument("--variant", default="literal",
-                   choices=("literal", "shear_without_meff", "smooth_walls", "fill_20", "stiff_10",
-                            "stiff_10_gamma_kept", "stiff_100"),
+    p.add_argument("--variant", default=DEFAULT_VARIANT, choices=VARIANT_NAMES,
                    help="a reading of the paper where it is ambiguous (granjax.build.VARIANTS; default literal)")
-    p.add_argument("--integrator", default=COLUMN_DEFAULTS["integrator"], choices=("verlet", "gear", "euler"),
+    p.add_argument("--integrator", default=COLUMN_DEFAULTS["integrator"], choices=INTEGRATORS,
                    help="time-stepping scheme (default verlet; README, 'Speed against accuracy': "
                         "gear with --steps-per-contact 20 is the fast setting for b)")
     p.add_argument("--steps-per-contact", type=number("a number of steps", lo=0, hi=MAX_STEPS_PER_CONTACT,
@@ -280,10 +282,10 @@ def describe(row) -> str:
 
 class Recorder:
     """Collects the points of one script and rewrites ``<name>.h5`` and ``<name>.csv`` after
-    each (under temporary names, then a rename: :func:`granjax.io.atomic_h5`), so an
+    each (under temporary names, then a rename: :func:`granjax.files.atomic_h5`), so an
     interrupted run keeps what it measured. ``total`` is the number of points planned (for
     the progress lines). Checked when made, before any compute (the output policy,
-    :func:`granjax.io.check_output`): the folder can take the files, and an existing file
+    :func:`granjax.files.check_output`): the folder can take the files, and an existing file
     there is replaced only if it is this kind of file (a granjax experiment file, a points CSV)."""
 
     def __init__(self, out_dir, name, args, total):
@@ -298,7 +300,7 @@ class Recorder:
         self.started = time.perf_counter()
 
     def _check(self):
-        from granjax.io import FileError, check_output, check_target, clean_partials
+        from granjax.files import FileError, check_output, check_target, clean_partials
 
         try:
             check_output(self.h5_path, schema=SCHEMA, overwrite=True)
@@ -332,7 +334,7 @@ class Recorder:
         return {k: [r.get(k, "" if k in TEXT_COLUMNS else math.nan) for r in self.rows] for k in COLUMNS}
 
     def write(self):
-        from granjax.io import atomic_text
+        from granjax.files import atomic_text
 
         atomic_text(self.csv_path, self._write_csv)
         self._write_h5()
@@ -377,7 +379,7 @@ def write_json(path, data):
             return None
         return x
 
-    from granjax.io import atomic_text
+    from granjax.files import atomic_text
 
     atomic_text(path, lambda fh: json.dump(clean(data), fh, indent=2))
 
@@ -397,7 +399,7 @@ def reusable_rows(args, frequency, velocities, protocol, tables=None):
     ``tables``: {path: rows} already read (else each CSV is read here)."""
     wanted = dict(protocol=protocol, n_grains=args.grains, seed=args.seed, dtype=args.dtype,
                   discard_cycles=args.discard, average_cycles=args.average,
-                  variant=getattr(args, "variant", "literal"), **stepping(args))
+                  variant=getattr(args, "variant", DEFAULT_VARIANT), **stepping(args))
     for path in args.reuse:
         table = tables[path] if tables is not None else read_csv(path)
         rows = [r for r in table if same(r["frequency"], frequency)
@@ -485,14 +487,14 @@ def _open_sweep(name, args, frequencies, velocities, protocol):
     seeds = tuple(getattr(args, "seeds", None) or ())
     spec = sw.grid_spec(frequencies, velocities, protocol=protocol, discard=int(args.discard),
                         average=int(args.average), seed=args.seed, n_grains=args.grains, dtype=args.dtype,
-                        field_cells=20, variant=getattr(args, "variant", "literal"), seeds=seeds, **stepping(args))
+                        field_cells=20, variant=getattr(args, "variant", DEFAULT_VARIANT), seeds=seeds, **stepping(args))
     try:  # options the scene rules refuse (a dt above the stability bound): before any compute
         sw.check_spec(spec)
         sw.check_scene(spec, frequencies[0], velocities[0])
     except SceneError as e:
         usage_error(f"{e}")
-    variant = getattr(args, "variant", "literal")
-    tag = "" if variant == "literal" else f"-{variant}"
+    variant = getattr(args, "variant", DEFAULT_VARIANT)
+    tag = "" if variant == DEFAULT_VARIANT else f"-{variant}"
     path = os.path.join(args.out_dir, f"{name}{tag}-{protocol}-sweep.h5")
     try:  # the writer lock from here; without --resume an earlier store of this script is replaced
         return sw.SweepStore.open(path, spec, resume=args.resume, overwrite=not args.resume)
@@ -505,9 +507,9 @@ def _rows_of(store, args, protocol, keep_field):
     seeds of an ensemble: the store keeps each seed's record)."""
     from granjax import sweep as sw
 
-    variant = getattr(args, "variant", "literal")
+    variant = getattr(args, "variant", DEFAULT_VARIANT)
     out = []
-    L, g = 100.0, 981.0
+    L, g = PAPER_BOX, GRAVITY
     for r in (sw.mean_over_seeds(store.records) if store.spec.seeds else store.records):
         row = {k: math.nan for k in COLUMNS if k not in TEXT_COLUMNS}
         row.update({k: _plain(r[k]) for k in COLUMNS if k in r and k not in TEXT_COLUMNS})
@@ -521,8 +523,9 @@ def _rows_of(store, args, protocol, keep_field):
                    error_time=float(r.get("error_time", math.nan)))
         if r["status"] != "ok":
             omega = 2 * math.pi * r["frequency"]
-            row.update(gamma=r["amplitude"] * omega**2 / g, scaled_amplitude=r["amplitude"] / L,
-                       scaled_frequency=omega / math.sqrt(g / L))
+            scaled = scaled_units(r["amplitude"], omega, L, g)
+            row.update(gamma=gamma(r["amplitude"], omega, g), scaled_amplitude=scaled["amplitude"],
+                       scaled_frequency=scaled["frequency"])
         field = None
         if keep_field and r["status"] == "ok":
             cells = np.asarray(r["field_vx"]).shape[-1]
@@ -548,15 +551,17 @@ def read_csv(path):
         if r.get("status") == "ok":
             _check_ok_row(i, r)
     for r in rows:
-        row = {k: (v if k in TEXT_COLUMNS else _to_float(v)) for k, v in r.items()}
-        for k, v in COLUMN_DEFAULTS.items():
-            if k not in row or row[k] in ("", None) or (isinstance(row[k], float) and math.isnan(row[k])):
-                row[k] = v
-        out.append(row)
+        out.append(_upgrade_row({k: (v if k in TEXT_COLUMNS else _to_float(v)) for k, v in r.items()}))
     return out
 
 
-MAX_DAMPING = 1e6  # 1/s: granjax.io.MAX_DAMPING, the bound an ok point's b must keep
+def _upgrade_row(row: dict) -> dict:
+    """A points CSV row as this granjax writes it: the columns an earlier one had not
+    (empty or missing) at :data:`COLUMN_DEFAULTS`."""
+    for k, v in COLUMN_DEFAULTS.items():
+        if k not in row or row[k] in ("", None) or (isinstance(row[k], float) and math.isnan(row[k])):
+            row[k] = v
+    return row
 
 
 def _check_ok_row(i, r):

@@ -83,7 +83,7 @@ def main(argv=None):
 
     from granjax import SceneError, plot
     from granjax import sweep as sw
-    from granjax.io import atomic_text
+    from granjax.files import atomic_text
 
     amplitudes = np.geomspace(args.amplitudes[0], args.amplitudes[1], args.amplitudes[2])
     frequencies = np.geomspace(args.frequencies[0], args.frequencies[1], args.frequencies[2])

@@ -40,7 +40,9 @@ import common  # noqa: E402  (switches on float64)
 
 import numpy as np  # noqa: E402
 
-L_BOX, G = 100.0, 981.0  # cm, cm/s^2
+from granjax.constants import GRAVITY as G  # noqa: E402  (cm/s^2)
+from granjax.constants import PAPER_BOX as L_BOX  # noqa: E402  (cm)
+from granjax.constants import gamma as drive_gamma  # noqa: E402  (Gamma = A omega^2 / g)
 SQRT_LG = math.sqrt(L_BOX * G)  # 313 cm/s
 PAPER_FREQUENCIES = (2.5, 80.0)  # Hz, the range of the paper's Fig. 3 labels
 PAPER_TOP = 2000.0  # cm/s, the paper's strongest drive (Fig. 1(a): 1900 cm/s at 20 Hz)
@@ -119,7 +121,7 @@ def rows_of_store(store, rs: RunSet):
     rows = []
     for r in store.records:
         row = {k: float(r.get(k, math.nan)) if np.ndim(r.get(k, math.nan)) == 0 else math.nan for k in keys}
-        row["gamma"] = row["amplitude"] * (2 * math.pi * row["frequency"]) ** 2 / G
+        row["gamma"] = drive_gamma(row["amplitude"], 2 * math.pi * row["frequency"], G)
         row.update(protocol=rs.protocol, variant=rs.variant, status=r["status"], message=r.get("message", ""),
                    n_grains=rs.grains, cycles=f"{rs.discard} + {rs.average}")
         rows.append(row)
@@ -823,7 +825,7 @@ def main(argv=None):
     out = verdict_table(args, data, runs)
     common.write_json(os.path.join(args.out_dir, "readings.json"), out)
     text = markdown(out)
-    from granjax.io import atomic_text
+    from granjax.files import atomic_text
 
     atomic_text(os.path.join(args.out_dir, "readings.md"), lambda fh: fh.write(text))
     fig3_rows = common.read_csv(os.path.join(args.data_dir, "fig3.csv"))

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from granjax import fit
+from granjax.constants import GRAVITY, PAPER_BOX
 
 from conftest import HANG_TIMEOUT, TOL
 
@@ -26,7 +27,7 @@ EXPERIMENTS = os.path.join(ROOT, "experiments")
 sys.path.insert(0, EXPERIMENTS)
 import common  # noqa: E402  (experiments/common.py)
 
-L, G = 100.0, 981.0
+L, G = PAPER_BOX, GRAVITY
 SQRT_LG = math.sqrt(L * G)
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 slow = pytest.mark.slow
