@@ -1,4 +1,4 @@
-"""Speed against accuracy (issue 5, "The chart"): error against cost for every integrator, time
+"""Speed against accuracy: error against cost for every integrator, time
 step and precision.
 
 For each integrator (verlet, gear, euler) x steps per contact k (dt = t_c / k, t_c the automatic
@@ -7,7 +7,7 @@ dtype (float32, float64):
 
 cost  wall seconds per simulated second of the paper scene (500 grains, f = 20 Hz,
       A omega = 600 cm/s): granjax.bench.benchmark's seconds_per_step divided by the paper
-      scene's dt. The issue's model measures seconds_per_step once, at the default dt (k = 50),
+      scene's dt. The simple cost model measures seconds_per_step once, at the default dt (k = 50),
       and assumes a step costs the same at any dt (column cost_model). Measured, it does not:
       neighbour maintenance is paid per distance moved, i.e. per simulated time (verlet float64:
       2.95 times the k = 50 figure at k = 10, 0.59 times at k = 400). So seconds_per_step is
@@ -119,7 +119,7 @@ def planned_impact(velocity, box):
 def measure_cost(cfg, scene_kw):
     """granjax.bench.benchmark's seconds_per_step per integrator x dtype x k (x point).
 
-    The issue's model measures it once, at k = 50, and divides by dt (a step costs the same at
+    The simple cost model measures it once, at k = 50, and divides by dt (a step costs the same at
     any dt). It does not hold here (neighbour maintenance is paid per distance moved, so per
     simulated time, not per step): so every k is measured, over the same stretch of simulated
     time as at k = 50 (benchmark's ``steps`` scaled by k / 50: its untimed first call and each

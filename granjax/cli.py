@@ -79,10 +79,6 @@ def number(what, *, lo=None, hi=None, lo_open=False, integer=False):
     return parse
 
 
-def _number(kind, *, positive=False, nonnegative=False, integer=False):  # the name used before
-    return number(kind, lo=0 if (positive or nonnegative) else None, lo_open=positive, integer=integer)
-
-
 def _items(text):
     parts = text.split(",")
     if any(not p.strip() for p in parts):

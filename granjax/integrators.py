@@ -21,7 +21,7 @@ last force evaluation.
 ``t_offset`` 1, which is where the state they return lives (exactly for Verlet
 and Euler, to the corrector's O(dt^6) change for Gear).
 
-Schemes (``Config.integrator``; stability bounds in :data:`granjax.scene.STABILITY`):
+Schemes (``Config.integrator``; stability bounds in :data:`STABILITY_LIMIT`):
 
 - ``"verlet"``: velocity Verlet, order 2, one force evaluation a step.
 - ``"gear"``: 6-value Gear predictor-corrector (order 5 for smooth forces).

@@ -162,7 +162,7 @@ def _particle_table(config: Config, params: Params, position, velocity, spin, in
     (far away; 1/m = 1 so that m_eff stays finite there).
 
     Two row gathers (i and j of every pair) then fetch all a pair needs: on a CPU each
-    gather is a separate operation, and per-column gathers were 14 of them.
+    gather is a separate operation, and a gather per column would be 14 of them.
     """
     f = position.dtype
     grains = jnp.stack([position[:, 0], position[:, 1], velocity[:, 0], velocity[:, 1], spin,
@@ -313,7 +313,7 @@ def grain_sums(params: Params, position, velocity):
 def _rates(params: Params, t, sums, aux) -> Ledger:
     """Power of walls (lab frame) and inertial force (container frame); dissipation rates;
     sum m v^2 in both frames (its time integral is the denominator of eq. 4).
-    ``sums``: :func:`_grain_sums` of the state."""
+    ``sums``: :func:`grain_sums` of the state."""
     amplitude, omega = drive(params, t.dtype)
     drive_accel = -container_acceleration(t, amplitude, omega)
     u = container_velocity(t, amplitude, omega)
@@ -333,7 +333,7 @@ def _rates(params: Params, t, sums, aux) -> Ledger:
 
 
 def faults(config: Config, sums, overlap):
-    """Fault bits from :func:`_grain_sums` and the deepest overlap.
+    """Fault bits from :func:`grain_sums` and the deepest overlap.
 
     A NaN or infinity in any position or velocity makes the probe sum non-finite;
     a disk centre outside [0, L]^2 is counted (a NaN one is caught by the probe).

@@ -33,7 +33,7 @@ than R_i + R_j + skin) cannot touch.
 Capacity: the jax-md list and the pair list have fixed sizes (:mod:`granjax.neighbors.capacity`).
 When a rebuild needs more room, the jax-md list's error bits and the pair build's
 ``overflow`` say so; the host checks :func:`overflowed` after every chunk, reallocates
-with more room (:func:`grown`) and redoes the chunk (:func:`granjax.simulate.run`).
+with more room (:func:`grown`) and redoes the chunk (:mod:`granjax.engine`).
 
 Batches: every function here takes a leading batch axis of B >= 1 members with shared
 capacities; a single scene is a batch of one. Under ``jax.vmap`` a ``lax.cond`` becomes a
