@@ -27,13 +27,14 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import common  # noqa: E402
 import fig2  # noqa: E402
 
+from granjax.constants import GRAVITY, PAPER_BOX  # noqa: E402
+
 FULL = dict(frequencies=[2.5, 5.0, 10.0, 20.0, 40.0, 80.0], velocities=None, discard=30.0, average=30.0,
             grains=500, start_velocity=2000.0, stop_velocity=1.0)
 # 400 and 333 cm/s lie on the gas branch, 278 cm/s on the liquid branch (sqrt(L g) = 313 cm/s)
 QUICK = dict(frequencies=[40.0], velocities=[400.0, 400.0 / 1.2, 400.0 / 1.44], discard=1.0, average=1.0,
              grains=60, start_velocity=400.0, stop_velocity=270.0)
-BOX_SIDE = 100.0  # cm, the paper scene's L
-GRAVITY = 981.0
+BOX_SIDE = PAPER_BOX  # cm, the paper scene's L
 
 
 MAX_MISMATCH = common.STEADY_MISMATCH  # a point enters the fit only when steady

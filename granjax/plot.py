@@ -16,6 +16,8 @@ import os
 
 import numpy as np
 
+from .constants import GRAVITY, PAPER_BOX
+
 # The paper's symbols per frequency (Figs. 2 and 3): <| 2.5, <> 5, [] 10, o 20, |> 40, /\ 80 Hz.
 FREQUENCY_MARKERS = {2.5: "<", 5.0: "D", 10.0: "s", 20.0: "o", 40.0: ">", 80.0: "^"}
 OTHER_MARKERS = "vphP*X8"
@@ -170,7 +172,7 @@ def collective_velocity(points, path, *, critical=None, max_mismatch=0.1):
     return save_figure(fig, path)
 
 
-def damping(points, path, *, x="velocity", fit=None, L=100.0, g=981.0):
+def damping(points, path, *, x="velocity", fit=None, L=PAPER_BOX, g=GRAVITY):
     """b over A omega (``x="velocity"``, Fig. 3a) or over Gamma (``x="gamma"``, Fig. 3b),
     log-log, one symbol per frequency: open = fast cooling, filled = slow cooling.
 
@@ -229,7 +231,7 @@ def _stderr_bars(ax, cols, x, sel, colour):
                     ls="none", color=colour, lw=0.8, capsize=2)
 
 
-def phase_diagram(points, path, *, L=100.0, g=981.0, grain_radius=1.0, max_mismatch=0.1):
+def phase_diagram(points, path, *, L=PAPER_BOX, g=GRAVITY, grain_radius=1.0, max_mismatch=0.1):
     """The paper's Fig. 4: b in grey scale over the scaled frequency omega/sqrt(g/L) (x) and
     the scaled amplitude A/L (y), log-log, with the regime lines Gamma = 1, A omega = sqrt(R g)
     (R the mean grain radius), A omega = sqrt(L g) and A = L. Lighter = more damping (white
@@ -294,7 +296,7 @@ def batch_throughput(bench: dict, path):
     return save_figure(fig, path)
 
 
-def variants(points, path, *, C_g=0.1, C_l=0.45, L=100.0, g=981.0):
+def variants(points, path, *, C_g=0.1, C_l=0.45, L=PAPER_BOX, g=GRAVITY):
     """b against A omega, one colour per scene variant (``variant`` key), log-log, with the
     paper's lines b = C_g A omega / L and b = C_l g / (A omega) (C_g = 0.1, C_l = 0.45)."""
     cols = _columns(points)
