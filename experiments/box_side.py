@@ -32,7 +32,7 @@ import common  # noqa: E402  (switches on float64)
 
 import numpy as np  # noqa: E402
 
-G = 981.0
+from granjax.constants import GRAVITY as G  # noqa: E402  (cm/s^2)
 SIDES = (50.0, 100.0, 200.0)
 GRAINS_AT_100 = 500
 FREQUENCY_AT_100 = 20.0
