@@ -11,7 +11,7 @@ import pytest
 
 from granjax.cli import main
 from conftest import as_written_by_0_1
-from granjax import files
+from granjax.files import seal
 from granjax.io import read_sweep
 
 K = 8  # snapshots a cycle: the time series then has lcm(20, 8) = 40 rows a cycle
@@ -46,7 +46,7 @@ def files(tmp_path_factory):
     shutil.copy(run, bare)
     with h5py.File(bare, "a") as f:
         del f["snapshots"]
-    files.seal(bare)  # a deliberate edit
+    seal(bare)  # a deliberate edit
     sweep = folder / "s.h5"
     assert main(["sweep", "--frequencies", "40", "--velocities", "300", "--cycles", "1", "--grains", "30",
                  "--dtype", "float64", "--no-progress", "--out", str(sweep)]) == 0
