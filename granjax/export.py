@@ -29,9 +29,9 @@ Why no writer library (meshio, ASE, OVITO's Python module): both formats are tex
 dozen lines build (:mod:`xml.etree` for the XDMF), and the libraries are large dependencies
 for it; the tests read the files back with the real readers where installed (tests/test_viewers.py).
 
-Both are written under a temporary name and renamed when whole (:mod:`granjax.io`), and both
+Both are written under a temporary name and renamed when whole (:mod:`granjax.files`), and both
 name granjax as their generator (an XDMF ``Information`` element, an extended-XYZ header key),
-by which the output policy (:func:`granjax.io.check_output`) knows granjax's own file.
+by which the output policy (:func:`granjax.files.check_output`) knows granjax's own file.
 """
 from __future__ import annotations
 
@@ -42,7 +42,8 @@ from typing import Optional
 
 import numpy as np
 
-from .io import GENERATOR, RUN_SCHEMA, FileError, atomic_binary, atomic_text, open_checked
+from .constants import RUN_SCHEMA
+from .files import GENERATOR, FileError, atomic_binary, atomic_text, open_checked
 from .scene import SceneError
 from .walls import scene_walls
 
