@@ -12,7 +12,6 @@ design.png`).
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
 import sys
 
@@ -31,7 +30,7 @@ def main(argv=None):
                    help="fresh seeds of the confirmation (default 8)")
     p.add_argument("--out-dir", default=common.DEFAULT_OUT_DIR)
     args = p.parse_args(argv)
-    design = importlib.import_module("granjax.design")
+    from granjax import design
     os.makedirs(args.out_dir, exist_ok=True)
     store = os.path.join(args.out_dir, "design-quick.h5" if args.quick else "design.h5")
     if args.quick:

@@ -12,20 +12,22 @@ from .build import Container, Drive, Material, Numerics, Parts, make_scene, pape
 from .simulate import Ledger, SimulationError, State, energies, init_state, observe, rollout, step  # noqa: E402
 from .engine import BatchResult, MemberFailure, RunResult, run, run_scenes  # noqa: E402
 
-from .collide import collide  # noqa: E402
+# The four functions below are exported under names of their own: granjax.collide,
+# granjax.sensitivity, granjax.calibrate and granjax.design stay the modules they name.
+from .collide import collide as collide_pair  # noqa: E402
 from .observables import damping, gamma, run_summary, scaled_units, velocity_field  # noqa: E402
 from .protocols import fast_cooling, slow_cooling, slow_cooling_amplitudes  # noqa: E402
 from .sensitivity import lyapunov_growth, window_damping  # noqa: E402
-from .sensitivity import sensitivity  # noqa: E402  (the function; the module: importlib.import_module)
-from .calibrate import calibrate  # noqa: E402
-from .design import design  # noqa: E402  (the function; the module: importlib.import_module)
+from .sensitivity import sensitivity as damping_sensitivity  # noqa: E402
+from .calibrate import calibrate as calibrate_material  # noqa: E402
+from .design import design as design_damper  # noqa: E402
 
 __all__ = [
     "Config", "Params", "Scene", "SceneError", "make_scene", "paper_scene", "time_step_rule",
     "Container", "Drive", "Material", "Numerics", "Parts",
     "Ledger", "RunResult", "SimulationError", "State", "energies", "init_state", "observe",
     "rollout", "run", "step", "__version__", "BatchResult", "MemberFailure", "run_scenes",
-    "collide", "damping", "gamma", "run_summary", "scaled_units", "velocity_field",
+    "collide_pair", "damping", "gamma", "run_summary", "scaled_units", "velocity_field",
     "fast_cooling", "slow_cooling", "slow_cooling_amplitudes",
-    "sensitivity", "lyapunov_growth", "window_damping", "calibrate", "design",
+    "damping_sensitivity", "lyapunov_growth", "window_damping", "calibrate_material", "design_damper",
 ]

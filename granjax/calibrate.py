@@ -2,7 +2,7 @@
 mu from oblique impacts) to measured binary collisions.
 
 A binary collision is not chaotic, so AD through it is the true derivative. The model is the
-scene's own step (:func:`granjax.step`) rolled out for two free disks, as :func:`granjax.collide`
+scene's own step (:func:`granjax.step`) rolled out for two free disks, as :func:`granjax.collide_pair`
 sets them up, but as a pure function of the material (:func:`collision_model`): every impact of
 the table is one member of a ``jax.vmap``, its time step fixed from the starting guess, so the
 outcome (restitution, tangential restitution, contact time, each read at the interpolated
@@ -93,7 +93,7 @@ def checked_table(table: dict) -> dict:
 def impact_scenes(speeds, angles, *, radius: float = 1.0, density: float = PAPER_DENSITY,
                   modulus: float = PAPER_MODULUS, friction: bool = True):
     """(config, stacked params, stacked states, n_steps): two disks of ``radius`` per impact,
-    as :func:`granjax.collide` sets them up, dt = t_c / STEPS_PER_CONTACT at ``modulus``."""
+    as :func:`granjax.collide_pair` sets them up, dt = t_c / STEPS_PER_CONTACT at ``modulus``."""
     require_x64("calibration")
     m = density * math.pi * radius**2
     m_eff, r_eff, contact = m / 2, radius / 2, 2 * radius

@@ -357,7 +357,7 @@ def check_ad_window(scene: Scene, n_steps: int, rate: float, *, horizon_efolds: 
         raise SceneError(f"an AD window of {n_steps} steps ({cycles:.3g} cycles) grows the tangent {efolds:.3g} "
                          f"e-folds at the measured rate {rate:.4g} 1/s, past the {horizon_efolds:g} e-folds where AD "
                          f"and finite differences agree: AD there is not the damping's sensitivity "
-                         f"(use granjax.sensitivity)")
+                         f"(use granjax.damping_sensitivity)")
     return efolds
 
 

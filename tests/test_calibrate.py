@@ -1,5 +1,4 @@
 """Material calibration by AD through the two-disk rollout (granjax.calibrate)."""
-import importlib
 import math
 
 import jax
@@ -7,7 +6,7 @@ import numpy as np
 import pytest
 
 import granjax as gj
-C = importlib.import_module("granjax.calibrate")
+import granjax.calibrate as C
 
 import reference
 from conftest import TOL

@@ -1,14 +1,11 @@
 """Damper design (granjax.design): the projected Adam ascent and its resumable store, on an
 estimator with a known optimum (no simulation)."""
-import importlib
-
 import h5py
 import numpy as np
 import pytest
 
 import granjax as gj
-
-D = importlib.import_module("granjax.design")
+import granjax.design as D
 
 
 def quadratic(values):

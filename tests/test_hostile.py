@@ -64,14 +64,8 @@ def workspace(tmp_path, monkeypatch):
     io.write_design("design.h5", names=("gamma_n",), lower=[500.0], upper=[900.0], rows=[row], optimiser=[],
                     attrs={"objective": "damping"})
     import granjax
-    import importlib
-
-    from granjax import bench, protocols
-    sens = importlib.import_module("granjax.sensitivity")
-
-    design = importlib.import_module("granjax.design")  # the module (granjax.design is the function)
-
-    collide = importlib.import_module("granjax.collide")  # the module (granjax.collide is the function)
+    from granjax import bench, collide, design, protocols
+    from granjax import sensitivity as sens
 
     def no_compute(*a, **k):
         raise AssertionError("compute started")
@@ -338,10 +332,7 @@ def test_a_run_on_a_real_full_disk_ends_in_one_line_and_rescues_the_result(tmp_p
 
 
 def test_two_designs_on_one_store_the_second_is_refused(tmp_path):
-    from granjax import design as _  # noqa: F401
-    import importlib
-
-    design = importlib.import_module("granjax.design")
+    from granjax import design
     store = tmp_path / "d.h5"
     with io.StoreLock(store):
         with pytest.raises(io.FileError, match="being written by another granjax process"):

@@ -1,6 +1,5 @@
 """The damping-sensitivity estimator (granjax.sensitivity): batch composition, the central
 differences and their standard error, bad input refused; the guarded AD path."""
-import importlib
 import math
 
 import jax
@@ -9,7 +8,7 @@ import numpy as np
 import pytest
 
 import granjax as gj
-S = importlib.import_module("granjax.sensitivity")
+import granjax.sensitivity as S
 
 from conftest import TOL
 
