@@ -58,7 +58,8 @@ def out_path(out_dir, part):
 
 def reference(args):
     import granjax as gj
-    from granjax.sensitivity import parameter_value, with_parameter
+    from granjax.build import with_parameter
+    from granjax.sensitivity import parameter_value
 
     rows, t0 = [], time.perf_counter()
     for seed in REFERENCE_SEEDS:

@@ -312,6 +312,57 @@ def round_up_2_digits(x: float) -> float:
     return math.ceil(x / scale - 1e-9) * scale
 
 
+def contact_cutoff(radius, wall_radius: float, rough_walls: bool) -> float:
+    """The contact cutoff: the largest R_i + R_j, a wall disk's radius included where the walls
+    are rough, rounded up to two significant digits (:func:`make_config` says why)."""
+    rmax = float(np.max(radius))
+    reach = rmax + max(rmax, float(wall_radius)) if rough_walls else 2.0 * rmax
+    return round_up_2_digits(reach)
+
+
+def with_parameter(scene: Scene, name: str, value: float) -> Scene:
+    """``scene`` with parameter ``name`` set to ``value``, its disks (the start state) mapped.
+
+    amplitude: A at fixed f. frequency: f at fixed A, dt rescaled so that a cycle keeps its
+    number of steps. gamma_n, gamma_s, mu, modulus: the material constant. box_side: the
+    wall-disk count fixed (their spacing stretches), grain positions scaled by L'/L.
+    wall_radius: the wall disks' radius. radius_scale: every radius times s, masses times s^2
+    (areal density), positions kept. The contact cutoff (:func:`contact_cutoff`) grows where
+    radii do, and never shrinks (the scene keeps its neighbour list's shape).
+    """
+    p = scene.params
+    value = float(value)
+    if not (math.isfinite(value) and value > 0 or (value == 0 and name in ("gamma_n", "gamma_s", "mu"))):
+        raise SceneError(f"{name} = {value!r}: must be a finite positive number")
+    if name in ("amplitude", "frequency"):
+        changes = {name: jnp.asarray(value, p.amplitude.dtype)}
+        if name == "frequency":
+            if not scene.steps_per_cycle:
+                raise SceneError("a frequency change needs a driven scene with the automatic dt")
+            changes["dt"] = jnp.asarray(1.0 / (value * scene.steps_per_cycle), p.dt.dtype)
+        return scene.replace(params=p.replace(**changes))
+    if name in ("gamma_n", "gamma_s", "mu", "modulus"):
+        return scene.replace(params=p.replace(**{name: jnp.asarray(value, getattr(p, name).dtype)}))
+    if name == "box_side":
+        ratio = value / float(p.box_side)
+        return scene.replace(params=p.replace(box_side=jnp.asarray(value, p.box_side.dtype)),
+                             position=np.asarray(scene.position) * ratio)
+    if name == "wall_radius":
+        config = _with_cutoff(scene, p.radius, value)
+        return scene.replace(config=config, params=p.replace(wall_radius=jnp.asarray(value, p.wall_radius.dtype)))
+    if name == "radius_scale":
+        radius, mass = p.radius * value, p.mass * value**2
+        config = _with_cutoff(scene, np.asarray(radius), float(p.wall_radius))
+        return scene.replace(config=config, params=p.replace(radius=radius, mass=mass))
+    raise SceneError(f"unknown parameter {name!r}")
+
+
+def _with_cutoff(scene: Scene, radius, wall_radius) -> Config:
+    """The scene's Config with the cutoff these radii need (kept where it is larger)."""
+    cutoff = contact_cutoff(radius, wall_radius, scene.config.walls)
+    return dataclasses.replace(scene.config, cutoff=max(scene.config.cutoff, cutoff))
+
+
 def make_scene(position, radius, velocity=None, spin=None, mass=None, *, seed: Optional[int] = None,
                material: Optional[Material] = None, container: Optional[Container] = None,
                drive: Optional[Drive] = None, parts: Optional[Parts] = None, numerics: Optional[Numerics] = None,
@@ -443,14 +494,12 @@ def make_config(radius, box: Container, prt: Parts, num: Numerics, wall_per_side
     two significant digits: it shapes the neighbour list, so scenes drawn with other seeds share
     one Config, one batch and one compiled program (a reach up to 10 % longer only adds
     candidate pairs, never drops one)."""
-    rmax = float(radius.max())
-    cutoff = 2.0 * rmax if box.walls != "rough" else rmax + max(rmax, box.wall_radius)
     # smooth walls are the backstop alone, by default with the grains' own stiffness
     flat = dict(backstop=True, backstop_stiffness=box.wall_stiffness) if box.walls == "smooth" else dict(
         backstop=bool(box.backstop and box.walls == "rough"))
     return Config(n_grains=radius.shape[0], wall_per_side=wall_per_side, gravity=prt.gravity, friction=prt.friction,
                   attractive=prt.attractive, dtype=num.dtype, integrator=num.integrator, neighbors=num.neighbors,
-                  cutoff=round_up_2_digits(cutoff), skin=num.skin, coarse_skin=num.coarse_skin,
+                  cutoff=contact_cutoff(radius, box.wall_radius, box.walls == "rough"), skin=num.skin, coarse_skin=num.coarse_skin,
                   fault_overlap=num.fault_overlap, shear_mass=prt.shear_mass, **flat)
 
 

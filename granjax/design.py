@@ -24,13 +24,12 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .build import paper_scene
+from .build import paper_scene, with_parameter
 from .engine import run_scenes
 from .io import StoreLock, annotate_design, read_design, write_design
 from .observables import damping
 from .scene import SceneError
-from .sensitivity import (DEFAULT_DISCARD, check_names, estimate, parameter_value, spun_up, steps_for,
-                          with_parameter)
+from .sensitivity import DEFAULT_DISCARD, check_names, estimate, parameter_value, spun_up, steps_for
 
 # What a design maximises: the damping b itself (eq. 4, 1/s), or b per gram of grains (a
 # lighter fill that damps as much wins; differs from b only where a parameter changes the

@@ -20,7 +20,6 @@ past the horizon where AD and finite differences agree.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import time as _time
 from typing import Optional, Sequence
@@ -30,8 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from . import neighbors as nb
-from .build import paper_scene, round_up_2_digits
+from .build import paper_scene, with_parameter
 from .engine import run, run_scenes
 from .observables import damping
 from .scene import Scene, SceneError
@@ -77,49 +75,6 @@ def check_names(names) -> tuple:
     if len(set(names)) != len(names):
         raise SceneError(f"a parameter is named twice in {', '.join(names)}")
     return names
-
-
-def _cutoff(scene: Scene, radius, wall_radius) -> float:
-    rmax = float(np.max(radius))
-    reach = rmax + max(rmax, wall_radius) if scene.config.walls else 2.0 * rmax
-    return max(scene.config.cutoff, round_up_2_digits(reach))
-
-
-def with_parameter(scene: Scene, name: str, value: float) -> Scene:
-    """``scene`` with parameter ``name`` set to ``value``, its disks (the start state) mapped.
-
-    amplitude: A at fixed f. frequency: f at fixed A, dt rescaled so that a cycle keeps its
-    number of steps. box_side: the wall-disk count fixed (their spacing stretches), grain
-    positions scaled by L'/L. wall_radius: the wall disks' radius. radius_scale: every radius
-    times s, masses times s^2 (areal density), positions kept. The contact cutoff grows where
-    radii do. Material constants as they are.
-    """
-    p = scene.params
-    value = float(value)
-    if not (math.isfinite(value) and value > 0 or (value == 0 and name in ("gamma_n", "gamma_s", "mu"))):
-        raise SceneError(f"{name} = {value!r}: must be a finite positive number")
-    wide = p.amplitude.dtype
-    if name in ("amplitude", "frequency"):
-        changes = {name: jnp.asarray(value, wide)}
-        if name == "frequency":
-            if not scene.steps_per_cycle:
-                raise SceneError("a frequency change needs a driven scene with the automatic dt")
-            changes["dt"] = jnp.asarray(1.0 / (value * scene.steps_per_cycle), p.dt.dtype)
-        return scene.replace(params=p.replace(**changes))
-    if name in ("gamma_n", "gamma_s", "mu", "modulus"):
-        return scene.replace(params=p.replace(**{name: jnp.asarray(value, getattr(p, name).dtype)}))
-    if name == "box_side":
-        ratio = value / float(p.box_side)
-        return scene.replace(params=p.replace(box_side=jnp.asarray(value, p.box_side.dtype)),
-                             position=np.asarray(scene.position) * ratio)
-    if name == "wall_radius":
-        config = dataclasses.replace(scene.config, cutoff=_cutoff(scene, p.radius, value))
-        return scene.replace(config=config, params=p.replace(wall_radius=jnp.asarray(value, p.wall_radius.dtype)))
-    if name == "radius_scale":
-        radius, mass = p.radius * value, p.mass * value**2
-        config = dataclasses.replace(scene.config, cutoff=_cutoff(scene, np.asarray(radius), float(p.wall_radius)))
-        return scene.replace(config=config, params=p.replace(radius=radius, mass=mass))
-    raise SceneError(f"unknown parameter {name!r}")
 
 
 def at_state(scene: Scene, state) -> Scene:
@@ -272,14 +227,6 @@ def sensitivity(frequency: float = 20.0, velocity: float = 600.0, params=("gamma
 # --- the guarded AD path --------------------------------------------------------------------
 
 
-def overflow_flag(config, nbrs):
-    """Whether a neighbour structure overflowed (pure; nothing regrows inside a traced rollout)."""
-    if config.neighbors == "all_pairs":
-        return jnp.zeros((), bool)
-    bits = nb.jaxmd.CELL_LIST_OVERFLOW | nb.jaxmd.NEIGHBOR_LIST_OVERFLOW
-    return ((nbrs.coarse.error & bits) != 0) | nbrs.overflow
-
-
 def window_damping(config, params, state, n_steps: int, chunk: int = 150) -> dict:
     """b over a window of ``n_steps`` steps from ``state`` (pure; jit, jvp and grad apply).
 
@@ -300,7 +247,7 @@ def window_damping(config, params, state, n_steps: int, chunk: int = 150) -> dic
     w0, w1 = state.work, end.work
     dissipated = w1.dissipated - w0.dissipated
     mv2 = w1.mv2_time - w0.mv2_time
-    return {"damping": dissipated / (2.0 * mv2), "overflow": overflow_flag(config, end.nbrs),
+    return {"damping": dissipated / (2.0 * mv2), "overflow": end.nbrs.overflowed,
             "fault_code": end.fault_code}
 
 

@@ -82,6 +82,16 @@ class Neighbors:
     overflow: Any  # bool: a pair build needed more than P slots
     wall_window: Any  # (m,) int32 0..m-1: wall disks a grain may reach along a side; (0,) without wall disks
 
+    @property
+    def overflowed(self):
+        """Whether a rebuild needed more room than the lists have (the jax-md list's cells or
+        slots, or the pair list): contacts were dropped. Pure, so it can be read inside a traced
+        run; one flag per member of stacked lists. Never raised for all pairs."""
+        if self.coarse is None:
+            return self.overflow
+        bits = jaxmd.CELL_LIST_OVERFLOW | jaxmd.NEIGHBOR_LIST_OVERFLOW
+        return ((self.coarse.error & bits) != 0) | self.overflow
+
 
 def capacity_of(nbrs: Neighbors) -> Capacity:
     """The :class:`Capacity` of a (single or stacked) neighbour structure."""
@@ -251,11 +261,8 @@ def update(config: Config, params_b, nbrs_b: Neighbors, positions_b, active_b) -
 
 
 def overflowed(config: Config, nbrs_b: Neighbors) -> np.ndarray:
-    """(B,) bool: which members' lists overflowed (host side)."""
-    if config.neighbors == "all_pairs":
-        return np.zeros(nbrs_b.i.shape[0], bool)
-    overflow_bits = jaxmd.CELL_LIST_OVERFLOW | jaxmd.NEIGHBOR_LIST_OVERFLOW
-    return (np.asarray(nbrs_b.coarse.error) & overflow_bits != 0) | np.asarray(nbrs_b.overflow)
+    """(B,) bool: which members' lists overflowed (host side: :attr:`Neighbors.overflowed`, read)."""
+    return np.asarray(nbrs_b.overflowed, bool).reshape(-1)
 
 
 def grown(config: Config, params_b, positions_b, overflowed_nbrs_b: Neighbors, attempt: int, known=()) -> Neighbors:
