@@ -177,6 +177,25 @@ def check_spec(spec: SweepSpec):
         raise SceneError(f"the box side must be a positive number of cm, got {spec.box_side!r}")
 
 
+@dataclasses.dataclass
+class ChainEnd:
+    """Where a slow-cooling chain stands: the last rung it stored and that rung's end state,
+    from which the chain's next rung (and a resumed sweep) runs on."""
+
+    rung: int
+    state: HostState
+
+    def fields(self) -> dict:
+        """The store's ``chains/<c>`` group: position, velocity, spin and rung."""
+        return dict(position=self.state.position, velocity=self.state.velocity, spin=self.state.spin,
+                    rung=self.rung)
+
+    @staticmethod
+    def of_fields(group: dict) -> "ChainEnd":
+        """A chain's end as the store holds it (:meth:`fields`)."""
+        return ChainEnd(int(group["rung"]), HostState(group["position"], group["velocity"], group["spin"]))
+
+
 class SweepStore:
     """The points of a sweep and their results, in memory and in one HDF5 file.
 
@@ -190,7 +209,7 @@ class SweepStore:
         self.path = os.fspath(path)
         self.spec = spec
         self.records = records  # one dict per point
-        self.chain_states = chain_states  # chain index -> dict(position, velocity, spin, rung)
+        self.chain_states = chain_states  # chain index -> ChainEnd
         # the neighbour capacities the batches so far ended with (granjax.neighbors.Capacity),
         # which short batches may take (run_sweep); stored with the points, so a resumed sweep
         # allocates as the uninterrupted one did (the same numbers)
@@ -251,7 +270,8 @@ class SweepStore:
         if self._lock is None:
             self._lock = StoreLock(self.path).acquire()
         write_sweep(self.path, spec_json=self.spec.to_json(), records=self.records,
-                    chain_states=self.chain_states, capacities=self.capacities,
+                    chain_states={c: end.fields() for c, end in self.chain_states.items()},
+                    capacities=self.capacities,
                     field_cells=self.spec.field_cells, overwrite=True)
 
     def close(self):
@@ -289,7 +309,8 @@ def read_store(path) -> SweepStore:
             r[k] = x.decode() if isinstance(x, bytes) else (x if np.ndim(x) else x.item())
         r.setdefault("seed", int(spec.seed))  # a store written before seed ensembles
         records.append(r)
-    return SweepStore(path, spec, records, d["chains"], capacities)
+    chains = {c: ChainEnd.of_fields(group) for c, group in d["chains"].items()}
+    return SweepStore(path, spec, records, chains, capacities)
 
 
 def columns(store: SweepStore, *, per_seed: bool = False) -> dict:
@@ -446,11 +467,8 @@ def chain_task(payload, emit):
 
     def on_batch(items, br):
         for _, rung, _, res, fail, fresh in items:
-            st = None if res is None else HostState.of(res.state)
             emit({"index": indices[rung], "record": _outcome(spec, res, fail, br), "fresh": fresh, "rung": rung,
-                  "state": None if st is None else dict(position=st.position, velocity=st.velocity,
-                                                        spin=st.spin, rung=rung),
-                  "capacity": br.capacity})
+                  "state": None if res is None else HostState.of(res.state), "capacity": br.capacity})
 
     run_chains([chain], lambda f, v: point_scene(spec, f, v, seed), cycles=spec.discard + spec.average,
                batch_size=1, on_batch=on_batch, scene_kwargs=spec.scene_options(),
@@ -500,8 +518,7 @@ def chain_tasks(store: SweepStore, devices=None, only=None) -> list:
         rung = min(pending)
         state = None
         if rung > 0 and recs[rung - 1]["status"] == "ok" and name in store.chain_states:
-            st = store.chain_states[name]
-            state = HostState(st["position"], st["velocity"], st["spin"])
+            state = store.chain_states[name].state
         seed = recs[0].get("seed", spec.seed)
         # every scene of the ladder is built (and so checked) before any compute: a point the
         # scene rules refuse (e.g. float32 at a slow drive) stops the sweep here, not midway
@@ -634,7 +651,7 @@ def _plan(store: SweepStore, batch_size, devs, on_point, on_batch):
         if m["fresh"]:
             store.records[i]["chain_start"] = 1
         if m["state"] is not None:
-            store.chain_states[task.payload["chain"]] = m["state"]
+            store.chain_states[task.payload["chain"]] = ChainEnd(m["rung"], m["state"])
         store_point(i, m["record"], m["capacity"])
         store.flush()
 
