@@ -39,7 +39,11 @@ import time
 
 import numpy as np
 
-DEFAULT_OUT_DIR = os.path.join("experiments", "results")
+if not __package__:  # run as a file: the repository root on the path, for the experiments package
+    sys.path.append(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from experiments import results_path  # noqa: E402
+
+DEFAULT_OUT_DIR = results_path()
 POINTS = {"convective": (20.0, 600.0), "gas": (40.0, 1000.0)}
 
 FULL = dict(grains=500, steps=2000, rounds=11, small_n=[10, 30, 100, 300], discard=5.0, average=5.0,
@@ -109,45 +113,23 @@ def measure_costs(variants, *, n, box, steps, rounds, section, log):
     shared machine hits all variants of a round alike. A variant whose scene faults (a grain
     leaves the box) restarts from its warmed-up state; the faulted chunk is not counted.
     """
-    import jax
-
     import granjax as gj
-    from granjax.batch import member
-    from granjax.engine import Driver
+    from granjax.bench import ChunkTimer
 
-    def chunk(run):
-        """One clean timed chunk of ``steps`` steps (a call that regrew a list compiles again
-        and is redone, untimed): its seconds, or None when the scene faulted."""
-        while True:
-            seconds, clean = run["driver"].rollout(steps)
-            if not run["driver"].active.any():
-                return None
-            if clean:
-                return seconds
-
-    runs = {}
-    for name, kw in variants.items():
-        kw = dict(kw)
-        scene = gj.paper_scene(20.0, 600.0, n_grains=n, box_side=box, **kw)
-        driver = Driver([scene], devices=jax.local_devices()[:1])
-        runs[name] = dict(scene=scene, driver=driver, faults=0)
-        chunk(runs[name])  # compiles and warms up
-        runs[name]["restart"] = driver.state
+    runs = {name: ChunkTimer(gj.paper_scene(20.0, 600.0, n_grains=n, box_side=box, **kw), steps)
+            for name, kw in variants.items()}  # each compiled and warmed up
     names = list(variants)
     rows = []
     for k in range(rounds):
         order = names[k % len(names):] + names[:k % len(names)]
         seconds = {}
         for name in order:
-            run = runs[name]
             for _ in range(3):
-                sec = chunk(run)
+                sec = runs[name].time_chunk()
                 if sec is not None:
                     seconds[name] = sec
                     break
-                run["faults"] += 1
-                run["driver"] = Driver([run["scene"]], states=[member(run["restart"], 0)],
-                                       devices=jax.local_devices()[:1])
+                runs[name].restart()
             else:
                 seconds[name] = math.nan
         for name in names:
@@ -157,7 +139,7 @@ def measure_costs(variants, *, n, box, steps, rounds, section, log):
                              particle_steps_per_second=n * steps / sec if ok else math.nan,
                              ratio_to_full=seconds[names[0]] / sec if ok else math.nan,
                              status="ok" if ok else "failed",
-                             error=f"{runs[name]['faults']} restarts after a fault" if runs[name]["faults"] else "",
+                             error=f"{runs[name].faults} restarts after a fault" if runs[name].faults else "",
                              **scene_columns(variants[name], n, box)))
         walls = variants[names[0]].get("walls", "rough")
         log(f"  {section} N = {n} ({walls} walls) round {k}: " + ", ".join(

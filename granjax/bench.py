@@ -10,12 +10,15 @@ same trajectory from the paper's fluidized start at f = 20 Hz, A omega = 600 cm/
 from __future__ import annotations
 
 import time
+from typing import Optional
 
 import jax
 import numpy as np
 
+from .batch import member
 from .engine import Driver
 from .build import paper_scene
+from .scene import Scene
 
 
 def _timed(driver: Driver, steps: int, repeats: int):
@@ -33,6 +36,37 @@ def _timed(driver: Driver, steps: int, repeats: int):
         if clean:
             times.append(seconds)
     return first, float(np.median(times)), len(times)
+
+
+class ChunkTimer:
+    """One scene on one device, advanced and timed in chunks of ``steps`` full steps (the
+    measurement of :func:`benchmark`, for comparing scenes chunk by chunk).
+
+    Made compiled and warmed up: one untimed chunk is run first. A chunk whose neighbour lists
+    were regrown compiles again: it is redone, untimed, from where it ended (the trajectory
+    goes on). A scene that faults (a grain leaves the box) stops; :meth:`restart` starts it
+    again from the warmed-up state. ``faults`` counts the restarts.
+    """
+
+    def __init__(self, scene: Scene, steps: int):
+        self.scene, self.steps, self.faults = scene, int(steps), 0
+        self._driver = Driver([scene], devices=jax.local_devices()[:1])
+        self.time_chunk()
+        self._warm = member(self._driver.state, 0)
+
+    def time_chunk(self) -> Optional[float]:
+        """The seconds of one clean chunk, or None when the scene faulted."""
+        while True:
+            seconds, clean = self._driver.rollout(self.steps)
+            if not self._driver.active.any():
+                return None
+            if clean:
+                return seconds
+
+    def restart(self):
+        """The scene again from its warmed-up state (after a fault)."""
+        self.faults += 1
+        self._driver = Driver([self.scene], states=[self._warm], devices=jax.local_devices()[:1])
 
 
 def benchmark(dtype: str = "float32", *, steps: int = 2000, repeats: int = 3, n_grains: int = 500,
