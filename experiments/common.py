@@ -23,7 +23,9 @@ jax.config.update("jax_enable_x64", True)  # the scripts' own setting: float64 s
 
 import numpy as np
 
-DEFAULT_OUT_DIR = os.path.join("experiments", "results")
+from experiments import results_path  # noqa: E402
+
+DEFAULT_OUT_DIR = results_path()  # experiments/results, from whichever folder a script runs
 SCHEMA = "granjax.experiment/1"  # granjax.io.EXPERIMENT_SCHEMA (not imported here: JAX must not start yet)
 
 # One row per point; every script writes these columns (NaN / "" where a point has no value).
@@ -117,7 +119,7 @@ def parser(description, *, quick, full):
     # float64: the slowest drives of the paper (A omega below ~24 cm/s) are refused in float32
     # (positions in a 100 cm box cannot resolve a step of the container there)
     p.add_argument("--dtype", choices=("float32", "float64"), default="float64", help="default float64")
-    p.add_argument("--out-dir", default=DEFAULT_OUT_DIR, help=f"output folder (default {DEFAULT_OUT_DIR})")
+    p.add_argument("--out-dir", default=DEFAULT_OUT_DIR, help="output folder (default experiments/results)")
     p.add_argument("--batch-size", type=number("a batch size", lo=1, hi=MAX_BATCH, integer=True), default=None,
                    help="points per batch of the sweep engine (default: on a CPU one per host device, "
                         "i.e. one scene per core; on an accelerator 16)")
@@ -136,11 +138,6 @@ def parser(description, *, quick, full):
                    help="dt = t_c / this (default 50, the library's)")
     p.add_argument("--resume", action="store_true",
                    help="continue the sweep stores of an interrupted run of the same script and options")
-    p.add_argument("--reuse", metavar="CSV", action="append", default=[],
-                   help="take points from an earlier run's CSV (fig2's or fig3's; repeatable) instead of "
-                        "running them again: a frequency's chain of points is reused when the CSV holds every "
-                        "velocity of it with this run's protocol, grains, seed, dtype, cycles, variant and time "
-                        "stepping")
     return p
 
 
@@ -205,14 +202,9 @@ def resolve(args, *, quick, full):
         problems.append(f"--devices must be >= 1, got {args.devices}")
     if not (math.isfinite(args.steps_per_contact) and args.steps_per_contact > 0):
         problems.append(f"--steps-per-contact must be a positive number, got {args.steps_per_contact:g}")
-    for path in args.reuse:
-        if not os.path.isfile(path):
-            problems.append(f"--reuse {path}: no such file")
     if getattr(args, "seeds", None) is not None:
         if args.seed != 0:
             problems.append("give either --seed or --seeds")
-        if args.reuse:
-            problems.append("--reuse takes single-seed rows: leave it out with --seeds")
         if len(args.seeds) == 1:  # one seed: the single-seed run of that seed
             args.seed, args.seeds = args.seeds[0], None
     if problems:
@@ -389,52 +381,12 @@ def same(a, b):
     return math.isclose(float(a), float(b), rel_tol=1e-9)
 
 
-def reusable_rows(args, frequency, velocities, protocol, tables=None):
-    """The rows of ``args.reuse`` CSVs that stand for this frequency's points, or None.
-
-    All or nothing per frequency (a slow-cooling chain cannot be cut): every velocity must be
-    there, run with this protocol, grain count, seed, dtype, cycle counts and variant.
-    ``tables``: {path: rows} already read (else each CSV is read here)."""
-    wanted = dict(protocol=protocol, n_grains=args.grains, seed=args.seed, dtype=args.dtype,
-                  discard_cycles=args.discard, average_cycles=args.average,
-                  variant=getattr(args, "variant", "literal"), **stepping(args))
-    for path in args.reuse:
-        table = tables[path] if tables is not None else read_csv(path)
-        rows = [r for r in table if same(r["frequency"], frequency)
-                and all((r[k] == v) if isinstance(v, str) else same(r[k], v) for k, v in wanted.items())]
-        found = []
-        for v in velocities:
-            match = [r for r in rows if same(r["velocity"], v)]
-            if not match:
-                break
-            row = dict(match[0], chain_start=bool(match[0]["chain_start"]), reused_from=path)
-            found.append(row)
-        else:
-            return found
-    return None
-
-
-_REUSE_TABLES: dict = {}
-
-
-def _reuse_table(path):
-    """A ``--reuse`` CSV as it was when first read in this process. The output CSV may be one
-    of them (``--reuse experiments/results/fig3.csv`` writing to experiments/results): the
-    recorder rewrites it after every point, so a second protocol's pass must not read it again
-    (it would find only the first protocol's rows and run the second's points anew)."""
-    key = os.path.realpath(path)
-    if key not in _REUSE_TABLES:
-        _REUSE_TABLES[key] = read_csv(path)
-    return _REUSE_TABLES[key]
-
-
 def run_points(recorder, args, frequencies, velocities, protocol, *, keep_field=False, progress=True):
     """Every frequency with every velocity, by ``protocol``, on :func:`granjax.sweep.run_sweep`.
 
     Fast cooling: each point from the same fluidized start. Slow cooling: one chain per
     frequency down the velocities (largest first); after a failed point (recorded with its
-    reason) the chain starts afresh, ``chain_start`` = True. Frequencies whose points an
-    ``--reuse`` CSV holds are taken from it, not run. Returns the rows, in frequency order.
+    reason) the chain starts afresh, ``chain_start`` = True. Returns the rows, in frequency order.
     """
     return run_protocols(recorder, args, frequencies, velocities, (protocol,), keep_field=keep_field,
                          progress=progress)
@@ -445,34 +397,20 @@ def run_protocols(recorder, args, frequencies, velocities, protocols, *, keep_fi
     (:func:`granjax.sweep.run_sweeps`): all their tasks longest first on the same workers, so
     that the fast-cooling points keep a core busy while the longest slow chain runs. The rows
     are recorded protocol by protocol, in ``protocols``' order; returns them."""
-    if keep_field and args.reuse:
-        usage_error("--reuse: a CSV holds no velocity fields; run these points")
     from granjax import sweep as sw
 
-    tables = {path: _reuse_table(path) for path in args.reuse}
-    reused, stores = {}, {}
-    for protocol in protocols:
-        reused[protocol] = {f: reusable_rows(args, f, velocities, protocol, tables) for f in frequencies}
-        for f in frequencies:
-            if reused[protocol][f] is not None:
-                print(f"{recorder.name}: f = {f:g} Hz, {protocol} cooling: {len(velocities)} points reused from "
-                      f"{reused[protocol][f][0]['reused_from']}", flush=True)
-        to_run = [f for f in frequencies if reused[protocol][f] is None]
-        if to_run:
-            stores[protocol] = _open_sweep(recorder.name, args, to_run, velocities, protocol)
+    stores = {protocol: _open_sweep(recorder.name, args, frequencies, velocities, protocol) for protocol in protocols}
     try:
-        if stores:
-            sw.run_sweeps(list(stores.values()), batch_size=args.batch_size, progress=progress,
-                          workers=getattr(args, "workers", 1), dask=getattr(args, "dask", None))
+        sw.run_sweeps(list(stores.values()), batch_size=args.batch_size, progress=progress,
+                      workers=getattr(args, "workers", 1), dask=getattr(args, "dask", None))
     finally:
         for store in stores.values():
             store.close()
     rows = []
     for protocol in protocols:
-        new = _rows_of(stores[protocol], args, protocol, keep_field) if protocol in stores else []
+        new = _rows_of(stores[protocol], args, protocol, keep_field)
         for f in frequencies:
-            for row, field in (((r, None) for r in reused[protocol][f]) if reused[protocol][f] is not None else
-                               ((r, fd) for r, fd in new if same(r["frequency"], f))):
+            for row, field in ((r, fd) for r, fd in new if same(r["frequency"], f)):
                 rows.append(recorder.add(row, field))
     return rows
 

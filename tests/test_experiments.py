@@ -22,9 +22,7 @@ from granjax import fit
 from conftest import HANG_TIMEOUT, TOL
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-EXPERIMENTS = os.path.join(ROOT, "experiments")
-sys.path.insert(0, EXPERIMENTS)
-import common  # noqa: E402  (experiments/common.py)
+from experiments import common  # noqa: E402
 
 L, G = 100.0, 981.0
 SQRT_LG = math.sqrt(L * G)
@@ -169,59 +167,6 @@ def test_fig2_quick(runs):
 
 
 @slow
-def test_reuse_takes_points_from_an_earlier_csv_and_only_matching_ones(runs, tmp_path):
-    """fig3 --reuse fig2.csv: the same protocol, grains, cycles and grid -> the points are
-    copied (no sweep is run, no store written); any other option -> nothing is reused."""
-    import argparse
-
-    fig2_dir = runs["fig2"].out_dir
-    runs["fig2"].wait()
-    csv_path = str(fig2_dir / "fig2.csv")
-    out = subprocess.run([sys.executable, "experiments/fig3.py", "--quick", "--frequencies", "40",
-                          "--velocities", "300,30", "--protocols", "fast", "--fit-protocols", "fast",
-                          "--max-mismatch", "inf", "--n-boot", "10", "--reuse", csv_path, "--out-dir", str(tmp_path)],
-                         cwd=ROOT, capture_output=True, text=True, timeout=HANG_TIMEOUT)
-    assert out.returncode == 0, out.stdout + out.stderr
-    assert "2 points reused from" in out.stdout
-    assert not [p for p in os.listdir(tmp_path) if p.endswith("-sweep.h5")]  # nothing was run
-    before, after = read_csv(fig2_dir / "fig2.csv")[1], check_table(tmp_path, "fig3", 2)
-    for key in ("velocity", "damping", "max_collective_velocity", "power_mismatch", "status"):
-        assert [r[key] for r in after] == [r[key] for r in before]
-
-    args = argparse.Namespace(reuse=[csv_path], grains=60, seed=0, dtype="float64", discard=1.0, average=1.0,
-                              variant="literal")
-    assert common.reusable_rows(args, 40.0, [300.0, 30.0], "fast") is not None
-    for change in (dict(grains=61), dict(average=2.0), dict(dtype="float32"), dict(variant="fill_20"),
-                   dict(integrator="gear"), dict(steps_per_contact=20.0)):
-        assert common.reusable_rows(argparse.Namespace(**{**vars(args), **change}), 40.0, [300.0, 30.0],
-                                    "fast") is None, change
-    assert common.reusable_rows(args, 40.0, [300.0, 30.0], "slow") is None
-    assert common.reusable_rows(args, 40.0, [300.0, 31.0], "fast") is None  # a velocity it lacks
-    assert common.reusable_rows(args, 20.0, [300.0, 30.0], "fast") is None
-
-
-@slow
-def test_reuse_of_the_output_csv_itself_keeps_both_protocols(runs, tmp_path):
-    """fig3 --reuse DIR/fig3.csv --out-dir DIR (both protocols): every point is taken from the
-    CSV as it was at the start, although the script rewrites that file after each point (a
-    second read would find only the first protocol's rows and run the slow chain anew)."""
-    import shutil
-
-    runs["fig3"].wait()
-    shutil.copy(runs["fig3"].out_dir / "fig3.csv", tmp_path / "fig3.csv")
-    before = read_csv(tmp_path / "fig3.csv")[1]
-    out = subprocess.run([sys.executable, "experiments/fig3.py", "--quick", "--max-mismatch", "inf", "--n-boot", "10",
-                          "--reuse", str(tmp_path / "fig3.csv"), "--out-dir", str(tmp_path)],
-                         cwd=ROOT, capture_output=True, text=True, timeout=HANG_TIMEOUT)
-    assert out.returncode == 0, out.stdout + out.stderr
-    assert "fast cooling: 3 points reused" in out.stdout and "slow cooling: 3 points reused" in out.stdout
-    assert not [p for p in os.listdir(tmp_path) if p.endswith("-sweep.h5")]  # nothing was run
-    after = check_table(tmp_path, "fig3", 6)
-    for key in ("protocol", "velocity", "damping", "power_mismatch", "status"):
-        assert [r[key] for r in after] == [r[key] for r in before]
-
-
-@slow
 def test_a_seed_ensemble_keeps_every_seed_and_writes_the_mean(tmp_path):
     """fig3 --seeds 2: the store keeps both seeds' records, the CSV one row per point with the
     mean b over the seeds, its standard error and n_seeds."""
@@ -312,7 +257,7 @@ def test_failed_points_are_recorded_and_the_script_goes_on(runs):
 def test_critical_velocity_is_read_from_fig2(tmp_path):
     """fig3 reads (A omega)_cr from fig2.csv: per frequency the first A omega with
     V >= threshold A omega above one below it, steady points only; the median over frequencies."""
-    import fig3
+    from experiments import fig3
 
     rows = []
     for f, onset in ((20.0, 60.0), (40.0, 80.0), (80.0, 100.0)):
@@ -444,7 +389,7 @@ def test_critical_velocity_rule():
     noisy[v == 600.0] = 0.2 * 600.0
     assert fit.critical_velocity(v, noisy) == 40.0
     assert fit.critical_velocity([], []) is None
-    import fig2
+    from experiments import fig2
 
     assert fig2.THRESHOLD == fit.ONSET_THRESHOLD  # the script's default is the library's
 
@@ -517,7 +462,7 @@ def _row(protocol, frequency, velocity, damping, *, mismatch=0.01, status="ok"):
 def test_fig3_table_reads_slopes_and_counts_from_points_with_known_laws(tmp_path):
     """Points on b = 0.3 A omega / L above sqrt(L g) and b = 0.2 g / A omega below: the table's
     least-squares slopes are +1 and -1; unsteady points are left out of both, and counted."""
-    import fig3_table
+    from experiments import fig3_table
 
     grid = common.velocity_grid(2000.0, 1.0)
     rows = []
@@ -560,7 +505,7 @@ def test_fig3_table_reads_slopes_and_counts_from_points_with_known_laws(tmp_path
 def test_fig3_table_compares_two_runs_point_by_point(tmp_path):
     """--against: b / b_ref over the points steady in both, fluid and glass apart; the points
     that stopped in one run only; each run's steps and wall time (a batch counted once)."""
-    import fig3_table
+    from experiments import fig3_table
 
     grid = common.velocity_grid(2000.0, 1.0)
     ref = [dict(_row("fast", 20.0, v, 0.2 * G / v), wall_seconds=10.0 + k) for k, v in enumerate(grid)]
