@@ -13,8 +13,9 @@ from __future__ import annotations
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import common  # noqa: E402
+if not __package__:  # run as a file: the repository root on the path, for the experiments package
+    sys.path.append(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from experiments import common  # noqa: E402
 
 FULL = dict(frequencies=[20.0], velocities=[1900.0, 1250.0, 600.0, 100.0, 15.0], discard=30.0, average=30.0,
             grains=500)

@@ -23,9 +23,10 @@ import os
 import statistics
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import common  # noqa: E402
-import fig2  # noqa: E402
+if not __package__:  # run as a file: the repository root on the path, for the experiments package
+    sys.path.append(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from experiments import common  # noqa: E402
+from experiments import fig2  # noqa: E402
 
 FULL = dict(frequencies=[2.5, 5.0, 10.0, 20.0, 40.0, 80.0], velocities=None, discard=30.0, average=30.0,
             grains=500, start_velocity=2000.0, stop_velocity=1.0)

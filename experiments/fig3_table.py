@@ -32,9 +32,10 @@ import sys
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import common  # noqa: E402
-import fig3  # noqa: E402  (the paper scene's L and g, as the fit uses them)
+if not __package__:  # run as a file: the repository root on the path, for the experiments package
+    sys.path.append(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from experiments import common  # noqa: E402
+from experiments import fig3  # noqa: E402  (the paper scene's L and g, as the fit uses them)
 
 SQRT_LG = math.sqrt(fig3.BOX_SIDE * fig3.GRAVITY)  # cm/s, the paper scene's sqrt(L g)
 LIQUID = (30.0, 150.0)  # cm/s: the liquid-branch window of the table's slopes

@@ -22,8 +22,9 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import common  # noqa: E402
+if not __package__:  # run as a file: the repository root on the path, for the experiments package
+    sys.path.append(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from experiments import common  # noqa: E402
 
 # scaled frequency 5..160 is f = 2.5..80 Hz in the paper's box; A/L from 1e-3 to 0.5
 FULL = dict(amplitudes=(1e-3, 0.5, 6), frequencies=(5.0, 160.0, 6), discard=10, average=10, grains=500)

@@ -36,8 +36,9 @@ import subprocess
 import sys
 import time
 
-sys.path.insert(0, os.path.dirname(__file__))
-import common  # noqa: E402  (switches on JAX's 64-bit types)
+if not __package__:  # run as a file: the repository root on the path, for the experiments package
+    sys.path.append(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from experiments import common  # noqa: E402  (switches on JAX's 64-bit types)
 
 import numpy as np  # noqa: E402
 

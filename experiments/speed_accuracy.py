@@ -66,7 +66,11 @@ import time
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-DEFAULT_OUT_DIR = os.path.join("experiments", "results")
+if not __package__:  # run as a file: the repository root on the path, for the experiments package
+    sys.path.append(ROOT)
+from experiments import results_path  # noqa: E402
+
+DEFAULT_OUT_DIR = results_path()
 QUICK_OUT_DIR = os.path.join(tempfile.gettempdir(), "granjax-speed-accuracy-quick")
 INTEGRATORS = ("verlet", "gear", "euler")
 DTYPES = ("float32", "float64")
@@ -170,8 +174,7 @@ def collision_errors(cfg, box):
     from granjax.scene import PAPER_DENSITY, PAPER_MODULUS
     from granjax.build import hertz_contact_time
 
-    sys.path.insert(0, os.path.join(ROOT, "tests"))
-    from reference import collision as reference_collision
+    from tests.reference import collision as reference_collision  # the tests' closed-form reference
 
     r = COLLISION_RADIUS
     speed = planned_impact(cfg["points"][MAIN][1], box)
@@ -543,7 +546,7 @@ def write_report(out_dir, results, timings, rows):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true", help="CI-sized run (20 grains, all pairs, k = 25, 35, 50)")
-    p.add_argument("--out-dir", help=f"output folder (default {DEFAULT_OUT_DIR}; --quick: {QUICK_OUT_DIR})")
+    p.add_argument("--out-dir", help=f"output folder (default experiments/results; --quick: {QUICK_OUT_DIR})")
     p.add_argument("--parts", default=",".join(PARTS),
                    help="comma-separated parts to run, of cost,a,b,c,d (default all); the others are kept "
                         "from speed_accuracy.json in the output folder")

@@ -45,7 +45,11 @@ import time
 
 import numpy as np
 
-DEFAULT_OUT_DIR = os.path.join("experiments", "results")
+if not __package__:  # run as a file: the repository root on the path, for the experiments package
+    sys.path.append(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from experiments import results_path  # noqa: E402
+
+DEFAULT_OUT_DIR = results_path()
 INTEGRATORS = ("verlet", "gear", "euler")
 PAIRS = {"grain-grain": (0.6, 0.6, False), "grain-wall": (0.6, 1.0, True)}  # R1, R2, R2 fixed
 FAIL_RESTITUTION = 0.01  # |e - e_ref| above this fails

@@ -22,9 +22,10 @@ import math
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import common  # noqa: E402
-import fig3  # noqa: E402
+if not __package__:  # run as a file: the repository root on the path, for the experiments package
+    sys.path.append(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from experiments import common  # noqa: E402
+from experiments import fig3  # noqa: E402
 
 VARIANT_NAMES = ("literal", "shear_without_meff", "smooth_walls", "fill_20")
 FULL = dict(frequencies=[20.0], velocities=[2000.0 / 1.44**k for k in range(15)], discard=10.0, average=10.0,

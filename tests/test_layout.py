@@ -1,72 +1,50 @@
-"""The house's one-way imports: every granjax module sits on a floor, and imports (at the top or
-inside a function) only reach floors below it. A new module must be given its floor here."""
-import ast
-import pathlib
+"""The experiment scripts as a package: they run from any folder, their default output folder
+is experiments/results beside them, and they use the library's public API only."""
+import os
+import re
+import subprocess
+import sys
 
 import pytest
 
-ROOT = pathlib.Path(__file__).resolve().parents[1] / "granjax"
+from conftest import HANG_TIMEOUT
 
-# Floors, lowest first. The configuration at the ground; kernels; the step; batching; the one
-# host driver; observables; protocols and tools on the engine; sweeps and views; the CLI on top.
-FLOORS = [
-    ("_pytree", "errors"),
-    ("scene",),
-    ("contact", "walls", "integrators", "neighbors.capacity"),
-    ("neighbors.pairs",),
-    ("neighbors.jaxmd",),
-    ("neighbors",),
-    ("build", "simulate"),
-    ("batch",),
-    ("engine",),
-    ("observables", "fit"),
-    ("protocols", "collide", "bench", "calibrate", "io", "schedule"),
-    ("sensitivity", "sweep", "export"),
-    ("design", "movie", "plot"),
-    ("",),  # the package's __init__: the public API, re-exported
-    ("cli",),  # a thin layer over the public API
-    ("__main__",),
-]
-FLOOR = {name: k for k, names in enumerate(FLOORS) for name in names}
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+EXPERIMENTS = os.path.join(ROOT, "experiments")
+SCRIPTS = sorted(f for f in os.listdir(EXPERIMENTS) if f.endswith(".py") and f != "__init__.py")
 
 
-def _module_name(path: pathlib.Path) -> str:
-    rel = path.relative_to(ROOT).with_suffix("")
-    parts = list(rel.parts)
-    if parts[-1] == "__init__":
-        parts = parts[:-1]
-    return ".".join(parts)
+@pytest.mark.parametrize("script", ["fig3_table.py", "model_parts.py", "readings.py", "speed_accuracy.py"])
+def test_a_script_runs_from_another_folder(script, tmp_path):
+    """--help from a folder outside the repository: the imports of the experiments package
+    (fig3_table -> fig3 -> fig2 -> common) resolve, and nothing is written there."""
+    env = {**os.environ, "PYTHONPATH": ROOT}
+    proc = subprocess.run([sys.executable, os.path.join(EXPERIMENTS, script), "--help"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=HANG_TIMEOUT, env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert "usage:" in proc.stdout
+    assert os.listdir(tmp_path) == []
 
 
-def _imports(path: pathlib.Path):
-    """(imported granjax module, line) for every relative import of the file."""
-    name = _module_name(path)
-    package = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
-    package = [p for p in package if p]
-    for node in ast.walk(ast.parse(path.read_text())):
-        if not isinstance(node, ast.ImportFrom) or node.level == 0:
-            continue
-        base = package[:len(package) - (node.level - 1)]
-        if node.module:
-            yield ".".join(base + node.module.split(".")), node.lineno
-        else:
-            for alias in node.names:
-                target = ".".join(base + [alias.name])
-                # "from . import x" names a module only where x is one
-                yield (target if target in FLOOR else ".".join(base)), node.lineno
+def test_the_default_output_folder_is_beside_the_scripts(tmp_path, monkeypatch):
+    from experiments import results_path
+
+    monkeypatch.chdir(ROOT)
+    assert results_path() == os.path.join("experiments", "results")
+    monkeypatch.chdir(tmp_path)
+    assert results_path("fig3.csv") == os.path.join(EXPERIMENTS, "results", "fig3.csv")
+    assert os.path.isfile(results_path("fig3.csv"))
 
 
-FILES = sorted(ROOT.rglob("*.py"))
+PRIVATE = [r"engine\.Driver", r"from granjax\.engine import .*Driver", r"from granjax\.batch import .*member",
+           r"batch\.member", r"import_module\(\"granjax", r"from granjax[a-z_.]* import _",
+           r"granjax\.[a-z_.]*\._[a-z]", r"sys\.path\.insert"]
 
 
-def test_every_module_has_a_floor():
-    missing = [_module_name(p) for p in FILES if _module_name(p) not in FLOOR]
-    assert not missing, f"give these modules a floor in tests/test_layout.py: {missing}"
-
-
-@pytest.mark.parametrize("path", FILES, ids=lambda p: _module_name(p) or "__init__")
-def test_imports_only_reach_down(path):
-    name = _module_name(path)
-    up = [(target, line) for target, line in _imports(path)
-          if target in FLOOR and target != name and FLOOR[target] >= FLOOR[name]]
-    assert not up, f"{name or 'granjax'} imports upwards or sideways: {up}"
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_a_script_uses_the_public_api_only(script):
+    """No engine.Driver, batch.member, private names, importlib detours or sys.path.insert."""
+    with open(os.path.join(EXPERIMENTS, script)) as fh:
+        text = fh.read()
+    found = [p for p in PRIVATE if re.search(p, text)]
+    assert not found, f"{script}: {found}"

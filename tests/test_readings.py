@@ -12,8 +12,7 @@ import pytest
 from conftest import HANG_TIMEOUT, TOL
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, os.path.join(ROOT, "experiments"))
-import readings  # noqa: E402
+from experiments import readings  # noqa: E402
 
 from granjax import fit  # noqa: E402
 
