@@ -22,6 +22,7 @@ from granjax import fit
 from conftest import HANG_TIMEOUT, TOL
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+EXPERIMENTS = os.path.join(ROOT, "experiments")
 from experiments import common  # noqa: E402
 
 L, G = 100.0, 981.0
@@ -530,7 +531,7 @@ def test_the_reference_regression_recovers_a_known_slope():
     """sensitivity_check.slopes on synthetic runs: b = b0 (1 + e (theta / theta0 - 1)) plus
     seed noise; the mean per-seed slope and the quadratic fit recover d b / d theta = b0 e /
     theta0, with a standard error that covers the truth."""
-    import sensitivity_check as sc
+    from experiments import sensitivity_check as sc
 
     rng = np.random.default_rng(3)
     theta = {"gamma_n": 700.0, "amplitude": 4.77, "box_side": 100.0}
