@@ -12,12 +12,12 @@ design.png`).
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(__file__))
-import common  # noqa: E402,F401  (switches on JAX's 64-bit types)
+if not __package__:  # run as a file: the repository root on the path, for the experiments package
+    sys.path.append(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from experiments import common  # noqa: E402,F401  (switches on JAX's 64-bit types)
 
 
 def main(argv=None):
@@ -31,7 +31,7 @@ def main(argv=None):
                    help="fresh seeds of the confirmation (default 8)")
     p.add_argument("--out-dir", default=common.DEFAULT_OUT_DIR)
     args = p.parse_args(argv)
-    design = importlib.import_module("granjax.design")
+    from granjax import design
     os.makedirs(args.out_dir, exist_ok=True)
     store = os.path.join(args.out_dir, "design-quick.h5" if args.quick else "design.h5")
     if args.quick:

@@ -23,9 +23,10 @@ import os
 import statistics
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import common  # noqa: E402
-import fig2  # noqa: E402
+if not __package__:  # run as a file: the repository root on the path, for the experiments package
+    sys.path.append(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from experiments import common  # noqa: E402
+from experiments import fig2  # noqa: E402
 
 from granjax.constants import GRAVITY, PAPER_BOX  # noqa: E402
 

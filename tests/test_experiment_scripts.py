@@ -1,0 +1,50 @@
+"""The experiment scripts as a package: they run from any folder, their default output folder
+is experiments/results beside them, and they use the library's public API only."""
+import os
+import re
+import subprocess
+import sys
+
+import pytest
+
+from conftest import HANG_TIMEOUT
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+EXPERIMENTS = os.path.join(ROOT, "experiments")
+SCRIPTS = sorted(f for f in os.listdir(EXPERIMENTS) if f.endswith(".py") and f != "__init__.py")
+
+
+@pytest.mark.parametrize("script", ["fig3_table.py", "model_parts.py", "readings.py", "speed_accuracy.py"])
+def test_a_script_runs_from_another_folder(script, tmp_path):
+    """--help from a folder outside the repository: the imports of the experiments package
+    (fig3_table -> fig3 -> fig2 -> common) resolve, and nothing is written there."""
+    env = {**os.environ, "PYTHONPATH": ROOT}
+    proc = subprocess.run([sys.executable, os.path.join(EXPERIMENTS, script), "--help"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=HANG_TIMEOUT, env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert "usage:" in proc.stdout
+    assert os.listdir(tmp_path) == []
+
+
+def test_the_default_output_folder_is_beside_the_scripts(tmp_path, monkeypatch):
+    from experiments import results_path
+
+    monkeypatch.chdir(ROOT)
+    assert results_path() == os.path.join("experiments", "results")
+    monkeypatch.chdir(tmp_path)
+    assert results_path("fig3.csv") == os.path.join(EXPERIMENTS, "results", "fig3.csv")
+    assert os.path.isfile(results_path("fig3.csv"))
+
+
+PRIVATE = [r"engine\.Driver", r"from granjax\.engine import .*Driver", r"from granjax\.batch import .*member",
+           r"batch\.member", r"import_module\(\"granjax", r"from granjax[a-z_.]* import _",
+           r"granjax\.[a-z_.]*\._[a-z]", r"sys\.path\.insert"]
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_a_script_uses_the_public_api_only(script):
+    """No engine.Driver, batch.member, private names, importlib detours or sys.path.insert."""
+    with open(os.path.join(EXPERIMENTS, script)) as fh:
+        text = fh.read()
+    found = [p for p in PRIVATE if re.search(p, text)]
+    assert not found, f"{script}: {found}"
