@@ -5,7 +5,8 @@ Fast cooling: every point starts from the same random fluidized state
 over the next ``average`` (the paper: 30 and 30).
 
 Slow cooling: one start per frequency; the end state of one amplitude starts the
-next, the amplitude divided by 1.2 each time. At the switch (a cycle boundary,
+next, the amplitude divided by at most 1.2 each time
+(:func:`slow_cooling_amplitudes`). At the switch (a cycle boundary,
 where x = 0 and the container moves at +A omega) the grains keep their positions
 and their *lab-frame* velocities: only the container's motion changes. One
 implementation, :func:`run_chains`, advances any number of such chains rung by
@@ -92,11 +93,23 @@ def continue_scene(scene: Scene, state, amplitude: float, **scene_kwargs) -> Sce
 
 
 def slow_cooling_amplitudes(start_velocity: float, stop_velocity: float, frequency: float,
-                            factor: float = 1.2) -> list:
-    """Amplitudes from A omega = start down to >= stop, divided by ``factor`` each time."""
+                            factor: float = 1.2, *, end_on_stop: bool = True) -> list:
+    """Amplitudes A of a slow-cooling ladder from A omega = ``start_velocity`` down to
+    ``stop_velocity`` (cm/s) at ``frequency`` (Hz), largest first.
+
+    ``end_on_stop`` (default): the last rung is ``stop_velocity`` itself, the rungs evenly
+    spaced in log, ceil(log(start / stop) / log(factor)) steps, so each divides A omega by at
+    most ``factor``. ``end_on_stop=False``: A omega divided by exactly ``factor`` each time, down
+    to the last rung at or above ``stop_velocity`` (the paper's grid, 2000 cm/s / 1.2^k).
+    """
     if not (start_velocity > 0 and stop_velocity > 0 and start_velocity >= stop_velocity and factor > 1):
         raise SceneError("slow cooling needs start >= stop > 0 and factor > 1")
     omega = 2 * math.pi * frequency
+    if end_on_stop:
+        span = math.log(start_velocity / stop_velocity)
+        steps = math.ceil(span / math.log(factor) - 1e-9)
+        velocities = [start_velocity * math.exp(-span * k / steps) for k in range(steps)] + [stop_velocity]
+        return [v / omega for v in velocities]
     out, v = [], start_velocity
     while v >= stop_velocity * (1 - 1e-9):
         out.append(v / omega)

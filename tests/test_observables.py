@@ -106,8 +106,23 @@ def test_slow_cooling_keeps_lab_velocities_at_the_switch():
     gj.run(nxt, cycles=1)  # runs from the overlapping end state
 
 
-def test_slow_cooling_amplitudes_divide_by_1_2():
-    amps = slow_cooling_amplitudes(2000.0, 600.0, 20.0)
+def test_slow_cooling_amplitudes_end_on_the_velocity_asked_for():
+    """The default ladder lands on the stop velocity, in equal log steps of at most 1.2, and no
+    more of them than the fixed 1.2 ladder needs to get there; 1000 -> 600 cm/s: 3 steps."""
+    omega = 2 * math.pi * 20.0
+    for start, stop in [(1000.0, 600.0), (2000.0, 600.0), (2000.0, 1.0), (700.0, 600.0), (720.0, 600.0)]:
+        v = np.array(slow_cooling_amplitudes(start, stop, 20.0)) * omega
+        ratios = v[:-1] / v[1:]
+        assert v[0] == pytest.approx(start) and v[-1] == pytest.approx(stop, rel=1e-12)
+        assert np.all(ratios <= 1.2 * (1 + 1e-12)) and np.allclose(ratios, ratios[0])
+        assert len(v) - 1 == math.ceil(math.log(start / stop) / math.log(1.2) - 1e-9)
+    v = np.array(slow_cooling_amplitudes(1000.0, 600.0, 20.0)) * omega
+    np.testing.assert_allclose(v, [1000.0, 1000.0 * 0.6 ** (1 / 3), 1000.0 * 0.6 ** (2 / 3), 600.0])
+    assert slow_cooling_amplitudes(600.0, 600.0, 20.0) == pytest.approx([600.0 / omega])
+
+
+def test_slow_cooling_amplitudes_fixed_ratio_divide_by_1_2():
+    amps = slow_cooling_amplitudes(2000.0, 600.0, 20.0, end_on_stop=False)
     v = np.array(amps) * 2 * math.pi * 20.0
     np.testing.assert_allclose(v[:-1] / v[1:], 1.2)
     assert v[0] == pytest.approx(2000.0) and v[-1] >= 600.0 and v[-1] / 1.2 < 600.0
