@@ -36,6 +36,7 @@ import re
 import subprocess
 import sys
 import tempfile
+import time
 
 import pytest
 
@@ -199,6 +200,7 @@ def _run_plan(plan_path: str) -> int:
     namespace = {"__name__": "__main__"}
     for block in plan:
         print(f"--- {block['where']} ({block['language']})", flush=True)
+        start = time.perf_counter()
         try:
             if block["language"] == "python":
                 exec(compile(block["text"], block["where"], "exec"), namespace)
@@ -207,7 +209,7 @@ def _run_plan(plan_path: str) -> int:
         except BaseException as e:  # noqa: BLE001: any failure of a block fails the document
             print(f"FAILED {block['where']}: {type(e).__name__}: {e}", flush=True)
             return 1
-        sys.stdout.flush()
+        print(f"--- {block['where']}: {time.perf_counter() - start:.0f} s", flush=True)
     return 0
 
 
