@@ -247,7 +247,7 @@ def velocity_grid(start, stop, factor=1.2):
 
     omega = 2 * math.pi  # at f = 1 Hz amplitudes and velocities differ by 2 pi
     try:
-        return [a * omega for a in slow_cooling_amplitudes(start, stop, 1.0, factor)]
+        return [a * omega for a in slow_cooling_amplitudes(start, stop, 1.0, factor, end_on_stop=False)]
     except SceneError as e:
         usage_error(f"--start-velocity {start:g}, --stop-velocity {stop:g}, --factor {factor:g}: {e}")
 
