@@ -43,27 +43,27 @@ COLUMN_DEFAULTS = {"integrator": "verlet", "steps_per_contact": 50.0, "n_seeds":
 # Eq. (4) is a steady-state rate: a point counts as steady (for the fits and the onset of
 # convection) when its two dissipation estimates agree this well.
 STEADY_MISMATCH = 0.1
-# Bounds of the options, as the granjax command's (granjax.cli).
+# Bounds of the options, as the granjax command's (granjax.cli.limits).
 MAX_SEED, MAX_CYCLES, MAX_BATCH, MAX_STEPS_PER_CONTACT = 2**32 - 1, 1e7, 4096, 1e6
 
 
 def number(what, **bounds):
-    """argparse type: a bounded finite number (:func:`granjax.cli.number`)."""
-    from granjax.cli import number as cli_number
+    """argparse type: a bounded finite number (:func:`granjax.cli.args.number`)."""
+    from granjax.cli.args import number as cli_number
 
     return cli_number(what, **bounds)
 
 
 def seed_set(text):
-    """argparse type: a seed count or list (:func:`granjax.cli.seed_set`)."""
-    from granjax.cli import seed_set as cli_seed_set
+    """argparse type: a seed count or list (:func:`granjax.cli.args.seed_set`)."""
+    from granjax.cli.args import seed_set as cli_seed_set
 
     return cli_seed_set(text)
 
 
 def devices(text):
     """argparse type: host devices, at most the usable cores."""
-    from granjax.cli import device_count
+    from granjax.cli.args import device_count
 
     return device_count(text)
 
@@ -145,8 +145,8 @@ def parser(description, *, quick, full):
 
 
 def add_workers(p):
-    """--workers and --dask, as the granjax sweep command's (:func:`granjax.cli.worker_count`)."""
-    from granjax.cli import dask_address, worker_count
+    """--workers and --dask, as the granjax sweep command's (:func:`granjax.cli.args.worker_count`)."""
+    from granjax.cli.args import dask_address, worker_count
 
     p.add_argument("--workers", type=worker_count, default=None,
                    help="worker processes of the sweep engine, a point or chain each at a time, longest first "
@@ -169,7 +169,7 @@ def default_workers(args) -> int:
             usage_error("--dask needs dask.distributed: pip install 'granjax[dask]'")
     if args.workers is not None or args.devices is not None or args.dask is not None:
         return args.workers or 1
-    from granjax.cli import usable_cores
+    from granjax.schedule import usable_cores
 
     return usable_cores() if jax.default_backend() == "cpu" else 1
 
@@ -230,7 +230,7 @@ def default_batch_size(devices=None):
     the user's wins), as ``granjax sweep --devices`` does; return the default batch: one scene
     per device on a CPU (one: a worker's batch), 16 on an accelerator
     (:func:`granjax.batch.default_batch_size`). Must run before JAX starts its backend."""
-    from granjax.cli import host_devices
+    from granjax.cli.args import host_devices
 
     if devices is not None:
         host_devices(devices)

@@ -141,7 +141,7 @@ def test_design_command_writes_a_resumable_store_and_a_plot(tmp_path, capsys):
 
 
 def test_the_command_line_settles_as_long_as_the_library():
-    from granjax import cli
+    from granjax.cli.limits import SETTLE_CYCLES
     from granjax.sensitivity import DEFAULT_DISCARD
 
-    assert cli.SETTLE_CYCLES == DEFAULT_DISCARD
+    assert SETTLE_CYCLES == DEFAULT_DISCARD

@@ -184,11 +184,12 @@ def test_a_dask_address_where_no_scheduler_answers_is_one_line_in_bounded_time(t
 
 
 def test_an_interrupted_sweep_says_what_its_store_holds(tmp_path):
+    from granjax.cli.sweep import _stored_so_far
     from test_hostile import _store
 
-    assert "nothing written" in cli._stored_so_far(str(tmp_path / "none.h5"))
+    assert "nothing written" in _stored_so_far(str(tmp_path / "none.h5"))
     _store(tmp_path / "s.h5")
-    assert "2 points are stored" in cli._stored_so_far(str(tmp_path / "s.h5"))
+    assert "2 points are stored" in _stored_so_far(str(tmp_path / "s.h5"))
 
 
 WATCHED = """

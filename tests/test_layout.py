@@ -10,7 +10,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1] / "granjax"
 # Floors, lowest first. The configuration at the ground; kernels; the step; batching; the one
 # host driver; observables; protocols and tools on the engine; sweeps and views; the CLI on top.
 FLOORS = [
-    ("_pytree", "errors"),
+    ("_pytree", "errors", "cli.limits"),
     ("scene",),
     ("contact", "walls", "integrators", "neighbors.capacity"),
     ("neighbors.pairs",),
@@ -21,10 +21,14 @@ FLOORS = [
     ("engine",),
     ("observables", "fit"),
     ("protocols", "collide", "bench", "calibrate", "io", "schedule"),
+    ("cli.args",),  # the command line's argparse types: JAX-free (see below)
     ("sensitivity", "sweep", "export"),
     ("design", "movie", "plot"),
     ("",),  # the package's __init__: the public API, re-exported
-    ("cli",),  # a thin layer over the public API
+    ("cli.messages", "cli.signals"),  # the command line: a thin layer over the public API
+    ("cli.checks",),
+    ("cli.run", "cli.sweep", "cli.plot", "cli.study", "cli.tools"),
+    ("cli",),
     ("__main__",),
 ]
 FLOOR = {name: k for k, names in enumerate(FLOORS) for name in names}
@@ -70,3 +74,57 @@ def test_imports_only_reach_down(path):
     up = [(target, line) for target, line in _imports(path)
           if target in FLOOR and target != name and FLOOR[target] >= FLOOR[name]]
     assert not up, f"{name or 'granjax'} imports upwards or sideways: {up}"
+
+
+# Every function of the command line (granjax/cli/) is at most this many lines, docstring
+# included, and every module of it under MAX_MODULE_LINES. Only granjax/cli/ is held to it:
+# a few library functions (build.paper_scene, collide.collide, simulate.contact_forces) are longer.
+MAX_FUNCTION_LINES = 60
+MAX_MODULE_LINES = 500
+CLI_FILES = sorted((ROOT / "cli").glob("*.py"))
+
+
+@pytest.mark.parametrize("path", CLI_FILES, ids=lambda p: _module_name(p))
+def test_the_command_lines_functions_and_modules_are_short(path):
+    text = path.read_text()
+    long = [(node.name, node.end_lineno - node.lineno + 1) for node in ast.walk(ast.parse(text))
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
+            and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES]
+    assert not long, f"{_module_name(path)}: functions over {MAX_FUNCTION_LINES} lines: {long}"
+    assert len(text.splitlines()) < MAX_MODULE_LINES
+
+
+def test_a_long_function_is_caught():
+    body = "\n".join(f"    x{k} = {k}" for k in range(MAX_FUNCTION_LINES))
+    (node,) = ast.parse(f"def f():\n{body}\n").body
+    assert node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES
+
+
+# The argparse types load without the granjax package (whose __init__ imports JAX): a package
+# object of their own stands for granjax.cli, so their relative import of .limits resolves
+# and nothing else of granjax runs. JAX must stay unloaded, and the types work.
+JAX_FREE = """
+import importlib.util, sys, types
+folder = sys.argv[1]
+package = types.ModuleType("cli_alone")
+package.__path__ = [folder]
+sys.modules["cli_alone"] = package
+spec = importlib.util.spec_from_file_location("cli_alone.args", folder + "/args.py")
+args = importlib.util.module_from_spec(spec)
+sys.modules["cli_alone.args"] = args
+spec.loader.exec_module(args)
+assert args.number("x", lo=0)("2.5") == 2.5 and args.seed_set("3") == (0, 1, 2)
+assert args.dask_address("local:2") == "local:2" and args.float_list("f", 10)("1,2") == [1.0, 2.0]
+loaded = sorted(m for m in sys.modules if m.split(".")[0] in ("jax", "jaxlib", "numpy", "granjax"))
+assert not loaded, loaded
+print("jax-free")
+"""
+
+
+def test_the_argparse_types_import_no_jax():
+    import subprocess
+    import sys
+
+    p = subprocess.run([sys.executable, "-c", JAX_FREE, str(ROOT / "cli")], capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 0 and p.stdout.strip() == "jax-free", p.stderr

@@ -1,0 +1,242 @@
+"""``granjax sensitivity``, ``calibrate`` and ``design``: derivatives of b, a material fit to a
+restitution table, and the gradient design of a bed (granjax.sensitivity, .calibrate, .design)."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import sys
+
+from .args import GRAINS, MAX_HOURS, number, png_path, out_path, seed_set
+from .checks import check_grains, check_output, guard_cycles, guard_total
+from .limits import (DEFAULT_MAX_HOURS, EXIT_UNSTABLE, MAX_FREQUENCY, MAX_SEEDS, MAX_SENS_CYCLES, MAX_VELOCITY,
+                     RADIUS_RANGE, SETTLE_CYCLES)
+from .messages import cli_terms, refuse
+
+
+def param_list(text):
+    from ..sensitivity import PARAMETERS
+
+    names = [t.strip() for t in text.split(",")]
+    bad = [n for n in names if n not in PARAMETERS]
+    if bad or not names or len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"expected distinct names among {','.join(PARAMETERS)}, got {text!r}")
+    return names
+
+
+def add_parsers(sub):
+    whole = number("a number of cycles", lo=0, hi=MAX_SENS_CYCLES, integer=True)
+    s = sub.add_parser("sensitivity", help="d b / d theta at a drive point, with standard errors over seeds")
+    s.add_argument("--frequency", type=number("a frequency in Hz", lo=0, hi=MAX_FREQUENCY, lo_open=True), default=20.0)
+    s.add_argument("--velocity", type=number("a velocity in cm/s", lo=0, hi=MAX_VELOCITY, lo_open=True), default=600.0)
+    s.add_argument("--params", type=param_list, default=["gamma_n", "amplitude", "box_side"],
+                   help="comma-separated parameters (default gamma_n,amplitude,box_side)")
+    s.add_argument("--seeds", type=seed_set, default=tuple(range(8)), metavar="N|S1,S2,...",
+                   help="8: seeds 0-7 (the default); 3,5,9: those seeds; at least 2")
+    s.add_argument("--spinup", type=whole, default=10, help="cycles at the base parameters, once per seed")
+    s.add_argument("--discard", type=whole, default=SETTLE_CYCLES,
+                   help=f"cycles each perturbed copy settles (default {SETTLE_CYCLES}: the bed's relaxation, "
+                        "docs/sensitivity.md)")
+    s.add_argument("--average", type=number("a number of cycles", lo=1, hi=MAX_SENS_CYCLES, integer=True), default=4)
+    s.add_argument("--rel-step", type=number("a relative step", lo=0, hi=0.5, lo_open=True), default=None,
+                   help="h / theta for every parameter (default: per parameter, docs/sensitivity.md)")
+    s.add_argument("--grains", type=GRAINS, default=500)
+    s.add_argument("--dtype", choices=("float32", "float64"), default="float32")
+    s.add_argument("--max-hours", type=MAX_HOURS, default=DEFAULT_MAX_HOURS,
+                   help="refuse a request that would take longer even at the fastest known speed (default 24)")
+    s.add_argument("--json", action="store_true")
+    c = sub.add_parser("calibrate", help="fit the material to a restitution table (CSV)")
+    c.add_argument("table", help="CSV (UTF-8) with a header: speed,e_n[,contact_time][,angle,e_t]")
+    c.add_argument("--fit", default=None, help="comma-separated among gamma_n,modulus,gamma_s,mu "
+                   "(default gamma_n,modulus with contact times, else gamma_n)")
+    c.add_argument("--radius", type=number("a radius in cm", lo=RADIUS_RANGE[0], hi=RADIUS_RANGE[1]), default=1.0)
+    c.add_argument("--accept-unconverged", action="store_true",
+                   help="exit 0 with a fit that did not converge or whose errors exceed its values (default: exit 3)")
+    c.add_argument("--max-hours", type=MAX_HOURS, default=DEFAULT_MAX_HOURS,
+                   help="refuse a table that would take longer even at the fastest known speed (default 24)")
+    c.add_argument("--json", action="store_true")
+    _design_parser(sub, whole)
+
+
+def bounds(text):
+    """argparse type: ``box_side=80:120,wall_radius=0.6:1.5`` -> {name: (lo, hi)}, each bound a
+    value the parameter can take (:func:`granjax.sensitivity.check_value`: box_side > 0, ...)."""
+    from ..scene import SceneError
+    from ..sensitivity import PARAMETERS, check_value
+
+    out = {}
+    for item in text.split(","):
+        m = re.fullmatch(r"\s*(\w+)\s*=\s*([^:]+):(.+)", item)
+        if not m or m.group(1) not in PARAMETERS or m.group(1) in out:
+            raise argparse.ArgumentTypeError(f"expected NAME=LO:HI,... with distinct names among "
+                                             f"{','.join(PARAMETERS)}, got {text!r}")
+        lo, hi = (number(f"a bound of {m.group(1)}")(v.strip()) for v in (m.group(2), m.group(3)))
+        if not hi > lo:
+            raise argparse.ArgumentTypeError(f"{m.group(1)}: the upper bound must exceed the lower, got {item!r}")
+        try:
+            check_value(m.group(1), lo)
+        except SceneError as e:
+            raise argparse.ArgumentTypeError(f"{item.strip()}: {e}") from None
+        out[m.group(1)] = (lo, hi)
+    return out
+
+
+def _design_parser(sub, whole):
+    d = sub.add_parser("design", help="maximise b at a drive point over geometry and material, by gradient")
+    d.add_argument("--frequency", type=number("a frequency in Hz", lo=0, hi=MAX_FREQUENCY, lo_open=True), default=20.0)
+    d.add_argument("--velocity", type=number("a velocity in cm/s", lo=0, hi=MAX_VELOCITY, lo_open=True), default=300.0)
+    d.add_argument("--params", type=param_list, default=["box_side", "wall_radius"],
+                   help="comma-separated design parameters (default box_side,wall_radius)")
+    d.add_argument("--bounds", type=bounds, default=None, metavar="NAME=LO:HI,...",
+                   help="bounds of every design parameter (default: its baseline value +- 20 %%)")
+    d.add_argument("--objective", choices=("damping", "damping_per_mass"), default="damping",
+                   help="b (default), or b per gram of grains (differs where the grains' mass changes: "
+                        "radius_scale)")
+    d.add_argument("--seeds", type=seed_set, default=tuple(range(4)), metavar="N|S1,S2,...",
+                   help="seeds of the estimates (default 4: seeds 0-3; at least 2)")
+    d.add_argument("--confirm-seeds", type=number("a number of seeds", lo=2, hi=MAX_SEEDS, integer=True),
+                   default=None,
+                   help="fresh seeds (10000, 10001, ...) of the confirmation (default: as many as --seeds)")
+    d.add_argument("--spinup", type=whole, default=5, help="cycles at the baseline, once per seed (default 5)")
+    d.add_argument("--discard", type=whole, default=SETTLE_CYCLES,
+                   help=f"cycles each design settles (default {SETTLE_CYCLES})")
+    d.add_argument("--average", type=number("a number of cycles", lo=1, hi=MAX_SENS_CYCLES, integer=True), default=4,
+                   help="cycles averaged (default 4)")
+    d.add_argument("--iterations", type=number("a number of iterations", lo=1, hi=1000, integer=True), default=5)
+    d.add_argument("--learning-rate", type=number("a learning rate", lo=0, hi=1, lo_open=True), default=0.15,
+                   help="Adam's first step in the bounds' scale (default 0.15; decays by 0.7 an iteration)")
+    d.add_argument("--grains", type=GRAINS, default=500)
+    d.add_argument("--dtype", choices=("float32", "float64"), default="float32")
+    d.add_argument("--out", type=out_path, default="granjax-design.h5",
+                   help="the path store, written after every iteration (default granjax-design.h5)")
+    d.add_argument("--resume", action="store_true", help="continue the design in --out")
+    d.add_argument("--plot", type=png_path, default=None, help="draw the path and the confirmation (PNG)")
+    d.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    d.add_argument("--max-hours", type=MAX_HOURS, default=DEFAULT_MAX_HOURS,
+                   help="refuse a design that would take longer even at the fastest known speed (default 24)")
+
+
+def _guard_design(args):
+    """Refuse before any compute a design whose bounds reach a bed that cannot exist (the
+    grains fill more of the smallest box, or at the largest radius_scale, than random placement
+    reaches: :func:`granjax.build.check_fill`) or whose cost is past --max-hours."""
+    from ..build import check_fill
+    from ..scene import PAPER_BOX, PAPER_RADII, SceneError
+
+    bounds = args.bounds or {n: (0.8 * v, 1.2 * v) for n, v in (("box_side", PAPER_BOX), ("radius_scale", 1.0))
+                             if n in args.params}  # the default: the baseline +- 20 %
+    box, scale = bounds.get("box_side", (PAPER_BOX,))[0], bounds.get("radius_scale", (1.0, 1.0))[1]
+    try:
+        check_fill(args.grains, (PAPER_RADII[0] * scale, PAPER_RADII[1] * scale), box)
+    except SceneError as e:
+        refuse("design", f"--bounds reach a bed that cannot exist (box_side {box:g}, radius_scale {scale:g}): {e}")
+    seeds, members = len(args.seeds), 2 * len(args.params) + 1
+    confirm = args.confirm_seeds or seeds
+    runs = [(args.spinup, seeds), (args.discard + args.average, seeds * members * args.iterations),
+            (args.spinup + args.discard + args.average, 2 * confirm)]
+    guard_cycles("design", args, runs, ("cycles (--spinup, --discard, --average)",
+                                         "--seeds, --params, --iterations, --confirm-seeds or cycles"))
+
+
+def cmd_design(args):
+    from .. import SimulationError
+    from ..design import design
+    from ..io import DESIGN_SCHEMA
+
+    check_grains("design", args.grains)
+    if len(args.seeds) < 2:
+        refuse("design", "--seeds: at least 2 (a standard error over seeds)")
+    if args.bounds is not None and set(args.bounds) != set(args.params):
+        refuse("design", f"--bounds: give bounds for exactly the --params {','.join(args.params)}")
+    _guard_design(args)
+    if os.path.exists(args.out) and not args.resume:
+        refuse("design", f"{args.out} exists: pass --resume to continue that design, or choose another --out")
+    check_output("design", args.out, schema=DESIGN_SCHEMA, overwrite=True, hint="")
+    if args.plot:
+        check_output("design", args.plot, schema="png", overwrite=True, hint="")
+    try:
+        r = design(args.frequency, args.velocity, params=tuple(args.params), bounds=args.bounds,
+                   objective=args.objective, seeds=list(args.seeds), spinup=args.spinup, discard=args.discard,
+                   average=args.average, iterations=args.iterations, learning_rate=args.learning_rate,
+                   store=args.out, confirm_seeds=args.confirm_seeds or len(args.seeds), n_grains=args.grains,
+                   dtype=args.dtype)
+    except SimulationError as e:
+        print(f"granjax design: {cli_terms(e)} (the path so far is in {args.out}; --resume continues it)",
+              file=sys.stderr)
+        return EXIT_UNSTABLE
+    if args.plot:
+        from .. import plot
+
+        plot.design_path(r, args.plot)
+    if args.json:
+        print(json.dumps(r))
+        return 0
+    for k, step in enumerate(r["path"]):
+        where = ", ".join(f"{n} = {v:.4g}" for n, v in step["theta"].items())
+        print(f"  {k}: {where}: {r['objective']} {step['objective']:.4g} +- {step['objective_stderr']:.2g}")
+    c = r["confirmation"]
+    print(f"confirmed on {len(c['seeds'])} fresh seeds: b {c['baseline_damping']:.4g} +- {c['baseline_stderr']:.2g} "
+          f"-> {c['optimum_damping']:.4g} +- {c['optimum_stderr']:.2g} 1/s, gain {c['gain']:.3f} +- "
+          f"{c['gain_stderr']:.3f} ({r['wall_seconds']:.0f} s); written {args.out}"
+          + (f" and {args.plot}" if args.plot else ""))
+    return 0
+
+
+def cmd_sensitivity(args):
+    from .. import SimulationError
+    from ..sensitivity import sensitivity
+
+    check_grains("sensitivity", args.grains)
+    if len(args.seeds) < 2:
+        refuse("sensitivity", "--seeds: at least 2 (a standard error over seeds)")
+    seeds, members = len(args.seeds), 2 * len(args.params) + 1  # a seed's batch: the base and theta +- h
+    guard_cycles("sensitivity", args, [(args.spinup, seeds), (args.discard + args.average, seeds * members)],
+                  ("cycles (--spinup, --discard, --average)", "--seeds, --params or cycles (--spinup, --discard, "
+                                                              "--average)"))
+    try:
+        r = sensitivity(args.frequency, args.velocity, params=tuple(args.params), seeds=list(args.seeds),
+                        spinup=args.spinup, discard=args.discard, average=args.average, rel_step=args.rel_step,
+                        n_grains=args.grains, dtype=args.dtype)
+    except SimulationError as e:
+        print(f"granjax sensitivity: {cli_terms(e)}", file=sys.stderr)
+        return EXIT_UNSTABLE
+    if args.json:
+        print(json.dumps(r))
+        return 0
+    print(f"b = {r['damping']:.4g} +- {r['damping_stderr']:.2g} 1/s over {len(r['seeds'])} seeds "
+          f"({r['wall_seconds']:.0f} s)")
+    for name, v in r["sensitivity"].items():
+        print(f"  d b / d {name:12s} {v['value']:+.4g} +- {v['stderr']:.2g}   elasticity {v['elasticity']:+.3g}")
+    return 0
+
+
+def cmd_calibrate(args):
+    from ..calibrate import ITERATIONS, MATERIAL, calibrate, doubts, read_table, rollout_steps
+
+    table = read_table(args.table)  # checked: UTF-8 text, columns, rows, physical ranges
+    if args.fit is None:
+        fit = ("gamma_n", "modulus") if "contact_time" in table else ("gamma_n",)
+    else:
+        fit = tuple(t.strip() for t in args.fit.split(","))
+        if not fit or any(f not in MATERIAL for f in fit):
+            refuse("calibrate", f"--fit: names among {','.join(MATERIAL)}, got {args.fit!r}")
+    # every impact is a two-disk rollout at each L-BFGS iteration (at least one evaluation each)
+    per_impact = rollout_steps() * ITERATIONS
+    guard_total("calibrate", per_impact, per_impact * table["speed"].size, 2, args.max_hours,
+                 ("impacts", "impacts (rows of the table)"))
+    r = calibrate(table, fit=fit, radius=args.radius)
+    doubt = doubts(r)
+    if args.json:
+        print(json.dumps(r))
+    else:
+        for name in r["fit"]:
+            print(f"{name:10s} {r['values'][name]:.6g} +- {r['stderr'][name]:.2g}")
+        print(f"residual rms {r['residual_rms']:.3g} over {r['n_values']} values"
+              + (f"; NOT TO BE TRUSTED: {'; '.join(doubt)}" if doubt else ""))
+    if not doubt:
+        return 0
+    accepted = " (accepted: --accept-unconverged)" if args.accept_unconverged else \
+        " (exit 3; --accept-unconverged takes it anyway)"
+    print(f"granjax calibrate: the fit is not to be trusted: {'; '.join(doubt)}{accepted}", file=sys.stderr)
+    return 0 if args.accept_unconverged else EXIT_UNSTABLE

@@ -1,0 +1,227 @@
+"""``granjax sweep``: a batched, resumable sweep over the (A, omega) plane into an HDF5 store."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+
+from .args import (GRAINS, MAX_HOURS, SEED, dask_address, device_count, float_list, grid, host_devices, number,
+                   out_path, seed_set, worker_count)
+from .checks import check_grains, given_without, guard_steps
+from .limits import (DEFAULT_MAX_HOURS, MAX_BATCH, MAX_CYCLES, MAX_FREQUENCY, MAX_POINTS, MAX_SEED,
+                     MAX_STEPS_PER_CONTACT, MAX_VELOCITY)
+from .messages import cli_terms, refuse
+from .signals import on_interrupt
+
+
+def add_parser(sub):
+    w = sub.add_parser("sweep", help="a batched, resumable sweep over the (A, omega) plane", description=(
+        "Every frequency with every velocity (fast cooling: every point from the standard fluidized "
+        "start, batched), or one chain per frequency down the velocities (slow cooling: batched across "
+        "frequencies). --grid gives the points in the paper's scaled units instead."))
+    w.add_argument("--frequencies", type=float_list("frequencies in Hz", MAX_FREQUENCY), default=None,
+                   help="Hz, comma-separated")
+    w.add_argument("--velocities", type=float_list("velocities in cm/s", MAX_VELOCITY), default=None,
+                   help="A omega in cm/s, comma-separated")
+    w.add_argument("--grid", type=grid, default=None, metavar="A_LO:A_HI:NA,W_LO:W_HI:NW",
+                   help="log-spaced scaled amplitudes A/L and scaled frequencies omega/sqrt(g/L) (fast only)")
+    w.add_argument("--max-velocity", type=number("a velocity in cm/s", lo=0, lo_open=True), default=None,
+                   help="with --grid: drop points with A omega above this (cm/s)")
+    w.add_argument("--protocol", choices=("fast", "slow"), default="fast")
+    w.add_argument("--cycles", type=number("a number of cycles", lo=1, hi=MAX_CYCLES, integer=True), default=None,
+                   help="cycles averaged (default 30); as many again are discarded unless --discard")
+    w.add_argument("--discard", type=number("a number of cycles", lo=0, hi=MAX_CYCLES, integer=True), default=None)
+    w.add_argument("--seed", type=SEED, default=0, help=f"0 to {MAX_SEED} (default 0)")
+    w.add_argument("--grains", type=GRAINS, default=500)
+    w.add_argument("--dtype", choices=("float32", "float64"), default="float32")
+    w.add_argument("--variant", choices=("literal", "shear_without_meff", "smooth_walls", "fill_20", "stiff_10",
+                            "stiff_10_gamma_kept", "stiff_100"),
+                   default="literal", help="a reading of the paper where it is ambiguous (README, 'Variants')")
+    w.add_argument("--integrator", choices=("verlet", "gear", "euler"), default="verlet",
+                   help="time-stepping scheme (default verlet; 'gear' with --steps-per-contact 20 is the "
+                        "fast setting for b, README 'Speed against accuracy')")
+    w.add_argument("--steps-per-contact", type=number("a number of steps", lo=0, hi=MAX_STEPS_PER_CONTACT,
+                                                      lo_open=True),
+                   default=50.0, help="dt = t_c / this (default 50)")
+    w.add_argument("--batch-size", type=number("a batch size", lo=1, hi=MAX_BATCH, integer=True), default=None,
+                   help="points per batch (default: on a CPU one per host device, i.e. per core; 16 on an "
+                        "accelerator)")
+    w.add_argument("--devices", type=device_count, default=None,
+                   help="on a CPU with --workers 1: host devices to shard each batch over in one process")
+    w.add_argument("--workers", type=worker_count, default=None,
+                   help="worker processes, one point or chain each at a time, longest first (default: one "
+                        "per usable core on a CPU, 1 on an accelerator; 1: in this process)")
+    w.add_argument("--seeds", type=seed_set, default=None, metavar="N|S1,S2,...",
+                   help="a seed ensemble: 8 runs every point with seeds 0-7, 3,5,9 with those; the store "
+                        "keeps every record, plots use the mean and its standard error")
+    w.add_argument("--dask", type=dask_address, default=None, metavar="tcp://HOST:8786|local:N",
+                   help="run the points on a Dask cluster (pip install 'granjax[dask]'; docs/sweeps.md)")
+    w.add_argument("--out", type=out_path, default="sweep.h5")
+    w.add_argument("--resume", action="store_true",
+                   help="continue the sweep stored in --out (none there yet: a fresh sweep, and it says so)")
+    w.add_argument("--max-hours", type=MAX_HOURS, default=DEFAULT_MAX_HOURS,
+                   help="refuse a sweep that would take longer even at the fastest known speed (default 24)")
+    w.add_argument("--json", action="store_true", help="print the counts and the store path as JSON")
+    w.add_argument("--no-progress", action="store_true")
+
+
+def _sweep_spec(args):
+    from ..sweep import check_spec, grid_spec, scaled_grid
+
+    average = args.cycles if args.cycles is not None else 30
+    discard = args.discard if args.discard is not None else average
+    common = dict(protocol=args.protocol, discard=discard, average=average, seed=args.seed,
+                  n_grains=args.grains, dtype=args.dtype, variant=args.variant,
+                  integrator=args.integrator, steps_per_contact=float(args.steps_per_contact))
+    if args.seeds is not None:
+        if args.seed != 0:
+            refuse("sweep", "give either --seed or --seeds")
+        if len(args.seeds) > 1:
+            common["seeds"] = args.seeds
+        else:
+            common["seed"] = args.seeds[0]
+    if args.workers is not None and args.workers > 1 and args.devices is not None:
+        refuse("sweep", "--devices shards the batches of one process: it goes with --workers 1")
+    if args.dask is not None and (args.workers is not None or args.devices is not None):
+        refuse("sweep", "--dask runs on the cluster's workers: leave out --workers and --devices")
+    if args.dask is not None:
+        _check_dask(args.dask)
+    check_grains("sweep", args.grains)
+    if args.grid is not None:
+        if args.frequencies or args.velocities:
+            refuse("sweep", "give either --grid or --frequencies and --velocities")
+        if args.protocol != "fast":
+            refuse("sweep", "--grid is for fast cooling")
+        import numpy as np
+
+        a_lo, a_hi, na, w_lo, w_hi, nw = args.grid
+        spec = scaled_grid(np.geomspace(a_lo, a_hi, na), np.geomspace(w_lo, w_hi, nw),
+                           max_velocity=args.max_velocity, **common)
+    else:
+        given_without("sweep", args, ("max_velocity",), "--grid")
+        if not args.frequencies or not args.velocities:
+            refuse("sweep", "give --frequencies and --velocities (or --grid)")
+        if len(args.frequencies) * len(args.velocities) > MAX_POINTS:
+            refuse("sweep", f"{len(args.frequencies) * len(args.velocities)} points, at most {MAX_POINTS}")
+        spec = grid_spec(args.frequencies, args.velocities, **common)
+    check_spec(spec)
+    if max(spec.velocities) > MAX_VELOCITY or max(spec.frequencies) > MAX_FREQUENCY:
+        refuse("sweep", f"the grid reaches A omega = {max(spec.velocities):.3g} cm/s (at most {MAX_VELOCITY:g}) "
+                         f"or f = {max(spec.frequencies):.3g} Hz (at most {MAX_FREQUENCY:g}): use --max-velocity")
+    return spec
+
+
+def _sweep_plan(args, spec):
+    """Every point's steps, bounded from above (scene rules, step counter, ETA) before compute.
+
+    dt depends on A omega, not on f (the impact speed the rule plans for is 2 A omega plus the
+    fall over the box), so one scene per velocity at the lowest frequency gives every point's
+    time step; over 40 velocities, the extreme ones stand for all (a bound, not the count)."""
+    from .. import paper_scene
+
+    f_low = min(spec.frequencies)
+    vs = sorted(set(spec.velocities))
+    probe = vs if len(vs) <= 40 else [vs[0], vs[-1]]
+    dt = {}
+    for v in probe:
+        scene = paper_scene(frequency=f_low, velocity=v, seed=spec.seed, n_grains=spec.n_grains,
+                            dtype=spec.dtype, **spec.scene_options())
+        dt[v] = float(scene.params.dt)
+    shortest = min(dt.values())
+    cycles = spec.discard + spec.average
+    steps = [cycles * math.ceil(1.0 / (f * dt.get(v, shortest))) for f, v, _, _, _ in spec.members()]
+    guard_steps("sweep", steps, scene.config.n_total, args.max_hours)
+
+
+def _open_store(args, spec):
+    from ..io import FileError
+    from ..sweep import SweepStore
+
+    try:
+        store = SweepStore.open(args.out, spec, resume=args.resume)
+    except FileError as e:
+        if e.kind == "exists":
+            refuse("sweep", f"{args.out} exists: pass --resume to continue that sweep, or choose another --out")
+        if e.kind == "spec":
+            refuse("sweep", f"{e}".replace("choose another path", "choose another --out"))
+        refuse("sweep", str(e))
+    if args.resume and not store.resumed:
+        print(f"granjax sweep: --resume: no store at {args.out} yet; starting a fresh sweep", file=sys.stderr)
+    return store
+
+
+def _default_workers(args) -> int:
+    """--workers, else one per usable core on a CPU and 1 on an accelerator (whose one device
+    takes whole batches: --batch-size)."""
+    if args.workers is not None or args.devices is not None or args.dask is not None:
+        return args.workers or 1
+    import jax
+
+    from ..schedule import usable_cores
+
+    return usable_cores() if jax.default_backend() == "cpu" else 1
+
+
+def _check_dask(address):
+    """--dask: dask.distributed installed, and a scheduler answering at a tcp:// or tls://
+    address within granjax.schedule.DASK_CONNECT_TIMEOUT seconds (before any compute)."""
+    try:
+        import dask.distributed  # noqa: F401
+    except ImportError:
+        refuse("sweep", "--dask needs dask.distributed: pip install 'granjax[dask]' (or 'dask[distributed]')")
+    from ..schedule import ClusterError, check_scheduler
+
+    try:
+        check_scheduler(address)
+    except ClusterError as e:
+        refuse("sweep", f"--dask: {e}")
+
+
+def _stored_so_far(path) -> str:
+    """What an interrupted sweep leaves, read from the store on disk (the words after
+    "interrupted")."""
+    if not os.path.exists(path):
+        return " before the first batch was stored; nothing written"
+    from ..sweep import read_store
+
+    counts = read_store(path).counts()
+    return f"; {counts['ok'] + counts['failed']} points are stored in {path}; rerun with --resume to continue"
+
+
+def cmd_sweep(args):
+    spec = _sweep_spec(args)
+    store = _open_store(args, spec)  # the writer lock, held from here to the end
+    on_interrupt(lambda: _stored_so_far(args.out))
+    try:
+        _sweep_plan(args, spec)
+        if args.devices is not None:
+            host_devices(args.devices)
+        from ..sweep import run_sweep
+
+        workers = _default_workers(args)
+        if args.batch_size is None:
+            from ..batch import default_batch_size
+
+            args.batch_size = default_batch_size()
+        try:
+            run_sweep(store, batch_size=args.batch_size, progress=not args.no_progress, workers=workers,
+                      dask=args.dask)
+        except KeyboardInterrupt:
+            done = store.counts()["ok"] + store.counts()["failed"]
+            where = (f"{done} points are stored in {args.out}; rerun with --resume to continue"
+                     if os.path.exists(args.out) else "before the first batch was stored; nothing written")
+            print(f"granjax sweep: interrupted {where}", file=sys.stderr)
+            return 130
+    finally:
+        store.close()
+    counts = store.counts()
+    if args.json:
+        print(json.dumps({"out": args.out, **counts}))
+    else:
+        print(f"granjax sweep: {counts['ok']} points done, {counts['failed']} failed; written {args.out}")
+        for r in store.records:
+            if r["status"] == "failed":
+                print(f"  failed: f = {r['frequency']:g} Hz, A omega = {r['velocity']:.4g} cm/s: "
+                      f"{cli_terms(r['message'])}")
+    return 0
