@@ -2,10 +2,9 @@
 fit, the step counter and the ETA guard, outputs and their writer locks, input files."""
 from __future__ import annotations
 
-import math
 import os
 
-from .limits import FASTEST_RATE, MAX_FILL, MAX_STEPS
+from .limits import FASTEST_RATE, MAX_STEPS
 from .messages import refuse
 
 
@@ -17,17 +16,32 @@ def given_without(cmd, args, names, needed):
 
 
 def max_grains() -> int:
-    """The most grains random sequential addition can place in the paper's box (a 55 % fill of
-    its inside: the recipe jams near there)."""
+    """The most grains the paper's recipe can place: the largest count that the library's
+    fill rule (:func:`granjax.build.check_fill`) admits inside the paper's box, within its wall
+    disks (radius 1 cm) and their 0.05 cm gap, where random sequential addition puts them."""
+    from ..build import check_fill
+    from ..errors import SceneError
     from ..scene import PAPER_BOX, PAPER_RADII
 
-    lo, hi = PAPER_RADII
-    mean_area = math.pi * (hi**3 - lo**3) / (3 * (hi - lo))  # pi <R^2>, R uniform in [lo, hi]
-    inside = (PAPER_BOX - 2 * (1.0 + 0.05)) ** 2  # within the wall disks (radius 1 cm) and the gap
-    return int(MAX_FILL * inside / mean_area)
+    def fits(n):
+        try:
+            check_fill(n, PAPER_RADII, PAPER_BOX - 2 * (1.0 + 0.05))
+        except SceneError:
+            return False
+        return True
+
+    lo, hi = 1, 2  # bisection: lo fits, hi does not
+    while fits(hi):
+        lo, hi = hi, 2 * hi
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (mid, hi) if fits(mid) else (lo, mid)
+    return lo
 
 
 def check_grains(cmd, n):
+    from ..build import MAX_FILL
+
     most = max_grains()
     if n > most:
         refuse(cmd, f"--grains {n}: at most {most} fit in the paper's box (a {MAX_FILL:.0%} fill)")

@@ -33,8 +33,6 @@ RECORDS_PER_CYCLE = 20
 # sensitivity and design run batches as a sweep does; calibrate batches two-disk rollouts.
 FASTEST_RATE = {"run": 3e7, "sweep": 1e8, "sensitivity": 1e8, "design": 1e8, "calibrate": 1e8}
 DEFAULT_MAX_HOURS = 24.0
-# The densest random fill of the paper's recipe: random sequential addition jams near 55 %.
-MAX_FILL = 0.55
 MAX_SEEDS = 1024  # --confirm-seeds of design
 # granjax.sensitivity.DEFAULT_DISCARD (not imported here: JAX must not start before the checks)
 SETTLE_CYCLES = 12
