@@ -25,6 +25,7 @@ from typing import Optional
 import jax.numpy as jnp
 import numpy as np
 
+from .errors import Field
 from .integrators import SCHEMES, STABILITY_LIMIT
 from .scene import (
     DTYPES,
@@ -280,7 +281,7 @@ def check_recipe_types(variant, n_grains, seed, radius_range) -> int:
     if not isinstance(variant, str) or variant not in VARIANTS:
         raise SceneError(f"variant must be one of {tuple(VARIANTS)}, got {variant!r}")
     if isinstance(n_grains, (bool, np.bool_)) or not isinstance(n_grains, (int, np.integer)):
-        raise SceneError(f"n_grains must be a positive integer, got {n_grains!r}")
+        raise SceneError(Field("n_grains"), f" must be a positive integer, got {n_grains!r}", field="n_grains")
     if isinstance(radius_range, (str, bytes)) or not hasattr(radius_range, "__len__") or len(radius_range) != 2:
         raise SceneError(f"radius range must be (min, max), got {radius_range!r}")
     return check_seed(seed)
@@ -463,8 +464,7 @@ def time_step(disks, box: Container, drv: Drive, prt: Parts, num: Numerics, modu
     if dt > dt_max and not num.allow_unstable_dt:
         raise SceneError(
             f"dt = {dt:.6g} s exceeds the stability bound {dt_max:.6g} s ({num.integrator}, peak Hertz "
-            f"stiffness at impact speed {impact:.0f} cm/s; contact time {t_c:.3g} s). "
-            f"Use a smaller dt or dt=None for the automatic rule")
+            f"stiffness at impact speed {impact:.0f} cm/s; contact time {t_c:.3g} s).", field="dt", advice="smaller_dt")
     check_float32_resolution(drv.amplitude * omega, dt, box.box_side, num)
     return dt, steps_per_cycle
 
@@ -482,8 +482,7 @@ def check_float32_resolution(drive_speed: float, dt: float, box_side: float, num
             f"float32 cannot resolve this drive: at A omega = {drive_speed:.3g} cm/s the container "
             f"moves {drive_speed * dt:.2g} cm a step, {per_step:.0f} float32 spacings ({spacing:.2g} cm "
             f"at x = {box_side:g} cm; at least {FLOAT32_MIN_SPACINGS:.0f} needed): collisions at that "
-            f"speed would lose their damping to rounding. Use dtype='float64' "
-            f"(or allow_coarse_float32=True to run anyway)")
+            f"speed would lose their damping to rounding.", field="dtype", advice="float64")
 
 
 def make_config(radius, box: Container, prt: Parts, num: Numerics, wall_per_side: int) -> Config:
@@ -632,7 +631,7 @@ def paper_scene(
         amplitude = velocity / omega if omega > 0 else 0.0
     amplitude = finite("amplitude", amplitude, nonnegative=True)
     if not isinstance(n_grains, (int, np.integer)) or n_grains < 1:
-        raise SceneError(f"n_grains must be a positive integer, got {n_grains!r}")
+        raise SceneError(Field("n_grains"), f" must be a positive integer, got {n_grains!r}", field="n_grains")
     lo, hi = (finite("radius", r, positive=True) for r in radius_range)
     check_fill(n_grains, (lo, hi), finite("box side", box_side, positive=True))
     if hi < lo:

@@ -28,6 +28,7 @@ from .build import paper_scene
 from .engine import run_scenes
 from .io import StoreLock, annotate_design, read_design, write_design
 from .observables import damping
+from .errors import Field
 from .scene import SceneError
 from .sensitivity import (DEFAULT_DISCARD, check_names, estimate, parameter_value, spun_up, steps_for,
                           with_parameter)
@@ -70,9 +71,10 @@ def _resume(path, problem: dict):
         raise SceneError(f"{path} holds another design (its problem was not stored with it): give a new store")
     differ = [k for k in sorted(set(stored) | set(problem)) if stored.get(k) != problem.get(k)]
     if differ:
-        what = "; ".join(f"{k} {_show(stored.get(k))} there, {_show(problem.get(k))} here" for k in differ)
-        raise SceneError(f"{path} holds another design ({what}): resume with the same options, or give a "
-                         f"new store")
+        what = [piece for k in differ for piece in ("; ", Field(k), f" {_show(stored.get(k))} there, "
+                                                                    f"{_show(problem.get(k))} here")][1:]
+        raise SceneError(f"{path} holds another design (", *what, "): resume with the same options, or give a "
+                         "new store", field=tuple(differ))
     return d["rows"], d["optimiser"]
 
 

@@ -371,13 +371,7 @@ def raise_failure(scene: Scene, failure: MemberFailure):
     n_good = failure.step - 1 - int(good.step)
     if n_good > 0:
         good = jax.jit(rollout, static_argnums=(0, 3))(config, params, good, n_good)
-    if failure.fault_code & (FAULT_NONFINITE | FAULT_OUTSIDE):
-        advice = "a smaller dt (or the automatic rule) usually cures this"
-    else:
-        advice = ("at strong drives this soft material crushes grains nearly through each other "
-                  "whatever the dt (docs/numerics.md, 'deep overlaps are physics'); a larger fault_overlap "
-                  "relaxes the limit")
+    advice = "unstable_dt" if failure.fault_code & (FAULT_NONFINITE | FAULT_OUTSIDE) else "deep_overlap"
     raise SimulationError(
-        f"simulation unstable at step {failure.step} (t = {failure.time:.6g} s): {failure.message}. "
-        f"The last good state (step {failure.step - 1}) is attached as .state; {advice}.",
-        step=failure.step, time=failure.time, state=good, fault_code=failure.fault_code)
+        f"simulation unstable at step {failure.step} (t = {failure.time:.6g} s): {failure.message}.",
+        step=failure.step, time=failure.time, state=good, fault_code=failure.fault_code, advice=advice)

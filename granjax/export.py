@@ -126,8 +126,7 @@ def _read_snapshots(f, path, which) -> Snapshots:
         raise SceneError(f"{path} is not a granjax run file (no disks/radius or drive attributes)")
     if which == "snapshots":
         if "snapshots" not in f or "snapshots/time" not in f or len(f["snapshots/time"]) == 0:
-            raise SceneError(f"{path} holds no snapshots: run with snapshots "
-                             "(granjax.run(..., snapshot_every_chunk=True) or granjax run --snapshots)")
+            raise SceneError(f"{path} holds no snapshots:", field="snapshot_every_chunk", advice="snapshots")
         data = {k: f["snapshots/" + k][()] for k in _FIELDS}
     else:
         g = f[which]

@@ -28,6 +28,7 @@ from . import neighbors as nb
 from ._pytree import batch_of_one, first_member, pytree_dataclass
 from .contact import Material, disk_contact, plane_contact
 from .integrators import SCHEMES
+from .errors import ADVICE
 from .scene import Config, Params, Scene, wide_dtype
 from .walls import (
     backstop_compression,
@@ -54,9 +55,15 @@ def fault_message(code: int) -> str:
 
 
 class SimulationError(RuntimeError):
-    """A run went unstable. ``state`` is the last good state (end of step ``step - 1``)."""
+    """A run went unstable. ``state`` is the last good state (end of step ``step - 1``).
 
-    def __init__(self, message, *, step, time, state, fault_code):
+    ``advice``: a key of :data:`granjax.errors.ADVICE` (what usually cures it), said after the
+    message with where the last good state is; ``reason`` is the message without them."""
+
+    def __init__(self, message, *, step, time, state, fault_code, advice=None):
+        self.reason, self.advice = message, advice
+        if advice is not None:
+            message = f"{message} The last good state (step {step - 1}) is attached as .state; {ADVICE[advice]}."
         super().__init__(message)
         self.step = step
         self.time = time

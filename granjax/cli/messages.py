@@ -18,25 +18,30 @@ def refuse(cmd, message):
     raise UsageError(f"granjax {cmd}: {message}")
 
 
-# Library messages name Python arguments; the command line says its options instead.
-_CLI_TERMS = (
-    (r"Use a smaller dt or dt=None for the automatic rule", "Use a smaller --dt, or leave --dt out"),
-    (r"Use dtype='float64' \(or allow_coarse_float32=True to run anyway\)", "Use --dtype float64"),
-    (r"a smaller dt \(or the automatic rule\)", "a smaller --dt (or leaving it out)"),
-    (r"The last good state \(step \d+\) is attached as \.state; (\w)", lambda m: m.group(1).upper()),
-    (r"; make_scene\(fault_overlap=\.\.\.\) relaxes the limit", ""),
-    (r"dt=None", "no --dt"),
-    (r"n_grains", "--grains"),
-    (r"run with snapshots \(granjax\.run\(\.\.\., snapshot_every_chunk=True\) or granjax run --snapshots\)",
-     "run it with granjax run --snapshots"),
-)
+# The library's arguments the command line calls by another name (the error's Field pieces);
+# the others (dt, dtype, seed, ...) are the names of its options already.
+FIELD_OPTIONS = {"n_grains": "--grains"}
+# The library's advice (granjax.errors.ADVICE keys) in the command line's words.
+ADVICE = {
+    "smaller_dt": "Use a smaller --dt, or leave --dt out",
+    "float64": "Use --dtype float64",
+    "snapshots": "run it with granjax run --snapshots",
+    "unstable_dt": "A smaller --dt (or leaving it out) usually cures this.",
+    "deep_overlap": ("At strong drives this soft material crushes grains nearly through each other whatever "
+                     "the dt (docs/numerics.md, 'deep overlaps are physics'); a larger fault_overlap relaxes "
+                     "the limit."),
+}
 
 
-def cli_terms(message) -> str:
-    """A library message in the command line's terms, on one line."""
-    import re
+def cli_terms(error) -> str:
+    """A library error (or a message stored in a file) in the command line's terms, on one
+    line: the arguments it names (its :class:`granjax.errors.Field` pieces) by their options
+    (:data:`FIELD_OPTIONS`), its advice (``error.advice``) in the words of :data:`ADVICE`."""
+    from ..errors import Field
 
-    message = " ".join(str(message).split())
-    for pattern, replacement in _CLI_TERMS:
-        message = re.sub(pattern, replacement, message)
-    return message
+    pieces = getattr(error, "pieces", None) or (getattr(error, "reason", None) or str(error),)
+    text = "".join(FIELD_OPTIONS.get(p, p) if isinstance(p, Field) else p for p in pieces)
+    advice = getattr(error, "advice", None)
+    if advice is not None:
+        text = f"{text} {ADVICE[advice]}"
+    return " ".join(text.split())

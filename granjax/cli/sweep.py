@@ -143,8 +143,6 @@ def _open_store(args, spec):
     except FileError as e:
         if e.kind == "exists":
             refuse("sweep", f"{args.out} exists: pass --resume to continue that sweep, or choose another --out")
-        if e.kind == "spec":
-            refuse("sweep", f"{e}".replace("choose another path", "choose another --out"))
         refuse("sweep", str(e))
     if args.resume and not store.resumed:
         print(f"granjax sweep: --resume: no store at {args.out} yet; starting a fresh sweep", file=sys.stderr)
