@@ -7,7 +7,7 @@
     granjax sweep    a batched, resumable sweep over the (A, omega) plane -> HDF5 store
     granjax plot     phase-diagram | damping | field, from a sweep store;
                      movie | bed, of a run file with snapshots (bed: also a sweep point's end state)
-    granjax export   a run file's snapshots for ParaView/VisIt (xdmf) or OVITO (extxyz)
+    granjax export   a run file's snapshots for ParaView/VisIt (xdmf) or OVITO and ASE (extxyz)
     granjax sensitivity  d b / d theta at a drive point, with standard errors over seeds
     granjax calibrate    fit gamma_n and Y* (gamma_s, mu) to a restitution table (CSV)
     granjax design       maximise b at a drive point over geometry and material, by gradient

@@ -18,7 +18,8 @@ def add_parser(sub):
     pl = sub.add_parser("plot", help="figures from a sweep store; a movie or a picture of the bed", description=(
         "phase-diagram, damping, field: figures from a sweep store (PNG). movie: a run file's snapshots "
         "as .mp4 (ffmpeg) or .gif. bed: one state as a PNG, of a run file or of a sweep store's point."))
-    pl.add_argument("kind", choices=("phase-diagram", "damping", "field", "movie", "bed"))
+    pl.add_argument("kind", choices=("phase-diagram", "damping", "field", "movie", "bed"),
+                    help="the figure: phase-diagram, damping, field (of a sweep store); movie, bed")
     pl.add_argument("store", help="a sweep store written by granjax sweep (movie: a run file; bed: either)")
     pl.add_argument("--out", required=True,
                     help="PNG file (an existing PNG is replaced); movie: .mp4 (a .gif without ffmpeg) or .gif")
@@ -67,7 +68,8 @@ def _cmd_movie(args):
     path = movie_path(args.out)
     check_output("plot", path, schema=os.path.splitext(path)[1][1:].lower(), overwrite=True, hint="")
     if path != args.out:
-        print(f"granjax plot: ffmpeg is not on PATH: writing the GIF {path} instead of {args.out}", file=sys.stderr)
+        print(f"granjax plot: ffmpeg is not on PATH (pip install \"granjax[video]\" brings one): writing the GIF "
+              f"{path} instead of {args.out}", file=sys.stderr)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # the fallback to GIF, said above in the CLI's words
         m = movie(snaps, args.out, quantity=args.quantity or "speed", frame=args.frame or "lab",

@@ -22,7 +22,7 @@ def add_parser(sub):
     drive.add_argument("--velocity", type=number("a velocity in cm/s", lo=0, hi=MAX_VELOCITY),
                        help="velocity amplitude A omega in cm/s (default 600)")
     drive.add_argument("--amplitude", type=number("an amplitude in cm", lo=0),
-                       help="amplitude A in cm")
+                       help="amplitude A in cm (instead of --velocity)")
     r.add_argument("--cycles", type=CYCLES, default=None,
                    help="drive cycles to simulate without --protocol (default 5)")
     r.add_argument("--protocol", choices=("fast", "slow"),
@@ -36,11 +36,12 @@ def add_parser(sub):
                    default=None,
                    help="with --protocol slow: A omega of the first point, divided by 1.2 down to "
                         "--velocity (default 1000; at 2000 cm/s and f <= 20 Hz the literal model "
-                        "crushes grains through each other and stops, see the README)")
-    r.add_argument("--seed", type=SEED, default=0, help=f"0 to {MAX_SEED} (default 0)")
-    r.add_argument("--dtype", choices=("float32", "float64"), default="float32")
+                        "crushes grains through each other and stops: docs/model.md, 'deep overlaps are physics')")
+    r.add_argument("--seed", type=SEED, default=0, help=f"seed of the fluidized start, 0 to {MAX_SEED} (default 0)")
+    r.add_argument("--dtype", choices=("float32", "float64"), default="float32",
+                   help="precision (default float32; docs/numerics.md, 'float32 and float64')")
     r.add_argument("--integrator", choices=("verlet", "gear", "euler"), default="verlet",
-                   help="time-stepping scheme (README, 'Integrators and stability')")
+                   help="time-stepping scheme (default verlet; docs/numerics.md, 'Integrators and stability')")
     r.add_argument("--grains", type=GRAINS, default=500,
                    help="number of grains (default 500, the paper's; at most what fills the box to 55 %%)")
     r.add_argument("--dt", type=number("a time step in s", lo=0, hi=MAX_DT, lo_open=True),
@@ -49,7 +50,7 @@ def add_parser(sub):
     r.add_argument("--overwrite", action="store_true",
                    help="replace an existing --out (only a granjax run file)")
     r.add_argument("--max-hours", type=MAX_HOURS, default=DEFAULT_MAX_HOURS,
-                   help="refuse a run that would take longer even at the fastest known speed (default 24)")
+                   help="refuse a run that would take longer, in hours, even at the fastest known speed (default 24)")
     r.add_argument("--snapshots", action="store_true",
                    help="store positions, velocities and spins at the start and after every cycle "
                         "(or --snapshots-per-cycle times a cycle)")

@@ -28,34 +28,38 @@ def param_list(text):
 def add_parsers(sub):
     whole = number("a number of cycles", lo=0, hi=MAX_SENS_CYCLES, integer=True)
     s = sub.add_parser("sensitivity", help="d b / d theta at a drive point, with standard errors over seeds")
-    s.add_argument("--frequency", type=number("a frequency in Hz", lo=0, hi=MAX_FREQUENCY, lo_open=True), default=20.0)
-    s.add_argument("--velocity", type=number("a velocity in cm/s", lo=0, hi=MAX_VELOCITY, lo_open=True), default=600.0)
+    s.add_argument("--frequency", type=number("a frequency in Hz", lo=0, hi=MAX_FREQUENCY, lo_open=True), default=20.0,
+                   help="drive frequency f in Hz (default 20)")
+    s.add_argument("--velocity", type=number("a velocity in cm/s", lo=0, hi=MAX_VELOCITY, lo_open=True), default=600.0,
+                   help="velocity amplitude A omega in cm/s (default 600)")
     s.add_argument("--params", type=param_list, default=["gamma_n", "amplitude", "box_side"],
                    help="comma-separated parameters (default gamma_n,amplitude,box_side)")
     s.add_argument("--seeds", type=seed_set, default=tuple(range(8)), metavar="N|S1,S2,...",
                    help="8: seeds 0-7 (the default); 3,5,9: those seeds; at least 2")
-    s.add_argument("--spinup", type=whole, default=10, help="cycles at the base parameters, once per seed")
+    s.add_argument("--spinup", type=whole, default=10, help="cycles at the base parameters, once per seed (default 10)")
     s.add_argument("--discard", type=whole, default=SETTLE_CYCLES,
                    help=f"cycles each perturbed copy settles (default {SETTLE_CYCLES}: the bed's relaxation, "
                         "docs/sensitivity.md)")
-    s.add_argument("--average", type=number("a number of cycles", lo=1, hi=MAX_SENS_CYCLES, integer=True), default=4)
+    s.add_argument("--average", type=number("a number of cycles", lo=1, hi=MAX_SENS_CYCLES, integer=True), default=4,
+                   help="cycles averaged after --discard (default 4)")
     s.add_argument("--rel-step", type=number("a relative step", lo=0, hi=0.5, lo_open=True), default=None,
                    help="h / theta for every parameter (default: per parameter, docs/sensitivity.md)")
-    s.add_argument("--grains", type=GRAINS, default=500)
-    s.add_argument("--dtype", choices=("float32", "float64"), default="float32")
+    s.add_argument("--grains", type=GRAINS, default=500, help="number of grains (default 500)")
+    s.add_argument("--dtype", choices=("float32", "float64"), default="float32", help="precision (default float32)")
     s.add_argument("--max-hours", type=MAX_HOURS, default=DEFAULT_MAX_HOURS,
                    help="refuse a request that would take longer even at the fastest known speed (default 24)")
-    s.add_argument("--json", action="store_true")
+    s.add_argument("--json", action="store_true", help="print the result as one JSON object")
     c = sub.add_parser("calibrate", help="fit the material to a restitution table (CSV)")
     c.add_argument("table", help="CSV (UTF-8) with a header: speed,e_n[,contact_time][,angle,e_t]")
     c.add_argument("--fit", default=None, help="comma-separated among gamma_n,modulus,gamma_s,mu "
                    "(default gamma_n,modulus with contact times, else gamma_n)")
-    c.add_argument("--radius", type=number("a radius in cm", lo=RADIUS_RANGE[0], hi=RADIUS_RANGE[1]), default=1.0)
+    c.add_argument("--radius", type=number("a radius in cm", lo=RADIUS_RANGE[0], hi=RADIUS_RANGE[1]), default=1.0,
+                   help="the disks' radius in cm (default 1)")
     c.add_argument("--accept-unconverged", action="store_true",
                    help="exit 0 with a fit that did not converge or whose errors exceed its values (default: exit 3)")
     c.add_argument("--max-hours", type=MAX_HOURS, default=DEFAULT_MAX_HOURS,
                    help="refuse a table that would take longer even at the fastest known speed (default 24)")
-    c.add_argument("--json", action="store_true")
+    c.add_argument("--json", action="store_true", help="print the fit as one JSON object")
     _design_parser(sub, whole)
 
 
@@ -84,15 +88,17 @@ def bounds(text):
 
 def _design_parser(sub, whole):
     d = sub.add_parser("design", help="maximise b at a drive point over geometry and material, by gradient")
-    d.add_argument("--frequency", type=number("a frequency in Hz", lo=0, hi=MAX_FREQUENCY, lo_open=True), default=20.0)
-    d.add_argument("--velocity", type=number("a velocity in cm/s", lo=0, hi=MAX_VELOCITY, lo_open=True), default=300.0)
+    d.add_argument("--frequency", type=number("a frequency in Hz", lo=0, hi=MAX_FREQUENCY, lo_open=True), default=20.0,
+                   help="drive frequency f in Hz (default 20)")
+    d.add_argument("--velocity", type=number("a velocity in cm/s", lo=0, hi=MAX_VELOCITY, lo_open=True), default=300.0,
+                   help="velocity amplitude A omega in cm/s (default 300)")
     d.add_argument("--params", type=param_list, default=["box_side", "wall_radius"],
                    help="comma-separated design parameters (default box_side,wall_radius)")
     d.add_argument("--bounds", type=bounds, default=None, metavar="NAME=LO:HI,...",
                    help="bounds of every design parameter (default: its baseline value +- 20 %%)")
     d.add_argument("--objective", choices=("damping", "damping_per_mass"), default="damping",
-                   help="b (default), or b per gram of grains (differs where the grains' mass changes: "
-                        "radius_scale)")
+                   help="damping: b (the default), or damping_per_mass: b per gram of grains (they differ "
+                        "where the grains' mass changes: radius_scale)")
     d.add_argument("--seeds", type=seed_set, default=tuple(range(4)), metavar="N|S1,S2,...",
                    help="seeds of the estimates (default 4: seeds 0-3; at least 2)")
     d.add_argument("--confirm-seeds", type=number("a number of seeds", lo=2, hi=MAX_SEEDS, integer=True),
@@ -103,11 +109,12 @@ def _design_parser(sub, whole):
                    help=f"cycles each design settles (default {SETTLE_CYCLES})")
     d.add_argument("--average", type=number("a number of cycles", lo=1, hi=MAX_SENS_CYCLES, integer=True), default=4,
                    help="cycles averaged (default 4)")
-    d.add_argument("--iterations", type=number("a number of iterations", lo=1, hi=1000, integer=True), default=5)
+    d.add_argument("--iterations", type=number("a number of iterations", lo=1, hi=1000, integer=True), default=5,
+                   help="Adam steps (default 5)")
     d.add_argument("--learning-rate", type=number("a learning rate", lo=0, hi=1, lo_open=True), default=0.15,
                    help="Adam's first step in the bounds' scale (default 0.15; decays by 0.7 an iteration)")
-    d.add_argument("--grains", type=GRAINS, default=500)
-    d.add_argument("--dtype", choices=("float32", "float64"), default="float32")
+    d.add_argument("--grains", type=GRAINS, default=500, help="number of grains (default 500)")
+    d.add_argument("--dtype", choices=("float32", "float64"), default="float32", help="precision (default float32)")
     d.add_argument("--out", type=out_path, default="granjax-design.h5",
                    help="the path store, written after every iteration (default granjax-design.h5)")
     d.add_argument("--resume", action="store_true", help="continue the design in --out")

@@ -21,32 +21,37 @@ def add_parser(sub):
         "start, batched), or one chain per frequency down the velocities (slow cooling: batched across "
         "frequencies). --grid gives the points in the paper's scaled units instead."))
     w.add_argument("--frequencies", type=float_list("frequencies in Hz", MAX_FREQUENCY), default=None,
-                   help="Hz, comma-separated")
+                   help="drive frequencies in Hz, comma-separated (or --grid)")
     w.add_argument("--velocities", type=float_list("velocities in cm/s", MAX_VELOCITY), default=None,
-                   help="A omega in cm/s, comma-separated")
+                   help="velocity amplitudes A omega in cm/s, comma-separated (or --grid)")
     w.add_argument("--grid", type=grid, default=None, metavar="A_LO:A_HI:NA,W_LO:W_HI:NW",
                    help="log-spaced scaled amplitudes A/L and scaled frequencies omega/sqrt(g/L) (fast only)")
     w.add_argument("--max-velocity", type=number("a velocity in cm/s", lo=0, lo_open=True), default=None,
                    help="with --grid: drop points with A omega above this (cm/s)")
-    w.add_argument("--protocol", choices=("fast", "slow"), default="fast")
+    w.add_argument("--protocol", choices=("fast", "slow"), default="fast",
+                   help="fast cooling: every point from the fluidized start; slow: a chain per frequency down "
+                        "the velocities (default fast)")
     w.add_argument("--cycles", type=number("a number of cycles", lo=1, hi=MAX_CYCLES, integer=True), default=None,
                    help="cycles averaged (default 30); as many again are discarded unless --discard")
-    w.add_argument("--discard", type=number("a number of cycles", lo=0, hi=MAX_CYCLES, integer=True), default=None)
-    w.add_argument("--seed", type=SEED, default=0, help=f"0 to {MAX_SEED} (default 0)")
-    w.add_argument("--grains", type=GRAINS, default=500)
-    w.add_argument("--dtype", choices=("float32", "float64"), default="float32")
+    w.add_argument("--discard", type=number("a number of cycles", lo=0, hi=MAX_CYCLES, integer=True), default=None,
+                   help="cycles discarded at each point (default: as many as --cycles)")
+    w.add_argument("--seed", type=SEED, default=0, help=f"seed of the fluidized start, 0 to {MAX_SEED} (default 0)")
+    w.add_argument("--grains", type=GRAINS, default=500, help="number of grains (default 500)")
+    w.add_argument("--dtype", choices=("float32", "float64"), default="float32",
+                   help="precision (default float32; docs/numerics.md, 'float32 and float64')")
     w.add_argument("--variant", choices=("literal", "shear_without_meff", "smooth_walls", "fill_20", "stiff_10",
                             "stiff_10_gamma_kept", "stiff_100"),
-                   default="literal", help="a reading of the paper where it is ambiguous (README, 'Variants')")
+                   default="literal", help="a reading of the paper where it is ambiguous (default literal; "
+                                            "docs/model.md, 'Readings of the paper')")
     w.add_argument("--integrator", choices=("verlet", "gear", "euler"), default="verlet",
                    help="time-stepping scheme (default verlet; 'gear' with --steps-per-contact 20 is the "
-                        "fast setting for b, README 'Speed against accuracy')")
+                        "fast setting for b: docs/numerics.md, 'Speed against accuracy')")
     w.add_argument("--steps-per-contact", type=number("a number of steps", lo=0, hi=MAX_STEPS_PER_CONTACT,
                                                       lo_open=True),
                    default=50.0, help="dt = t_c / this (default 50)")
     w.add_argument("--batch-size", type=number("a batch size", lo=1, hi=MAX_BATCH, integer=True), default=None,
-                   help="points per batch (default: on a CPU one per host device, i.e. per core; 16 on an "
-                        "accelerator)")
+                   help="fast-cooling points per batch (default: one per host device on a CPU, i.e. 1 in "
+                        "each worker, N with --devices N; 16 on an accelerator)")
     w.add_argument("--devices", type=device_count, default=None,
                    help="on a CPU with --workers 1: host devices to shard each batch over in one process")
     w.add_argument("--workers", type=worker_count, default=None,
@@ -57,13 +62,13 @@ def add_parser(sub):
                         "keeps every record, plots use the mean and its standard error")
     w.add_argument("--dask", type=dask_address, default=None, metavar="tcp://HOST:8786|local:N",
                    help="run the points on a Dask cluster (pip install 'granjax[dask]'; docs/sweeps.md)")
-    w.add_argument("--out", type=out_path, default="sweep.h5")
+    w.add_argument("--out", type=out_path, default="sweep.h5", help="the store, HDF5 (default sweep.h5)")
     w.add_argument("--resume", action="store_true",
                    help="continue the sweep stored in --out (none there yet: a fresh sweep, and it says so)")
     w.add_argument("--max-hours", type=MAX_HOURS, default=DEFAULT_MAX_HOURS,
-                   help="refuse a sweep that would take longer even at the fastest known speed (default 24)")
+                   help="refuse a sweep that would take longer, in hours, even at the fastest known speed (default 24)")
     w.add_argument("--json", action="store_true", help="print the counts and the store path as JSON")
-    w.add_argument("--no-progress", action="store_true")
+    w.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def _sweep_spec(args):

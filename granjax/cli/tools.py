@@ -12,10 +12,11 @@ from .messages import cli_terms, refuse
 
 
 def add_export_parser(sub):
-    ex = sub.add_parser("export", help="a run file's snapshots for ParaView/VisIt (xdmf) or OVITO (extxyz)")
+    ex = sub.add_parser("export", help="a run file's snapshots for ParaView/VisIt (xdmf) or OVITO and ASE (extxyz)")
     ex.add_argument("run_file", help="a run file written by granjax run --snapshots")
     ex.add_argument("--format", choices=("xdmf", "extxyz"), required=True,
-                    help="xdmf: a sidecar naming the run file's datasets (no copy); extxyz: text frames")
+                    help="xdmf: a self-contained XDMF 3 file (the snapshots as XML text), for ParaView and "
+                         "VisIt; extxyz: extended-XYZ text frames, for OVITO and ASE")
     ex.add_argument("--out", default=None, help="output (default: the run file with .xdmf or .xyz); an "
                                                 "existing file is replaced only if granjax wrote it")
     ex.add_argument("--frame", choices=("container", "lab"), default=None,
@@ -26,26 +27,27 @@ def add_export_parser(sub):
 def add_collide_and_bench_parsers(sub):
     c = sub.add_parser("collide", help="a binary collision under the scene's force law")
     radius = number("a radius in cm", lo=RADIUS_RANGE[0], hi=RADIUS_RANGE[1])
-    c.add_argument("--radius1", type=radius, default=1.0)
-    c.add_argument("--radius2", type=radius, default=1.0)
+    c.add_argument("--radius1", type=radius, default=1.0, help="radius of the first disk in cm (default 1)")
+    c.add_argument("--radius2", type=radius, default=1.0, help="radius of the second disk in cm (default 1)")
     c.add_argument("--speed", type=number("a speed in cm/s", lo=0, hi=MAX_SPEED, lo_open=True), default=100.0,
-                   help="relative impact speed in cm/s")
+                   help="relative impact speed in cm/s (default 100)")
     c.add_argument("--angle", type=number("an angle in degrees"), default=0.0,
-                   help="angle between the relative velocity and the line of centres, degrees")
+                   help="angle between the relative velocity and the line of centres, in degrees (default 0)")
     c.add_argument("--no-damping", action="store_true", help="switch off the normal damping (gamma_n = 0)")
-    c.add_argument("--json", action="store_true")
+    c.add_argument("--json", action="store_true", help="print the result as one JSON object")
 
     b = sub.add_parser("bench", help="particle-steps per second of the paper scene")
     b.add_argument("--steps", type=number("a number of steps", lo=1, hi=MAX_BENCH_STEPS, integer=True),
                    default=None, help="steps per timed run (default 2000; 500 with --batch)")
-    b.add_argument("--repeats", type=number("a number of repeats", lo=1, hi=MAX_REPEATS, integer=True), default=3)
+    b.add_argument("--repeats", type=number("a number of repeats", lo=1, hi=MAX_REPEATS, integer=True), default=3,
+                   help="timed runs of each; the median is reported (default 3)")
     b.add_argument("--batch", type=int_list, default=None,
                    help="comma-separated batch sizes, e.g. 1,4,16,64,256: total particle-steps/s against B")
     b.add_argument("--chart", type=png_path, default=None,
                    help="with --batch: where to save the chart (default bench-batch.png)")
     b.add_argument("--devices", type=device_count, default=None,
                    help="with --batch on a CPU: host devices to shard over (default: one per core)")
-    b.add_argument("--json", action="store_true")
+    b.add_argument("--json", action="store_true", help="print the throughputs as one JSON object")
 
 
 def cmd_collide(args):
