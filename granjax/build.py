@@ -30,7 +30,7 @@ from .constants import (
     DEFAULT_STEPS_PER_CONTACT,
     DTYPES,
     GRAVITY,
-    MAX_FILL,
+    MAX_FILL,  # noqa: F401  (re-exported)
     PAPER_BOX,
     PAPER_DENSITY,
     PAPER_GAMMA_N,
@@ -39,26 +39,17 @@ from .constants import (
     PAPER_MU,
     PAPER_N_GRAINS,
     PAPER_RADII,
-    fill_fraction,
 )
 from .errors import Field
-from .integrators import SCHEMES, STABILITY_LIMIT
-from .scene import (
-    FLOAT32_MIN_SPACINGS,
-    NEIGHBOR_MODES,
-    WALL_KINDS,
-    Config,
-    Params,
-    Scene,
-    SceneError,
-    require_x64,
-    wide_dtype,
-)
-from .walls import wall_positions
+from .integrators import SCHEMES
+from .placement import check_fill, check_placement, check_seed, random_disks  # noqa: F401  (re-exported)
+from .placement import lab_frame_velocities, recipe_margin, wall_kind, walls_per_side
+from .scene import NEIGHBOR_MODES, Config, Params, Scene, SceneError, require_x64, wide_dtype
+# the time-step rule, re-exported
+from .timestep import HERTZ_TC, critical_pairs, expected_impact_speed, hertz_contact_time  # noqa: F401
+from .timestep import hertz_max_compression, time_step, time_step_rule  # noqa: F401
 
 INTEGRATORS = tuple(SCHEMES)  # granjax.constants.INTEGRATORS, see granjax.integrators
-# Hertz: t_c = 3.218065 (m^2 / (k^2 v))^(1/5), k = (2/3) Y* sqrt(R_eff).
-HERTZ_TC = 3.218065
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,79 +145,6 @@ def options(material=None, container=None, drive=None, parts=None, numerics=None
     return tuple(objects)
 
 
-# --- time step ----------------------------------------------------------------
-
-
-def hertz_contact_time(m_eff, r_eff, speed, modulus):
-    """Duration of an undamped Hertz collision at normal speed ``speed``."""
-    k = (2.0 / 3.0) * modulus * np.sqrt(r_eff)
-    return HERTZ_TC * (m_eff**2 / (k**2 * speed)) ** 0.2
-
-
-def hertz_max_compression(m_eff, r_eff, speed, modulus):
-    k = (2.0 / 3.0) * modulus * np.sqrt(r_eff)
-    return (5.0 * m_eff * speed**2 / (4.0 * k)) ** 0.4
-
-
-def critical_pairs(radius, mass, wall_radius, walls):
-    """(m_eff, r_eff) of the pairs with the shortest contact time.
-
-    ``walls``: a bool (rough walls or none), one of :data:`WALL_KINDS`, or
-    ("smooth", s) for smooth walls s times stiffer than the grains.
-    """
-    stiffness = 1.0
-    if isinstance(walls, tuple):
-        walls, stiffness = walls
-    kind = walls if isinstance(walls, str) else ("rough" if walls else "none")
-    i = int(np.argmin(mass))
-    r, m = float(radius[i]), float(mass[i])
-    pairs = [(m / 2.0, r / 2.0)]  # two copies of the lightest grain
-    if kind == "smooth":
-        # the lightest grain against a flat wall (a half-space, R_eff = R). A wall s
-        # times stiffer (Y* s) has k = (2/3) s Y* sqrt(R): in Hertz's law (contact
-        # time, peak stiffness) that is the grains' Y* with R_eff = s^2 R.
-        pairs.append((m, stiffness**2 * r))
-    elif kind == "rough":
-        pairs.append((m, r * wall_radius / (r + wall_radius)))
-    return pairs
-
-
-def expected_impact_speed(amplitude, omega, gravity_on, g, box_side, velocity):
-    """Largest normal impact speed the dt rule plans for (cm/s).
-
-    2 A omega (a grain moving with the wall, met by the opposite wall) plus the
-    free-fall speed over the box sqrt(2 g L), or twice the fastest initial
-    disk, whichever is larger; at least 1 cm/s.
-    """
-    drive = 2.0 * amplitude * omega + (math.sqrt(2.0 * g * box_side) if gravity_on else 0.0)
-    initial = 2.0 * float(np.max(np.linalg.norm(velocity, axis=-1))) if len(velocity) else 0.0
-    return max(drive, initial, 1.0)
-
-
-def time_step_rule(radius, mass, modulus, wall_radius, walls, impact_speed, steps_per_contact,
-                   integrator=DEFAULT_INTEGRATOR):
-    """dt = t_c / steps_per_contact, and the stability bound dt_max.
-
-    t_c is the undamped Hertz contact time of the stiffest, lightest pair at
-    the expected impact speed. dt_max = h / omega_max is the linear stability
-    limit of ``integrator`` at the peak stiffness dF/dxi = Y* sqrt(R_eff xi_max)
-    of that collision, omega_max = sqrt(dF/dxi / m_eff), with h =
-    :data:`granjax.integrators.STABILITY_LIMIT` (2 for velocity Verlet and
-    symplectic Euler, dt_max about t_c / 2; 0.75 for Gear, about t_c / 5.7).
-    """
-    if integrator not in STABILITY_LIMIT:
-        raise SceneError(f"integrator must be one of {tuple(STABILITY_LIMIT)}, got {integrator!r}")
-    limit = STABILITY_LIMIT[integrator]
-    tcs, bounds = [], []
-    for m_eff, r_eff in critical_pairs(radius, mass, wall_radius, walls):
-        tcs.append(hertz_contact_time(m_eff, r_eff, impact_speed, modulus))
-        xi = hertz_max_compression(m_eff, r_eff, impact_speed, modulus)
-        stiffness = modulus * math.sqrt(r_eff * xi)
-        bounds.append(limit / math.sqrt(stiffness / m_eff))
-    t_c = min(tcs)
-    return t_c / steps_per_contact, min(bounds), t_c
-
-
 # --- input checks ---------------------------------------------------------------
 
 
@@ -272,13 +190,6 @@ def check_params(params: Params) -> None:
                              f"the run")
 
 
-def check_seed(seed) -> int:
-    """A seed as a non-negative whole number (numpy's seed words), else a SceneError."""
-    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise SceneError(f"seed must be a non-negative whole number, got {seed!r}")
-    return int(seed)
-
-
 def check_recipe_types(variant, n_grains, seed, radius_range) -> int:
     """Refuse (SceneError) arguments of :func:`paper_scene` of the wrong type: a variant not
     among :data:`VARIANTS`, a count of grains that is not a whole number (True included), a
@@ -291,68 +202,6 @@ def check_recipe_types(variant, n_grains, seed, radius_range) -> int:
     if isinstance(radius_range, (str, bytes)) or not hasattr(radius_range, "__len__") or len(radius_range) != 2:
         raise SceneError(f"radius range must be (min, max), got {radius_range!r}")
     return check_seed(seed)
-
-
-def check_placement(position, radius, mass, velocity, spin, box_side, wall_radius, wall_per_side):
-    """Shapes, finite values, positive radii and masses, disks inside the container and not
-    overlapping each other or the wall disks."""
-    n = radius.shape[0]
-    if position.shape != (n, 2):
-        raise SceneError(f"positions must have shape ({n}, 2), got {position.shape}")
-    if velocity.shape != (n, 2):
-        raise SceneError(f"velocities must have shape ({n}, 2), got {velocity.shape}")
-    if spin.shape != (n,):
-        raise SceneError(f"spins must have shape ({n},), got {spin.shape}")
-    if mass.shape != (n,):
-        raise SceneError(f"masses must have shape ({n},), got {mass.shape}")
-    for name, a in (("positions", position), ("radii", radius), ("masses", mass),
-                    ("velocities", velocity), ("spins", spin)):
-        if not np.all(np.isfinite(a)):
-            raise SceneError(f"{name} contain NaN or infinite values")
-    if np.any(radius <= 0):
-        i = int(np.argmin(radius))
-        raise SceneError(f"radii must be positive: disk {i} has radius {radius[i]}")
-    if np.any(mass <= 0):
-        i = int(np.argmin(mass))
-        raise SceneError(f"masses must be positive: disk {i} has mass {mass[i]}")
-    lo = position - radius[:, None]
-    hi = position + radius[:, None]
-    out = np.where(np.any(lo < 0, -1) | np.any(hi > box_side, -1))[0]
-    if len(out):
-        i = int(out[0])
-        raise SceneError(
-            f"disk {i} at {position[i].tolist()} (radius {radius[i]}) lies outside the "
-            f"container [0, {box_side}]^2 ({len(out)} disks outside)"
-        )
-    # Grain-grain overlaps (O(N^2) in numpy; fine for the few thousand disks a scene holds).
-    if n > 1:
-        d = np.linalg.norm(position[:, None, :] - position[None, :, :], axis=-1)
-        gap = d - (radius[:, None] + radius[None, :])
-        np.fill_diagonal(gap, np.inf)
-        i, j = np.unravel_index(np.argmin(gap), gap.shape)
-        if gap[i, j] < 0:
-            raise SceneError(
-                f"initial disks {min(i, j)} and {max(i, j)} overlap by {-gap[i, j]:.3g} cm"
-            )
-    if wall_per_side:
-        walls = np.asarray(wall_positions(box_side, wall_per_side))
-        d = np.linalg.norm(position[:, None, :] - walls[None, :, :], axis=-1)
-        gap = d - (radius[:, None] + wall_radius)
-        i, j = np.unravel_index(np.argmin(gap), gap.shape)
-        if gap[i, j] < 0:
-            raise SceneError(
-                f"initial disk {i} overlaps wall disk {j} by {-gap[i, j]:.3g} cm "
-                f"(wall disks of radius {wall_radius} sit on the container sides)"
-            )
-
-
-def wall_kind(walls) -> str:
-    """make_scene's ``walls`` argument as one of :data:`WALL_KINDS`."""
-    if isinstance(walls, (bool, np.bool_)):
-        return "rough" if walls else "none"
-    if isinstance(walls, str) and walls in WALL_KINDS:
-        return walls
-    raise SceneError(f"walls must be True (rough), False (none) or one of {WALL_KINDS}, got {walls!r}")
 
 
 def as_array(name, value):
@@ -507,58 +356,6 @@ def checked_disks(position, radius, velocity, spin, mass, mat: Material, box: Co
     return position, radius, mass, velocity, spin
 
 
-def walls_per_side(box: Container) -> int:
-    """Wall disks a side: rounded to a whole number (wall disks never interact with each
-    other, so a hair of overlap from the rounding is harmless); 0 without rough walls."""
-    if box.walls != "rough":
-        return 0
-    return max(int(round(box.box_side / (2.0 * box.wall_radius + box.wall_gap))), 1)
-
-
-def time_step(disks, box: Container, drv: Drive, prt: Parts, num: Numerics, modulus: float) -> tuple:
-    """(dt, steps per drive cycle; 0 when a cycle is not a whole number of steps), checked
-    against the integrator's stability bound and float32's resolution of the drive."""
-    position, radius, mass, velocity, _ = disks
-    omega = 2.0 * math.pi * drv.frequency
-    impact = expected_impact_speed(drv.amplitude, omega, prt.gravity, prt.g, box.box_side, velocity)
-    walls = ("smooth", box.wall_stiffness) if box.walls == "smooth" else box.walls
-    dt_auto, dt_max, t_c = time_step_rule(radius, mass, modulus, box.wall_radius, walls,
-                                          impact, num.steps_per_contact, num.integrator)
-    steps_per_cycle, dt = 0, num.dt
-    if dt is None:
-        dt = dt_auto
-        if omega > 0:
-            per = num.records_per_cycle
-            steps_per_cycle = per * math.ceil((2 * math.pi / omega) / (dt * per))
-            dt = (2 * math.pi / omega) / steps_per_cycle
-    elif omega > 0:
-        ratio = (2 * math.pi / omega) / dt
-        if abs(ratio - round(ratio)) < 1e-6 * ratio:
-            steps_per_cycle = int(round(ratio))
-    if dt > dt_max and not num.allow_unstable_dt:
-        raise SceneError(
-            f"dt = {dt:.6g} s exceeds the stability bound {dt_max:.6g} s ({num.integrator}, peak Hertz "
-            f"stiffness at impact speed {impact:.0f} cm/s; contact time {t_c:.3g} s).", field="dt", advice="smaller_dt")
-    check_float32_resolution(drv.amplitude * omega, dt, box.box_side, num)
-    return dt, steps_per_cycle
-
-
-def check_float32_resolution(drive_speed: float, dt: float, box_side: float, num: Numerics):
-    """float32 positions are spaced 7.6e-6 cm near the far side of the paper's box: a float32
-    scene whose container moves fewer than FLOAT32_MIN_SPACINGS of them a step at its peak
-    speed A omega loses the dissipation of collisions at that speed (experiments/stability.py)."""
-    if num.dtype != "float32" or drive_speed <= 0 or num.allow_coarse_float32:
-        return
-    spacing = float(np.spacing(np.float32(box_side)))
-    per_step = drive_speed * dt / spacing
-    if per_step < FLOAT32_MIN_SPACINGS:
-        raise SceneError(
-            f"float32 cannot resolve this drive: at A omega = {drive_speed:.3g} cm/s the container "
-            f"moves {drive_speed * dt:.2g} cm a step, {per_step:.0f} float32 spacings ({spacing:.2g} cm "
-            f"at x = {box_side:g} cm; at least {FLOAT32_MIN_SPACINGS:.0f} needed): collisions at that "
-            f"speed would lose their damping to rounding.", field="dtype", advice="float64")
-
-
 def make_config(radius, box: Container, prt: Parts, num: Numerics, wall_per_side: int) -> Config:
     """The static configuration. The contact cutoff (the largest R_i + R_j) is rounded up to
     two significant digits: it shapes the neighbour list, so scenes drawn with other seeds share
@@ -585,55 +382,6 @@ def make_params(disks, mat: Material, box: Container, drv: Drive, prt: Parts, dt
                   amplitude=jnp.asarray(drv.amplitude, wide_dtype()),
                   frequency=jnp.asarray(drv.frequency, wide_dtype()),
                   box_side=arr(box.box_side), wall_radius=arr(box.wall_radius), dt=arr(dt))
-
-
-def check_fill(n, radius_range, box_side):
-    """Refuse, before any allocation, a fill that random sequential addition cannot place
-    (more than :data:`granjax.constants.MAX_FILL` of the box)."""
-    lo, hi = radius_range
-    fill = fill_fraction(n, (lo, hi), box_side)
-    if fill > MAX_FILL:
-        raise SceneError(f"{n} disks of radii {lo:g}-{hi:g} cm would fill {fill:.0%} of a box of side "
-                         f"{box_side:g} cm: at most {MAX_FILL:.0%} can be placed at random")
-
-
-def random_disks(n, radius_range, box_side, margin, seed, *, gap=0.05, max_attempts=200_000):
-    """Random non-overlapping disks in [margin, L - margin]^2 (random sequential addition).
-
-    Radii are uniform in ``radius_range`` and placed largest first. Raises
-    :class:`SceneError` when the fill cannot be placed.
-    """
-    rng = np.random.default_rng(seed)
-    lo_r, hi_r = radius_range
-    radius = rng.uniform(lo_r, hi_r, size=n)
-    order = np.argsort(-radius)
-    placed_pos = np.zeros((n, 2))
-    placed_r = np.zeros(n)
-    attempts = 0
-    for count, i in enumerate(order):
-        r = radius[i]
-        lo, hi = margin + r, box_side - margin - r
-        if hi <= lo:
-            raise SceneError(f"a disk of radius {r:.3g} does not fit in the container")
-        while True:
-            attempts += 1
-            if attempts > max_attempts:
-                area = np.pi * np.sum(radius**2) / box_side**2
-                raise SceneError(
-                    f"cannot place {n} disks (area fraction {area:.1%}) in a box of side "
-                    f"{box_side}: placed {count} after {max_attempts} attempts"
-                )
-            p = rng.uniform(lo, hi, size=2)
-            if count == 0:
-                break
-            d = np.linalg.norm(placed_pos[:count] - p, axis=-1)
-            if np.all(d >= placed_r[:count] + r + gap):
-                break
-        placed_pos[count] = p
-        placed_r[count] = r
-    inverse = np.empty(n, dtype=int)
-    inverse[order] = np.arange(n)
-    return placed_pos[inverse], radius
 
 
 # Named readings of the paper where it is ambiguous (granjax.constants.VARIANT_NAMES, in that
@@ -685,11 +433,30 @@ def paper_scene(
     cycle.) Other keyword arguments go to :func:`make_scene`.
     """
     seed = check_recipe_types(variant, n_grains, seed, radius_range)
+    n_grains, kwargs = variant_options(variant, n_grains, kwargs)
+    frequency, amplitude = drive_amplitude(frequency, velocity, amplitude)
+    radius_range, box_side, init_speed = checked_recipe(n_grains, radius_range, box_side, init_speed)
+    margin = recipe_margin(wall_kind(kwargs.get("walls", True)), kwargs.get("wall_radius", 1.0))
+    position, radius = random_disks(n_grains, radius_range, box_side, margin, seed)
+    vel = lab_frame_velocities(n_grains, init_speed, seed, amplitude * (2 * math.pi * frequency))
+    return make_scene(
+        position, radius, vel, np.zeros(n_grains), box_side=box_side,
+        frequency=frequency, amplitude=amplitude, seed=seed, **kwargs,
+    )
+
+
+def variant_options(variant: str, n_grains: int, kwargs: dict) -> tuple:
+    """(n_grains, make_scene's options): the variant's options, under those given explicitly
+    (a variant's grain count replaces only the paper's default count)."""
     chosen = dict(VARIANTS[variant])
     if "n_grains" in chosen and n_grains == PAPER_N_GRAINS:
         n_grains = chosen.pop("n_grains")
     chosen.pop("n_grains", None)
-    kwargs = {**chosen, **kwargs}
+    return n_grains, {**chosen, **kwargs}
+
+
+def drive_amplitude(frequency, velocity, amplitude) -> tuple:
+    """(f, A), checked: the drive given by its velocity amplitude A omega or by A."""
     frequency = finite("frequency", frequency, nonnegative=True)
     omega = 2 * math.pi * frequency
     if amplitude is None:
@@ -697,7 +464,12 @@ def paper_scene(
         if velocity > 0 and omega == 0:
             raise SceneError("a velocity amplitude needs a positive frequency")
         amplitude = velocity / omega if omega > 0 else 0.0
-    amplitude = finite("amplitude", amplitude, nonnegative=True)
+    return frequency, finite("amplitude", amplitude, nonnegative=True)
+
+
+def checked_recipe(n_grains, radius_range, box_side, init_speed) -> tuple:
+    """((R_min, R_max), box side, init_speed) of :func:`paper_scene`, checked, the fill
+    refused before any disk is drawn (:func:`granjax.placement.check_fill`)."""
     if not isinstance(n_grains, (int, np.integer)) or n_grains < 1:
         raise SceneError(Field("n_grains"), f" must be a positive integer, got {n_grains!r}", field="n_grains")
     lo, hi = (finite("radius", r, positive=True) for r in radius_range)
@@ -705,17 +477,4 @@ def paper_scene(
     if hi < lo:
         raise SceneError(f"radius range must be (min, max), got {radius_range}")
     init_speed = finite("init_speed", init_speed, nonnegative=True)
-    box_side = finite("box side", box_side, positive=True)
-    kind = wall_kind(kwargs.get("walls", True))
-    wall_radius = kwargs.get("wall_radius", 1.0)
-    margin = {"rough": float(wall_radius) + 0.05, "smooth": 0.05, "none": 0.0}[kind]
-    position, radius = random_disks(n_grains, (lo, hi), box_side, margin, seed)
-    rng = np.random.default_rng([seed, 1])
-    vel = rng.normal(0.0, init_speed, size=(n_grains, 2))
-    # The random velocities are drawn in the lab frame; at t = 0 the container
-    # moves at +A omega, so in the container frame every grain starts at -A omega.
-    vel[:, 0] -= amplitude * omega
-    return make_scene(
-        position, radius, vel, np.zeros(n_grains), box_side=box_side,
-        frequency=frequency, amplitude=amplitude, seed=seed, **kwargs,
-    )
+    return (lo, hi), finite("box side", box_side, positive=True), init_speed

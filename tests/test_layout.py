@@ -18,6 +18,7 @@ FLOORS = [
     ("neighbors.pairs",),
     ("neighbors.jaxmd",),
     ("neighbors",),
+    ("placement", "timestep"),
     ("build", "simulate"),
     ("batch",),
     ("engine",),
@@ -106,15 +107,16 @@ def test_the_names_in_constants_are_the_ones_the_modules_define():
     assert tuple(integrators.SCHEMES) == constants.INTEGRATORS == build.INTEGRATORS
 
 
-# Every function of the command line (granjax/cli/) is at most this many lines, docstring
-# included, and every module of it under MAX_MODULE_LINES. Only granjax/cli/ is held to it:
-# a few library functions (build.paper_scene, collide.collide, simulate.contact_forces) are longer.
+# Every function of the command line (granjax/cli/) and of the scene building (build, placement,
+# timestep) is at most this many lines, docstring included, and every module of them under
+# MAX_MODULE_LINES. Only those are held to it: a few library functions (collide.collide,
+# simulate.contact_forces) are longer.
 MAX_FUNCTION_LINES = 60
 MAX_MODULE_LINES = 500
-CLI_FILES = sorted((ROOT / "cli").glob("*.py"))
+SHORT_FILES = sorted((ROOT / "cli").glob("*.py")) + [ROOT / f"{name}.py" for name in ("build", "placement", "timestep")]
 
 
-@pytest.mark.parametrize("path", CLI_FILES, ids=lambda p: _module_name(p))
+@pytest.mark.parametrize("path", SHORT_FILES, ids=lambda p: _module_name(p))
 def test_the_command_lines_functions_and_modules_are_short(path):
     text = path.read_text()
     long = [(node.name, node.end_lineno - node.lineno + 1) for node in ast.walk(ast.parse(text))
