@@ -48,3 +48,18 @@ def test_a_script_uses_the_public_api_only(script):
         text = fh.read()
     found = [p for p in PRIVATE if re.search(p, text)]
     assert not found, f"{script}: {found}"
+
+
+def test_the_scaling_script_measures_tiny_scenes(tmp_path):
+    """experiments/scaling.py --quick: a CSV row a size, positive rates and memory, and a chart."""
+    import csv
+
+    env = {**os.environ, "PYTHONPATH": ROOT}
+    proc = subprocess.run([sys.executable, "-m", "experiments.scaling", "--quick", "--out", str(tmp_path)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=HANG_TIMEOUT, env=env)
+    assert proc.returncode == 0, proc.stderr
+    with open(tmp_path / "scaling.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [int(r["n_grains"]) for r in rows] == [60, 120]
+    assert all(float(r["particle_steps_per_s"]) > 0 and float(r["peak_rss_mb"]) > 0 for r in rows)
+    assert (tmp_path / "scaling.png").stat().st_size > 0
