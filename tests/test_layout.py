@@ -24,7 +24,10 @@ FLOORS = [
     ("observables", "fit"),
     ("protocols", "collide", "bench", "calibrate", "io", "schedule"),
     ("cli.args",),  # the command line's argparse types: JAX-free (see below)
-    ("sensitivity", "sweep", "export"),
+    ("sweep_spec",),  # a sweep: its spec and grids, its store, its tasks and their running,
+    ("sweep_store",),
+    ("sweep_run",),
+    ("sensitivity", "sweep", "export"),  # and granjax.sweep, their public entry
     ("design", "movie", "plot"),
     ("",),  # the package's __init__: the public API, re-exported
     ("cli.messages", "cli.signals"),  # the command line: a thin layer over the public API
