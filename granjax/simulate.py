@@ -5,7 +5,7 @@ the paper's model: contact forces (eqs. 1-3) between grains and with the wall
 disks, the flat backstop behind the walls, gravity, and the inertial force of
 the shaken container frame; then one integrator update.
 
-Energy accounting is part of the state (:class:`Ledger`): the cumulative work
+Energy accounting is part of the state (:class:`granjax.ledger.Ledger`): the cumulative work
 the walls do on the grains in the lab frame (the paper's estimate (i)), the work
 of the inertial force in the container frame, and the dissipated work in
 contacts (estimate (ii)), split into normal damping and tangential friction,
@@ -29,6 +29,7 @@ from ._pytree import batch_of_one, first_member, pytree_dataclass
 from .contact import Material, disk_contact, plane_contact
 from .integrators import SCHEMES
 from .errors import ADVICE
+from .ledger import LEDGER_FIELDS, Ledger  # noqa: F401  (the ledger is the state's)
 from .scene import Config, Params, Scene, wide_dtype
 from .walls import (
     backstop_compression,
@@ -69,53 +70,6 @@ class SimulationError(RuntimeError):
         self.time = time
         self.state = state
         self.fault_code = fault_code
-
-
-LEDGER_FIELDS = (
-    "wall_work",  # work of the walls on the grains, lab frame (estimate (i))
-    "inertial_work",  # work of the inertial force -m x'' e_x, container frame
-    "normal_gg",  # dissipated by normal damping, grain-grain
-    "tangential_gg",  # dissipated by shear friction, grain-grain
-    "normal_gw",  # dissipated by normal damping, grain-wall (wall disks, backstop, smooth walls)
-    "tangential_gw",  # dissipated by shear friction, grain-wall
-    "mv2_time",  # integral of sum_n m_n v_n^2 dt, container frame (denominator of eq. 4)
-    "mv2_time_lab",  # the same with lab-frame velocities
-)
-
-
-@pytree_dataclass
-class Ledger:
-    """Cumulative works (erg), or their rates (erg/s), in :func:`granjax.scene.wide_dtype`
-    (float64 when JAX's 64-bit types are on).
-
-    Stored as one vector ``values`` (..., 8) in the order of :data:`LEDGER_FIELDS`, read by
-    name (``ledger.wall_work``): the step updates all eight with one operation instead of
-    eight (on a CPU each small operation of the step costs about as much as its arithmetic).
-    """
-
-    values: Any  # (..., len(LEDGER_FIELDS)) float64 (wide_dtype)
-
-    @staticmethod
-    def of(**fields):
-        """A ledger from its fields by name (every field of LEDGER_FIELDS)."""
-        return Ledger(jnp.stack([jnp.asarray(fields[k], wide_dtype()) for k in LEDGER_FIELDS], -1))
-
-    @property
-    def dissipated(self):
-        return self.normal_gg + self.tangential_gg + self.normal_gw + self.tangential_gw
-
-    @staticmethod
-    def zeros():
-        return Ledger(jnp.zeros((len(LEDGER_FIELDS),), wide_dtype()))
-
-
-def _ledger_field(index):
-    return property(lambda self: self.values[..., index])
-
-
-for _index, _name in enumerate(LEDGER_FIELDS):
-    setattr(Ledger, _name, _ledger_field(_index))
-del _index, _name
 
 
 @pytree_dataclass
@@ -197,53 +151,22 @@ def contact_forces(config: Config, params: Params, position, velocity, spin, t, 
     ``prefix`` overrides that choice with an index into the prefixes (a batch passes the
     one that serves all its members, so that the switch stays a switch under vmap).
     """
-    f = position.dtype
     mat = material(params)
     inv_mass = 1.0 / params.mass
-
     table = _particle_table(config, params, position, velocity, spin, inv_mass)
-    sizes = nb.pair_prefixes(config, nbrs.i.shape[0])
-    if len(sizes) == 1:
-        summed, by_kind, overlap = _pair_sums(config, mat, table, nbrs.i, nbrs.j)
-    else:
-        index = nb.prefix_index(config, nbrs.j) if prefix is None else prefix
-        branches = [functools.partial(_pair_sums_prefix, config, mat, size) for size in sizes]
-        summed, by_kind, overlap = lax.switch(index, branches, table, nbrs.i, nbrs.j)
+    summed, by_kind, overlap = _contact_sums(config, mat, table, nbrs, prefix)
     force, torque = summed[:, :2], summed[:, 2]
     wall_force = by_kind[:2, 0]
     normal_gg, tangential_gg = by_kind[2, 1], by_kind[3, 1]
     normal_gw, tangential_gw = by_kind[2, 0], by_kind[3, 0]
     elastic = by_kind[4, 0] + by_kind[4, 1]
-
     if config.backstop:
-        # flat walls: the stiff backstop behind the wall disks, or the smooth walls
-        # themselves (no wall disks, Config.backstop_stiffness 1); frictionless
-        xi_b = backstop_compression(position, params.radius, params.box_side)  # (N, 4)
-        vx_g, vy_g = velocity[:, 0], velocity[:, 1]
-        xi_dot_b = jnp.stack([-vx_g, vx_g, -vy_g, vy_g], -1)  # moving outward compresses
-        stiff = config.backstop_stiffness
-        backstop_material = Material(stiff * mat.modulus, stiff * mat.gamma_n, mat.gamma_s, mat.mu)
-        f_b, e_b, d_b = plane_contact(
-            xi_b, xi_dot_b, jnp.broadcast_to(params.radius[:, None], xi_b.shape), backstop_material,
-            config.attractive,
-        )
-        # pushes inward: +x from the left backstop, -x from the right, and so on
-        f_back = jnp.stack([f_b[:, 0] - f_b[:, 1], f_b[:, 2] - f_b[:, 3]], -1)
+        f_back, back = _backstop_forces(config, params, mat, position, velocity)
         force = force + f_back
-        # one product for the ten sums over grains (rows: force x, y; dissipation and elastic
-        # energy at each of the four backstops), none over a short trailing axis
-        back = _row_sums(jnp.concatenate([f_back.T, d_b.T, e_b.T]))
         wall_force = wall_force + back[:2]
         normal_gw = normal_gw + jnp.sum(back[2:6])
         elastic = elastic + jnp.sum(back[6:])
-
-    accel = force * inv_mass[:, None]
-    drive_accel = -container_acceleration(t, *drive(params, f))
-    accel = accel + jnp.stack([drive_accel, jnp.zeros_like(drive_accel)])
-    if config.gravity:
-        accel = accel + jnp.stack([jnp.zeros_like(params.g), -params.g])
-    spin_accel = torque / params.inertia if config.friction else jnp.zeros_like(spin)
-
+    accel, spin_accel = _accelerations(config, params, force, torque, inv_mass, spin, t, position.dtype)
     aux = dict(
         wall_force=wall_force,
         normal_gg=normal_gg,
@@ -254,6 +177,50 @@ def contact_forces(config: Config, params: Params, position, velocity, spin, t, 
         overlap=overlap,
     )
     return accel, spin_accel, aux
+
+
+def _contact_sums(config: Config, mat: Material, table, nbrs, prefix=None):
+    """The contact forces of eqs. (1)-(3) over the pair list: :func:`_pair_sums` over the
+    shortest prefix of the list that holds every pair (``prefix``: see :func:`contact_forces`)."""
+    sizes = nb.pair_prefixes(config, nbrs.i.shape[0])
+    if len(sizes) == 1:
+        return _pair_sums(config, mat, table, nbrs.i, nbrs.j)
+    index = nb.prefix_index(config, nbrs.j) if prefix is None else prefix
+    branches = [functools.partial(_pair_sums_prefix, config, mat, size) for size in sizes]
+    return lax.switch(index, branches, table, nbrs.i, nbrs.j)
+
+
+def _backstop_forces(config: Config, params: Params, mat: Material, position, velocity):
+    """The flat walls: the stiff backstop behind the wall disks, or the smooth walls themselves
+    (no wall disks, Config.backstop_stiffness 1); frictionless. Returns the force on every grain
+    (N, 2) and ten sums over the grains: the force x, y; the dissipation and the elastic energy
+    at each of the four backstops."""
+    xi_b = backstop_compression(position, params.radius, params.box_side)  # (N, 4)
+    vx_g, vy_g = velocity[:, 0], velocity[:, 1]
+    xi_dot_b = jnp.stack([-vx_g, vx_g, -vy_g, vy_g], -1)  # moving outward compresses
+    stiff = config.backstop_stiffness
+    backstop_material = Material(stiff * mat.modulus, stiff * mat.gamma_n, mat.gamma_s, mat.mu)
+    f_b, e_b, d_b = plane_contact(
+        xi_b, xi_dot_b, jnp.broadcast_to(params.radius[:, None], xi_b.shape), backstop_material,
+        config.attractive,
+    )
+    # pushes inward: +x from the left backstop, -x from the right, and so on
+    f_back = jnp.stack([f_b[:, 0] - f_b[:, 1], f_b[:, 2] - f_b[:, 3]], -1)
+    # one product for the ten sums over grains, none over a short trailing axis
+    return f_back, _row_sums(jnp.concatenate([f_back.T, d_b.T, e_b.T]))
+
+
+def _accelerations(config: Config, params: Params, force, torque, inv_mass, spin, t, dtype):
+    """Newton's equations in the shaken container's frame: the contact forces over the mass,
+    the inertial force -x''(t) e_x of the frame and gravity; the torques over the moment of
+    inertia (no spin without friction). ``dtype``: the run's (the drive's, see :func:`drive`)."""
+    accel = force * inv_mass[:, None]
+    drive_accel = -container_acceleration(t, *drive(params, dtype))
+    accel = accel + jnp.stack([drive_accel, jnp.zeros_like(drive_accel)])
+    if config.gravity:
+        accel = accel + jnp.stack([jnp.zeros_like(params.g), -params.g])
+    spin_accel = torque / params.inertia if config.friction else jnp.zeros_like(spin)
+    return accel, spin_accel
 
 
 def _pair_sums(config: Config, mat: Material, table, i, j):

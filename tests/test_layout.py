@@ -14,7 +14,7 @@ FLOORS = [
     ("_pytree", "errors", "constants"),
     ("cli.limits",),
     ("scene", "files"),
-    ("contact", "walls", "integrators", "neighbors.capacity"),
+    ("contact", "walls", "integrators", "ledger", "neighbors.capacity"),
     ("neighbors.pairs",),
     ("neighbors.jaxmd",),
     ("neighbors",),
