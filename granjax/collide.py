@@ -85,6 +85,36 @@ def _trajectory(config, params, state, n_steps):
 _trajectory_jit = jax.jit(_trajectory, static_argnums=(0, 3))
 
 
+def _checked_disks(radius1, radius2, speed, angle, density):
+    """The radii and masses of the two disks, after the one-line refusals of what no impact
+    can be made of (a radius or speed not a positive number, an angle not within 90 degrees
+    of head-on, masses that overflow)."""
+    for name, v in (("radius1", radius1), ("radius2", radius2), ("speed", speed)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise SceneError(f"{name} must be a positive number, got {v!r}")
+    if not (isinstance(angle, (int, float)) and math.isfinite(angle) and -90.0 < angle < 90.0):
+        raise SceneError(f"angle must lie strictly between -90 and 90 degrees, got {angle!r}")
+    r1, r2 = float(radius1), float(radius2)
+    with np.errstate(over="ignore", under="ignore"):
+        m1, m2 = (float(density * np.pi * np.float64(r) ** 2) for r in (r1, r2))
+    if not all(math.isfinite(x) and x > 0 for x in (m1, m2, m1 + m2, 20.0 * (r1 + r2))):
+        raise SceneError(f"radii {r1:g} and {r2:g} cm give masses that are not finite positive numbers")
+    return r1, r2, m1, m2
+
+
+def _run_impact(scene, position, velocity, t_c):
+    """The impact run, three Hertz contact times and ten steps: the positions, velocities and
+    spins (float64, the start first) and the step dt."""
+    dt = float(scene.params.dt)
+    n_steps = int(math.ceil(3.0 * t_c / dt)) + 10
+    xs, vs, ws = (np.asarray(a, np.float64) for a in _trajectory_jit(
+        scene.config, scene.params, init_state(scene), n_steps))
+    x0 = np.concatenate([position[None], xs])
+    v0 = np.concatenate([velocity[None], vs])
+    w0 = np.concatenate([np.zeros((1, 2)), ws])
+    return (x0, v0, w0), dt
+
+
 def collide(
     radius1: float = 1.0,
     radius2: float = 1.0,
@@ -111,16 +141,7 @@ def collide(
     compression beyond :attr:`granjax.scene.Config.fault_overlap` of the contact
     distance, predicted before the run or measured in it): no restitution is reported then.
     """
-    for name, v in (("radius1", radius1), ("radius2", radius2), ("speed", speed)):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise SceneError(f"{name} must be a positive number, got {v!r}")
-    if not (isinstance(angle, (int, float)) and math.isfinite(angle) and -90.0 < angle < 90.0):
-        raise SceneError(f"angle must lie strictly between -90 and 90 degrees, got {angle!r}")
-    r1, r2 = float(radius1), float(radius2)
-    with np.errstate(over="ignore", under="ignore"):
-        m1, m2 = (float(density * np.pi * np.float64(r) ** 2) for r in (r1, r2))
-    if not all(math.isfinite(x) and x > 0 for x in (m1, m2, m1 + m2, 20.0 * (r1 + r2))):
-        raise SceneError(f"radii {r1:g} and {r2:g} cm give masses that are not finite positive numbers")
+    r1, r2, m1, m2 = _checked_disks(radius1, radius2, speed, angle, density)
     theta = math.radians(angle)
     # Relative velocity g = v1 - v2 points from disk 1 towards disk 2 (+x) at angle theta.
     g = np.array([speed * math.cos(theta), speed * math.sin(theta)])
@@ -141,13 +162,7 @@ def collide(
         gamma_n=gamma_n if damping else 0.0, gamma_s=gamma_s, mu=mu,
         steps_per_contact=steps_per_contact, dtype=dtype, neighbors="all_pairs", shear_mass=shear_mass,
     )
-    dt = float(scene.params.dt)
-    n_steps = int(math.ceil(3.0 * t_c / dt)) + 10
-    xs, vs, ws = (np.asarray(a, np.float64) for a in _trajectory_jit(
-        scene.config, scene.params, init_state(scene), n_steps))
-    x0 = np.concatenate([pos[None], xs])
-    v0 = np.concatenate([np.stack([v1, v2])[None], vs])
-    w0 = np.concatenate([np.zeros((1, 2)), ws])
+    (x0, v0, w0), dt = _run_impact(scene, pos, np.stack([v1, v2]), t_c)
     out = _measure(x0, v0, w0, r1, r2, dt, speed)
     return {
         "radius1": r1,
