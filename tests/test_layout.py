@@ -109,22 +109,28 @@ def test_the_names_in_constants_are_the_ones_the_modules_define():
     assert tuple(integrators.SCHEMES) == constants.INTEGRATORS == build.INTEGRATORS
 
 
-# Every function of the command line (granjax/cli/) is at most this many lines, docstring
-# included, and every module of it under MAX_MODULE_LINES. Only granjax/cli/ is held to it:
-# a few library functions (build.paper_scene, collide.collide, simulate.contact_forces) are longer.
+# Every function of granjax is at most this many lines, docstring included, and every module
+# under MAX_MODULE_LINES. EXEMPT: the modules not yet held to it (build is covered once its
+# scene placement has moved into a module of its own).
 MAX_FUNCTION_LINES = 60
 MAX_MODULE_LINES = 500
-CLI_FILES = sorted((ROOT / "cli").glob("*.py"))
+EXEMPT = ("build",)
+SHORT_FILES = [p for p in FILES if _module_name(p) not in EXEMPT]
 
 
-@pytest.mark.parametrize("path", CLI_FILES, ids=lambda p: _module_name(p))
-def test_the_command_lines_functions_and_modules_are_short(path):
+@pytest.mark.parametrize("path", SHORT_FILES, ids=lambda p: _module_name(p) or "__init__")
+def test_the_functions_and_modules_are_short(path):
     text = path.read_text()
     long = [(node.name, node.end_lineno - node.lineno + 1) for node in ast.walk(ast.parse(text))
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
             and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES]
-    assert not long, f"{_module_name(path)}: functions over {MAX_FUNCTION_LINES} lines: {long}"
-    assert len(text.splitlines()) < MAX_MODULE_LINES
+    assert not long, f"{_module_name(path) or 'granjax'}: functions over {MAX_FUNCTION_LINES} lines: {long}"
+    assert len(text.splitlines()) < MAX_MODULE_LINES, f"{_module_name(path)}: {len(text.splitlines())} lines"
+
+
+def test_the_exempt_modules_exist():
+    """An exemption names a module that is there (a moved or renamed one is not left exempt)."""
+    assert all(name in map(_module_name, FILES) for name in EXEMPT), EXEMPT
 
 
 def test_a_long_function_is_caught():
