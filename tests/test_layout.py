@@ -14,7 +14,7 @@ FLOORS = [
     ("_pytree", "errors", "constants"),
     ("cli.limits",),
     ("scene", "files"),
-    ("contact", "walls", "integrators", "neighbors.capacity"),
+    ("contact", "walls", "integrators", "ledger", "neighbors.capacity"),
     ("neighbors.pairs",),
     ("neighbors.jaxmd",),
     ("neighbors",),
@@ -25,7 +25,10 @@ FLOORS = [
     ("observables", "fit"),
     ("protocols", "collide", "bench", "calibrate", "io", "schedule"),
     ("cli.args",),  # the command line's argparse types: JAX-free (see below)
-    ("sensitivity", "sweep", "export"),
+    ("sweep_spec",),  # a sweep: its spec and grids, its store, its tasks and their running,
+    ("sweep_store",),
+    ("sweep_run",),
+    ("sensitivity", "sweep", "export"),  # and granjax.sweep, their public entry
     ("design", "movie", "plot"),
     ("",),  # the package's __init__: the public API, re-exported
     ("cli.messages", "cli.signals"),  # the command line: a thin layer over the public API
@@ -107,23 +110,27 @@ def test_the_names_in_constants_are_the_ones_the_modules_define():
     assert tuple(integrators.SCHEMES) == constants.INTEGRATORS == build.INTEGRATORS
 
 
-# Every function of the command line (granjax/cli/) and of the scene building (build, placement,
-# timestep) is at most this many lines, docstring included, and every module of them under
-# MAX_MODULE_LINES. Only those are held to it: a few library functions (collide.collide,
-# simulate.contact_forces) are longer.
+# Every function of granjax is at most this many lines, docstring included, and every module
+# under MAX_MODULE_LINES. EXEMPT: modules not (yet) held to it, with the reason.
 MAX_FUNCTION_LINES = 60
 MAX_MODULE_LINES = 500
-SHORT_FILES = sorted((ROOT / "cli").glob("*.py")) + [ROOT / f"{name}.py" for name in ("build", "placement", "timestep")]
+EXEMPT = ()
+SHORT_FILES = [p for p in FILES if _module_name(p) not in EXEMPT]
 
 
-@pytest.mark.parametrize("path", SHORT_FILES, ids=lambda p: _module_name(p))
-def test_the_command_lines_functions_and_modules_are_short(path):
+@pytest.mark.parametrize("path", SHORT_FILES, ids=lambda p: _module_name(p) or "__init__")
+def test_the_functions_and_modules_are_short(path):
     text = path.read_text()
     long = [(node.name, node.end_lineno - node.lineno + 1) for node in ast.walk(ast.parse(text))
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
             and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES]
-    assert not long, f"{_module_name(path)}: functions over {MAX_FUNCTION_LINES} lines: {long}"
-    assert len(text.splitlines()) < MAX_MODULE_LINES
+    assert not long, f"{_module_name(path) or 'granjax'}: functions over {MAX_FUNCTION_LINES} lines: {long}"
+    assert len(text.splitlines()) < MAX_MODULE_LINES, f"{_module_name(path)}: {len(text.splitlines())} lines"
+
+
+def test_the_exempt_modules_exist():
+    """An exemption names a module that is there (a moved or renamed one is not left exempt)."""
+    assert all(name in map(_module_name, FILES) for name in EXEMPT), EXEMPT
 
 
 def test_a_long_function_is_caught():
