@@ -13,7 +13,7 @@ import math
 import os
 import re
 
-from .limits import MAX_BATCH, MAX_CYCLES, MAX_POINTS, MAX_SEED, MAX_SEED_COUNT
+from .limits import DEFAULT_MAX_HOURS, MAX_BATCH, MAX_CYCLES, MAX_POINTS, MAX_SEED, MAX_SEED_COUNT
 
 
 def number(what, *, lo=None, hi=None, lo_open=False, integer=False):
@@ -167,3 +167,11 @@ SEED = number("an integer seed", lo=0, hi=MAX_SEED, integer=True)
 GRAINS = number("a number of grains", lo=1, integer=True)
 CYCLES = number("a number of cycles", lo=0, hi=MAX_CYCLES, lo_open=True)
 MAX_HOURS = number("hours", lo=0, lo_open=True)  # --max-hours
+
+
+def add_max_hours(parser, what: str) -> None:
+    """The ETA guard's option, ``--max-hours`` (:func:`granjax.cli.checks.guard_steps`), of a
+    command that computes ``what`` ("a run", "a sweep", ...)."""
+    parser.add_argument("--max-hours", type=MAX_HOURS, default=DEFAULT_MAX_HOURS,
+                        help=f"refuse {what} that would take longer, in hours, even at the fastest known speed "
+                             f"(default {DEFAULT_MAX_HOURS:g})")

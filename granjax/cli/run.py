@@ -5,9 +5,9 @@ import json
 import math
 import sys
 
-from .args import CYCLES, GRAINS, MAX_HOURS, SEED, number, out_path
+from .args import CYCLES, GRAINS, SEED, add_max_hours, number, out_path
 from .checks import check_grains, check_output, given_without, guard_steps, hold
-from .limits import (DEFAULT_MAX_HOURS, EXIT_UNSTABLE, MAX_CYCLES, MAX_DT, MAX_FREQUENCY, MAX_POINTS, MAX_SEED,
+from .limits import (EXIT_UNSTABLE, MAX_CYCLES, MAX_DT, MAX_FREQUENCY, MAX_POINTS, MAX_SEED,
                      MAX_STEPS, MAX_VELOCITY, RECORDS_PER_CYCLE)
 from .messages import cli_terms, refuse
 
@@ -49,8 +49,7 @@ def add_parser(sub):
     r.add_argument("--out", type=out_path, default="granjax-run.h5", help="HDF5 output (default granjax-run.h5)")
     r.add_argument("--overwrite", action="store_true",
                    help="replace an existing --out (only a granjax run file)")
-    r.add_argument("--max-hours", type=MAX_HOURS, default=DEFAULT_MAX_HOURS,
-                   help="refuse a run that would take longer, in hours, even at the fastest known speed (default 24)")
+    add_max_hours(r, "a run")
     r.add_argument("--snapshots", action="store_true",
                    help="store positions, velocities and spins at the start and after every cycle "
                         "(or --snapshots-per-cycle times a cycle)")

@@ -8,9 +8,9 @@ import os
 import re
 import sys
 
-from .args import GRAINS, MAX_HOURS, number, png_path, out_path, seed_set
+from .args import GRAINS, add_max_hours, number, out_path, png_path, seed_set
 from .checks import check_grains, check_output, guard_cycles, guard_total
-from .limits import (DEFAULT_MAX_HOURS, EXIT_UNSTABLE, MAX_FREQUENCY, MAX_SEEDS, MAX_SENS_CYCLES, MAX_VELOCITY,
+from .limits import (EXIT_UNSTABLE, MAX_FREQUENCY, MAX_SEEDS, MAX_SENS_CYCLES, MAX_VELOCITY,
                      RADIUS_RANGE, SETTLE_CYCLES)
 from .messages import cli_terms, refuse
 
@@ -46,8 +46,7 @@ def add_parsers(sub):
                    help="h / theta for every parameter (default: per parameter, docs/sensitivity.md)")
     s.add_argument("--grains", type=GRAINS, default=500, help="number of grains (default 500)")
     s.add_argument("--dtype", choices=("float32", "float64"), default="float32", help="precision (default float32)")
-    s.add_argument("--max-hours", type=MAX_HOURS, default=DEFAULT_MAX_HOURS,
-                   help="refuse a request that would take longer even at the fastest known speed (default 24)")
+    add_max_hours(s, "a request")
     s.add_argument("--json", action="store_true", help="print the result as one JSON object")
     c = sub.add_parser("calibrate", help="fit the material to a restitution table (CSV)")
     c.add_argument("table", help="CSV (UTF-8) with a header: speed,e_n[,contact_time][,angle,e_t]")
@@ -57,8 +56,7 @@ def add_parsers(sub):
                    help="the disks' radius in cm (default 1)")
     c.add_argument("--accept-unconverged", action="store_true",
                    help="exit 0 with a fit that did not converge or whose errors exceed its values (default: exit 3)")
-    c.add_argument("--max-hours", type=MAX_HOURS, default=DEFAULT_MAX_HOURS,
-                   help="refuse a table that would take longer even at the fastest known speed (default 24)")
+    add_max_hours(c, "a table")
     c.add_argument("--json", action="store_true", help="print the fit as one JSON object")
     _design_parser(sub, whole)
 
@@ -120,8 +118,7 @@ def _design_parser(sub, whole):
     d.add_argument("--resume", action="store_true", help="continue the design in --out")
     d.add_argument("--plot", type=png_path, default=None, help="draw the path and the confirmation (PNG)")
     d.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    d.add_argument("--max-hours", type=MAX_HOURS, default=DEFAULT_MAX_HOURS,
-                   help="refuse a design that would take longer even at the fastest known speed (default 24)")
+    add_max_hours(d, "a design")
 
 
 def _guard_design(args):

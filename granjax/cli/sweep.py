@@ -6,10 +6,10 @@ import math
 import os
 import sys
 
-from .args import (GRAINS, MAX_HOURS, SEED, dask_address, device_count, float_list, grid, host_devices, number,
+from .args import (GRAINS, SEED, add_max_hours, dask_address, device_count, float_list, grid, host_devices, number,
                    out_path, seed_set, worker_count)
 from .checks import check_grains, given_without, guard_steps
-from .limits import (DEFAULT_MAX_HOURS, MAX_BATCH, MAX_CYCLES, MAX_FREQUENCY, MAX_POINTS, MAX_SEED,
+from .limits import (MAX_BATCH, MAX_CYCLES, MAX_FREQUENCY, MAX_POINTS, MAX_SEED,
                      MAX_STEPS_PER_CONTACT, MAX_VELOCITY, VARIANT_NAMES)
 from .messages import cli_terms, refuse
 from .signals import on_interrupt
@@ -64,8 +64,7 @@ def add_parser(sub):
     w.add_argument("--out", type=out_path, default="sweep.h5", help="the store, HDF5 (default sweep.h5)")
     w.add_argument("--resume", action="store_true",
                    help="continue the sweep stored in --out (none there yet: a fresh sweep, and it says so)")
-    w.add_argument("--max-hours", type=MAX_HOURS, default=DEFAULT_MAX_HOURS,
-                   help="refuse a sweep that would take longer, in hours, even at the fastest known speed (default 24)")
+    add_max_hours(w, "a sweep")
     w.add_argument("--json", action="store_true", help="print the counts and the store path as JSON")
     w.add_argument("--no-progress", action="store_true", help="no progress bar")
 
