@@ -245,11 +245,20 @@ def test_the_checks_catch_what_they_are_for():
         f"python {ROOT}/experiments/fig1.py --grains 40 --cycles 1\n")
 
 
+# The documents run here; tests/test_docs_pages.py runs the others (two files, so that the two
+# workers of `-n 2 --dist loadfile` share the slow runs).
+RUN_HERE = ("README.md", "docs/performance.md", "experiments/README.md")
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("doc", [d for d in DOCS if runnable(d)])
+@pytest.mark.parametrize("doc", [d for d in DOCS if runnable(d) and d in RUN_HERE])
 def test_document_runs(doc, tmp_path):
     """The document's blocks, in order, from an empty folder, at the sizes its markers give."""
-    out = run_document(doc, str(tmp_path))
+    assert_runs(doc, str(tmp_path))
+
+
+def assert_runs(doc: str, folder: str) -> None:
+    out = run_document(doc, folder)
     assert out.returncode == 0, (out.stdout + out.stderr)[-6000:]
 
 
