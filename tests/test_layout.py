@@ -5,6 +5,8 @@ import pathlib
 
 import pytest
 
+from conftest import HANG_TIMEOUT
+
 ROOT = pathlib.Path(__file__).resolve().parents[1] / "granjax"
 
 # Floors, lowest first. The configuration at the ground (the constants and errors, JAX-free),
@@ -96,7 +98,7 @@ def test_the_jax_free_modules_start_no_jax():
             "sys.modules['granjax'] = pkg; "
             + "; ".join(f"import granjax.{name}" for name in JAX_FREE)
             + "; print(sorted(m for m in sys.modules if m == 'jax' or m.startswith('jax.')))")
-    out = subprocess.run([sys.executable, "-c", code, str(ROOT)], capture_output=True, text=True, timeout=120)
+    out = subprocess.run([sys.executable, "-c", code, str(ROOT)], capture_output=True, text=True, timeout=HANG_TIMEOUT)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
 
@@ -111,11 +113,10 @@ def test_the_names_in_constants_are_the_ones_the_modules_define():
 
 
 # Every function of granjax is at most this many lines, docstring included, and every module
-# under MAX_MODULE_LINES. EXEMPT: modules not (yet) held to it, with the reason.
+# under MAX_MODULE_LINES.
 MAX_FUNCTION_LINES = 60
 MAX_MODULE_LINES = 500
-EXEMPT = ()
-SHORT_FILES = [p for p in FILES if _module_name(p) not in EXEMPT]
+SHORT_FILES = FILES
 
 
 @pytest.mark.parametrize("path", SHORT_FILES, ids=lambda p: _module_name(p) or "__init__")
@@ -126,11 +127,6 @@ def test_the_functions_and_modules_are_short(path):
             and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES]
     assert not long, f"{_module_name(path) or 'granjax'}: functions over {MAX_FUNCTION_LINES} lines: {long}"
     assert len(text.splitlines()) < MAX_MODULE_LINES, f"{_module_name(path)}: {len(text.splitlines())} lines"
-
-
-def test_the_exempt_modules_exist():
-    """An exemption names a module that is there (a moved or renamed one is not left exempt)."""
-    assert all(name in map(_module_name, FILES) for name in EXEMPT), EXEMPT
 
 
 def test_a_long_function_is_caught():
@@ -163,5 +159,5 @@ def test_the_argparse_types_import_no_jax():
     import sys
 
     p = subprocess.run([sys.executable, "-c", ARGS_ALONE, str(ROOT)], capture_output=True, text=True,
-                       timeout=120)
+                       timeout=HANG_TIMEOUT)
     assert p.returncode == 0 and p.stdout.strip() == "jax-free", p.stderr

@@ -18,6 +18,8 @@ import h5py
 import numpy as np
 import pytest
 
+from conftest import HANG_TIMEOUT
+
 import granjax
 from granjax import export
 from granjax.io import write_run
@@ -30,6 +32,8 @@ def _require(module: str, what: str):
     try:
         return importlib.import_module(module)
     except (ImportError, OSError) as e:  # OSError: a wheel whose system libraries are missing
+        if os.environ.get("CI"):  # CI installs [dev], which brings every reader: missing is a failure
+            pytest.fail(f"{what} does not import in CI ({type(e).__name__}: {e})")
         pytest.skip(f"{what} is not installed here ({type(e).__name__}: {e}); pip install \"granjax[viewers]\"")
 
 
@@ -285,7 +289,7 @@ def test_paraview_xdmf_readers_and_the_lab_frame_calculator(pvbatch, run, tmp_pa
     script.write_text(PARAVIEW_SCRIPT)
     done = subprocess.run([pvbatch, "--force-offscreen-rendering", os.fspath(script),
                            os.path.abspath(files["xdmf"]), os.fspath(out)],
-                          capture_output=True, text=True, timeout=300)
+                          capture_output=True, text=True, timeout=HANG_TIMEOUT)
     assert done.returncode == 0, done.stderr[-2000:]
     assert "ERR|" not in done.stderr, done.stderr[-2000:]
     times = json.loads(done.stdout.strip().splitlines()[-1])
