@@ -29,6 +29,8 @@ from granjax.constants import INTEGRATORS, MAX_DAMPING, PAPER_BOX, VARIANT_NAMES
 # Bounds of the options, as the granjax command's (granjax.cli).
 from granjax.constants import MAX_BATCH, MAX_CYCLES, MAX_SEED, MAX_STEPS_PER_CONTACT
 
+from granjax.cli.args import device_count as devices, number, seed_set  # noqa: E402,F401  (the command's types)
+
 from experiments import results_path  # noqa: E402
 
 DEFAULT_OUT_DIR = results_path()  # experiments/results, from whichever folder a script runs
@@ -51,27 +53,6 @@ COLUMN_DEFAULTS = {"integrator": DEFAULT_INTEGRATOR, "steps_per_contact": DEFAUL
 # Eq. (4) is a steady-state rate: a point counts as steady (for the fits and the onset of
 # convection) when its two dissipation estimates agree this well.
 STEADY_MISMATCH = 0.1
-
-
-def number(what, **bounds):
-    """argparse type: a bounded finite number (:func:`granjax.cli.args.number`)."""
-    from granjax.cli.args import number as cli_number
-
-    return cli_number(what, **bounds)
-
-
-def seed_set(text):
-    """argparse type: a seed count or list (:func:`granjax.cli.args.seed_set`)."""
-    from granjax.cli.args import seed_set as cli_seed_set
-
-    return cli_seed_set(text)
-
-
-def devices(text):
-    """argparse type: host devices, at most the usable cores."""
-    from granjax.cli.args import device_count
-
-    return device_count(text)
 
 
 # --- arguments ---------------------------------------------------------------------------
