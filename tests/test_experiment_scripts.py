@@ -74,3 +74,34 @@ def test_the_paraview_check_says_in_one_line_when_paraview_is_missing(monkeypatc
     assert paraview_check.main() == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "no pvbatch on PATH" in err
+
+
+def test_the_step_profile_splits_a_step_into_its_phases():
+    """experiments/profile_step.py's split: each rebuild at its cost times its rate, the parts
+    and the rest adding up to the whole step."""
+    from experiments.profile_step import per_step, table
+
+    row = dict(setting="s", steps_per_cycle=100.0, pair_builds_per_1000=100.0, coarse_rebuilds_per_1000=10.0,
+               us={"predict": 1.0, "check": 2.0, "forces": 10.0, "advance": 15.0, "pair build": 50.0,
+                   "coarse rebuild": 400.0, "step": 40.0})
+    split = per_step(row)
+    assert split["pair builds"] == 5.0 and split["coarse rebuilds"] == 4.0
+    assert split["integrator, ledger, faults"] == 5.0
+    assert abs(sum(split.values()) - 40.0) < 1e-12 and split["rest"] == 13.0
+    assert "| coarse rebuilds | 4.0 (10 %) |" in table([row])
+
+
+@pytest.mark.slow
+def test_the_step_profile_runs_on_a_tiny_scene(tmp_path):
+    """experiments/profile_step.py --quick: every phase timed (positive), the rebuild rates
+    counted over a real stretch, the table printed."""
+    import json
+
+    out = tmp_path / "profile.json"
+    env = {**os.environ, "PYTHONPATH": ROOT}
+    proc = subprocess.run([sys.executable, "-m", "experiments.profile_step", "--quick", "--json", str(out)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=HANG_TIMEOUT, env=env)
+    assert proc.returncode == 0, proc.stderr
+    (row,) = json.loads(out.read_text())
+    assert all(v > 0 for v in row["us"].values()) and row["pair_builds_per_1000"] > 0
+    assert "| **step (us)** |" in proc.stdout
