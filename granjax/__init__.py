@@ -9,8 +9,8 @@ before making arrays. The ``granjax`` command and the experiment scripts switch 
 
 Importing granjax imports no JAX: the names below load their modules when first used (PEP 562),
 so that the JAX-free modules (granjax.constants, granjax.errors, granjax.files,
-granjax.materials, granjax.fill, granjax.checks) and the command line's checks of its input
-start without JAX.
+granjax.materials, granjax.fill, granjax.checks, granjax.ensemble) and the command line's
+checks of its input start without JAX.
 """
 from __future__ import annotations
 
@@ -45,6 +45,7 @@ _EXPORTS = {
     "window_damping"), "damping_sensitivity": ("sensitivity", "sensitivity"),
     "calibrate_material": ("calibrate", "calibrate"),
     "design_damper": ("design", "design"),
+    "Ensemble": ("ensemble", "Ensemble"), "LoopOptions": ("optimise", "LoopOptions"),
     "MATERIALS": ("materials", "MATERIALS"), "GrainMaterial": ("materials", "GrainMaterial"),
     "material_options": ("materials", "material_options"), "sphere_masses": ("materials",
     "sphere_masses"),

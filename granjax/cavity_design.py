@@ -28,10 +28,11 @@ import numpy as np
 from .cavity import cavity_scene
 from .damper import container_response
 from .engine import run_scenes
+from .ensemble import Ensemble
 from .errors import SceneError
 from .files import StoreLock
 from .observables import damping
-from .optimise import band_estimator, optimise
+from .optimise import LoopOptions, band_estimator, optimise
 
 OBJECTIVES = ("specific_damping", "loss_factor", "power", "damping")
 # Continuous keyword arguments of cavity_scene a design may change, and the relative step of
@@ -39,32 +40,6 @@ OBJECTIVES = ("specific_damping", "loss_factor", "power", "damping")
 # a fill fraction or mass ratio is rounded to whole grains (a step of at least one grain).
 PARAMETERS = ("length", "width", "fill_fraction", "mass_ratio", "grain_radius")
 DEFAULT_REL_STEP = {"length": 0.1, "width": 0.1, "fill_fraction": 0.15, "mass_ratio": 0.15, "grain_radius": 0.1}
-
-
-@dataclasses.dataclass(frozen=True)
-class Ensemble:
-    """The runs behind one estimate: the seeds of the fresh beds, the cycles each settles
-    from its seeded start and the whole cycles it is averaged over."""
-
-    seeds: tuple = (0, 1, 2, 3)
-    settle: int = 4
-    average: int = 8
-
-    def __post_init__(self):
-        seeds = tuple(range(self.seeds)) if isinstance(self.seeds, int) else tuple(int(s) for s in self.seeds)
-        if len(seeds) < 2 or len(set(seeds)) != len(seeds) or min(seeds) < 0:
-            raise SceneError(f"an ensemble needs at least 2 distinct non-negative seeds, got {self.seeds!r}",
-                             field="seeds")
-        for name in ("settle", "average"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < (0 if name == "settle" else 1):
-                raise SceneError(f"{name} must be a whole number of cycles (average at least 1), got {value!r}",
-                                 field=name)
-        object.__setattr__(self, "seeds", seeds)
-
-    @property
-    def cycles(self) -> int:
-        return self.settle + self.average
 
 
 def member_options(base: dict, values: dict) -> dict:
@@ -203,7 +178,8 @@ def band_of(base: dict, band: Optional[Sequence]) -> tuple:
 
 def design_cavity(base: dict, params: Sequence[str], bounds: dict, *, objective: str = "specific_damping",
                   ensemble: Ensemble = Ensemble(), band: Optional[Sequence] = None, start: Optional[dict] = None,
-                  rel_step=None, store: Optional[str] = None, lock: bool = True, **loop) -> dict:
+                  rel_step=None, store: Optional[str] = None, lock: bool = True,
+                  loop: LoopOptions = LoopOptions()) -> dict:
     """Maximise ``objective`` over ``params`` within ``bounds`` ({name: (lo, hi)}), from
     ``start`` (default: the base's values), at the base's drive or averaged over ``band``.
 
@@ -217,12 +193,15 @@ def design_cavity(base: dict, params: Sequence[str], bounds: dict, *, objective:
         store: a design store, written after every iteration and resumed from; its writer lock
             (:class:`granjax.files.StoreLock`) is held from before it is read to the end
             (``lock=False``: the caller holds it).
-        **loop: options of :func:`granjax.optimise.optimise` (max_iterations, learning_rate, z_hold, u_tol).
+        loop: the loop's options (:class:`granjax.optimise.LoopOptions`).
 
     Returns:
         the loop's result with ``particle_steps`` (the cost) and ``problem`` (what defines it).
     """
     names = tuple(params)
+    if ensemble.spinup:
+        raise SceneError("a cavity's members are each made afresh from their seed: its ensemble takes no spinup "
+                         f"(settle is each fresh bed's), got spinup={ensemble.spinup}", field="spinup")
     if objective not in OBJECTIVES:
         raise SceneError(f"objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}", field="objective")
     start = {n: parameter_value(base, n) for n in names} if start is None else dict(start)
@@ -237,7 +216,7 @@ def design_cavity(base: dict, params: Sequence[str], bounds: dict, *, objective:
             "average": ensemble.average, "band": band and [dict(b) for b in band], "rel_step": rel_step}
     held = StoreLock(store).acquire() if store is not None and lock else None
     try:
-        out = optimise(estimator, names, lo, hi, [start[n] for n in names], store=store, meta=meta, **loop)
+        out = optimise(estimator, names, lo, hi, [start[n] for n in names], loop=loop, store=store, meta=meta)
     finally:
         if held is not None:
             held.release()

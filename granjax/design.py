@@ -15,6 +15,7 @@ baseline by forward runs on fresh seeds (paired: both designs from each fresh se
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time as _time
 from typing import Callable, Optional
@@ -23,10 +24,12 @@ import numpy as np
 
 from .build import paper_scene, with_parameter
 from .engine import run_scenes
+from .ensemble import Ensemble, refuse_loose_keywords
 from .files import StoreLock
 from .io import annotate_design
 from .observables import damping
-from .optimise import band_estimator, check_options, optimise, problem_of, stored_rows  # noqa: F401  (the design loop)
+from .optimise import (LoopOptions, band_estimator, optimise, problem_of, refuse_loose_options,  # noqa: F401
+                       stored_rows)  # (band_estimator, optimise: the design loop)
 from .scene import SceneError
 from .sensitivity import DEFAULT_DISCARD, check_names, estimate, parameter_value, spun_up, steps_for
 
@@ -34,6 +37,10 @@ from .sensitivity import DEFAULT_DISCARD, check_names, estimate, parameter_value
 # lighter fill that damps as much wins; differs from b only where a parameter changes the
 # grains' mass: radius_scale).
 OBJECTIVES = ("damping", "damping_per_mass")
+# A design's runs by default: 4 seeds spun up 5 cycles at the baseline, each estimate's members
+# settled DEFAULT_DISCARD cycles and averaged over 4.
+DEFAULT_ENSEMBLE = Ensemble(seeds=4, settle=DEFAULT_DISCARD, average=4, spinup=5)
+FRESH_SEED = 10_000  # the confirmation's seeds, given as a count: 10000, 10001, ...
 
 
 def at_design(starts, values: dict) -> list:
@@ -51,27 +58,39 @@ def grain_mass(scene) -> float:
     return float(np.sum(np.asarray(scene.params.mass, np.float64)))
 
 
-def objective_estimator(starts, names, objective: str = "damping", *, discard: int = DEFAULT_DISCARD,
-                        average: int = 4, rel_step=None) -> Callable:
+def objective_estimator(starts, names, objective: str = "damping", *, ensemble: Ensemble = DEFAULT_ENSEMBLE,
+                        rel_step=None) -> Callable:
     """The estimator :func:`optimise` climbs: b and d b / d theta at a design by
     :func:`granjax.sensitivity.estimate` from ``starts`` mapped onto it (common random
     numbers), turned into ``objective``. For b / M the mass M(theta) is exact (no noise): its
     slope is a central difference over the same steps (M is quadratic in radius_scale, so the
     difference is exact), and d(b/M) = d b / M - b dM / M^2; the standard errors are the
-    estimator's divided by M (M carries none)."""
+    estimator's divided by M (M carries none).
+
+    Args:
+        starts: one spun-up bed per seed of ``ensemble`` (:func:`granjax.sensitivity.spun_up`).
+        names: the design parameters.
+        objective: one of :data:`OBJECTIVES`.
+        ensemble: the seeds and cycles of every estimate (:class:`granjax.Ensemble`).
+        rel_step: the central differences' h / theta (:func:`granjax.sensitivity.estimate`).
+
+    Returns:
+        ``estimator(values) -> dict`` of ``objective``, ``gradient`` (each with its standard
+        error), ``damping`` and ``damping_stderr``.
+    """
     if objective not in OBJECTIVES:
         raise SceneError(f"objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
 
     def estimator(values):
         at = at_design(starts, values)
-        out = estimate(at, names, discard=discard, average=average, rel_step=rel_step)
-        s = out["sensitivity"]
+        out = estimate(at, names, ensemble=ensemble, rel_step=rel_step)
+        s = out.parameters
         # radius_scale is relative to the scene it changes (1 in every mapped start): d b / d s
         # of the design is the estimate over the design's s
         per = {n: 1.0 / values[n] if n == "radius_scale" else 1.0 for n in names}
-        b, b_err = out["damping"], out["damping_stderr"]
-        grad = [s[n]["value"] * per[n] for n in names]
-        grad_err = [s[n]["stderr"] * per[n] for n in names]
+        b, b_err = out.damping, out.damping_stderr
+        grad = [s[n].value * per[n] for n in names]
+        grad_err = [s[n].stderr * per[n] for n in names]
         if objective == "damping":
             return {"objective": b, "objective_stderr": b_err, "damping": b, "damping_stderr": b_err,
                     "gradient": grad, "gradient_stderr": grad_err}
@@ -96,10 +115,9 @@ def default_bounds(starts, names, spread: float = 0.2) -> dict:
 
 
 def design(frequency: float = 20.0, velocity: float = 300.0, params=("box_side", "wall_radius"), *,
-           bounds: Optional[dict] = None, objective: str = "damping", seeds=4, spinup: int = 5,
-           discard: int = DEFAULT_DISCARD, average: int = 4, max_iterations: int = 12, learning_rate: float = 0.15,
-           z_hold: float = 2.0, u_tol: float = 0.01, rel_step=None, store: Optional[str] = None, confirm_seeds=4,
-           **scene_kw) -> dict:
+           bounds: Optional[dict] = None, objective: str = "damping", ensemble: Ensemble = DEFAULT_ENSEMBLE,
+           rel_step=None, loop: LoopOptions = LoopOptions(), store: Optional[str] = None, confirm_seeds=4,
+           **scene_kw) -> "DesignResult":
     """Maximise ``objective`` at a drive point over ``params`` within ``bounds``, confirm the
     optimum against the baseline on fresh seeds.
 
@@ -107,51 +125,60 @@ def design(frequency: float = 20.0, velocity: float = 300.0, params=("box_side",
         frequency, velocity: the drive point (Hz, cm/s).
         params, bounds: the design parameters and {name: (lo, hi)} (default the baseline +- 20 %).
         objective: ``damping`` (b) or ``damping_per_mass`` (b per gram of grains).
-        seeds, spinup, discard, average, rel_step: the estimator's (:func:`objective_estimator`).
-        max_iterations, learning_rate, z_hold, u_tol: the loop's (:func:`granjax.optimise.optimise`).
+        ensemble: the seeds and cycles of every estimate (:class:`granjax.Ensemble`; default
+            :data:`DEFAULT_ENSEMBLE`: 4 seeds, spinup 5, settle 12, average 4).
+        rel_step: the central differences' h / theta (:func:`objective_estimator`).
+        loop: the loop's options (:class:`granjax.optimise.LoopOptions`).
         store: the design store, written after every iteration and resumed from.
-        confirm_seeds: fresh seeds (a count: 10000, 10001, ...) of the confirmation.
+        confirm_seeds: the confirmation's fresh seeds, a count (10000, 10001, ...) or the seeds;
+            their beds run ``spinup + settle`` cycles before the average (:func:`confirm`).
         **scene_kw: options of :func:`granjax.build.paper_scene`.
 
     Returns:
-        The loop's result (``path``, ``converged``, ``stopped_because``, ``optimum``,
-        ``optimum_stderr``, ...), the problem's options, ``confirmation``, ``seeds`` and
-        ``wall_seconds``.
+        A :class:`DesignResult` (``.as_dict()``: the JSON of ``granjax design --json``).
     """
     names = check_names(params)
-    if "iterations" in scene_kw:
-        raise SceneError("iterations: the loop stops on its own test; give max_iterations= (its safety cap)",
-                         field="iterations")
+    refuse_loose_options(scene_kw, "design_damper")
+    refuse_loose_keywords(scene_kw, "design_damper")
     if objective not in OBJECTIVES:
         raise SceneError(f"objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
     if bounds is not None and set(bounds) != set(names):
         raise SceneError(f"give bounds (lo, hi) for each of {', '.join(names)}")
-    seeds = list(range(seeds)) if isinstance(seeds, int) else [int(s) for s in seeds]
-    if len(seeds) < 2 or len(set(seeds)) != len(seeds):
-        raise SceneError(f"need at least 2 distinct seeds, got {seeds!r}")
-    check_options(max_iterations, learning_rate, z_hold, u_tol)
+    fresh = fresh_ensemble(ensemble, confirm_seeds)
     t0 = _time.perf_counter()
     # everything that can be refused is refused before the spin-up
-    first = paper_scene(frequency, velocity, seed=seeds[0], **scene_kw)
+    first = paper_scene(frequency, velocity, seed=ensemble.seeds[0], **scene_kw)
     baseline = {n: parameter_value(first, n) for n in names}
     lo, hi = _checked_bounds(names, baseline, default_bounds([first], names) if bounds is None else bounds)
-    meta = {"frequency": float(frequency), "velocity": float(velocity), "seeds": ",".join(map(str, seeds)),
-            "spinup": spinup, "discard": discard, "average": average, "objective": objective,
-            "rel_step": rel_step, **scene_options(first, scene_kw)}
-    loop = dict(max_iterations=int(max_iterations), learning_rate=learning_rate, z_hold=z_hold, u_tol=u_tol)
-    problem = problem_of(names, lo, hi, meta=meta, **loop)
+    meta = {"frequency": float(frequency), "velocity": float(velocity), "seeds": ",".join(map(str, ensemble.seeds)),
+            "spinup": ensemble.spinup, "discard": ensemble.settle, "average": ensemble.average,
+            "objective": objective, "rel_step": rel_step, **scene_options(first, scene_kw)}
+    problem = problem_of(names, lo, hi, meta=meta, **loop.as_dict())
     lock = StoreLock(store).acquire() if store is not None else None
     try:
         stored_rows(store, problem)  # a store of another problem is refused before the spin-up
-        starts = spun_up(frequency, velocity, seeds, spinup, **scene_kw)
-        estimator = objective_estimator(starts, names, objective, discard=discard, average=average,
-                                        rel_step=rel_step)
-        found = optimise(estimator, names, lo, hi, [baseline[n] for n in names], store=store, meta=meta, **loop)
-        out = _finish(found, problem, baseline, store, confirm_seeds, scene_kw)
+        starts = spun_up(frequency, velocity, ensemble.seeds, ensemble.spinup, **scene_kw)
+        estimator = objective_estimator(starts, names, objective, ensemble=ensemble, rel_step=rel_step)
+        found = optimise(estimator, names, lo, hi, [baseline[n] for n in names], loop=loop, store=store, meta=meta)
+        confirmation = confirm(frequency, velocity, baseline, found["optimum"], fresh, objective=objective,
+                               **scene_kw)
+        if store is not None:
+            annotate_design(store, confirmation=confirmation)
     finally:
         if lock is not None:
             lock.release()
-    return dict(out, seeds=seeds, wall_seconds=_time.perf_counter() - t0)
+    return DesignResult.of(found, problem, ensemble, loop, confirmation, store, _time.perf_counter() - t0)
+
+
+def fresh_ensemble(ensemble: Ensemble, confirm_seeds) -> Ensemble:
+    """The confirmation's runs: ``confirm_seeds`` fresh seeds (a count: :data:`FRESH_SEED`,
+    FRESH_SEED + 1, ...; or the seeds themselves) with ``ensemble``'s cycles."""
+    seeds = [FRESH_SEED + k for k in range(confirm_seeds)] if isinstance(confirm_seeds, int) else confirm_seeds
+    try:
+        return dataclasses.replace(ensemble, seeds=seeds)
+    except SceneError:
+        raise SceneError(f"confirm_seeds: at least 2 distinct non-negative fresh seeds (a count or the seeds), got "
+                         f"{confirm_seeds!r}", field="confirm_seeds") from None
 
 
 def _checked_bounds(names, baseline, bounds):
@@ -175,43 +202,28 @@ def scene_options(scene, scene_kw) -> dict:
     return options
 
 
-def _finish(found, problem, baseline, store, confirm_seeds, scene_kw) -> dict:
-    """The design's result: the loop's optimum confirmed against the baseline on fresh seeds."""
-    names, lo, hi = problem["params"], problem["lower"], problem["upper"]
-    frequency, velocity, objective = problem["frequency"], problem["velocity"], problem["objective"]
-    spinup, discard, average = problem["spinup"], problem["discard"], problem["average"]
-    fresh = confirm_seeds if not isinstance(confirm_seeds, int) else [10_000 + k for k in range(confirm_seeds)]
-    confirmation = confirm(frequency, velocity, baseline, found["optimum"], fresh, spinup=spinup, discard=discard,
-                           average=average, objective=objective, **scene_kw)
-    if store is not None:
-        annotate_design(store, confirmation=confirmation)
-
-    def by_name(values):
-        return dict(zip(names, np.asarray(values, np.float64).tolist()))
-
-    path = [{"theta": by_name(r["theta"]), "objective": float(r["objective"]),
-             "objective_stderr": float(r["objective_stderr"]), "damping": float(r["damping"]),
-             "damping_stderr": float(r["damping_stderr"]), "gradient": by_name(r["gradient"]),
-             "gradient_stderr": by_name(r["gradient_stderr"]), "step_size": by_name(r["step_size"]),
-             "held": r["held"]} for r in found["path"]]
-    loop = {k: problem[k] for k in ("max_iterations", "learning_rate", "z_hold", "u_tol")}
-    return {"frequency": frequency, "velocity": velocity, "params": list(names), "objective": objective,
-            "bounds": {n: [lo[k], hi[k]] for k, n in enumerate(names)},
-            "cycles": {"spinup": spinup, "discard": discard, "average": average}, **loop,
-            **{k: v for k, v in found.items() if k != "path"}, "path": path,
-            "confirmation": confirmation, "store": store}
-
-
-def confirm(frequency, velocity, baseline: dict, optimum: dict, seeds, *, spinup: int = 5,
-            discard: int = DEFAULT_DISCARD, average: int = 4, objective: str = "damping", **scene_kw) -> dict:
+def confirm(frequency, velocity, baseline: dict, optimum: dict, ensemble: Ensemble, *, objective: str = "damping",
+            **scene_kw) -> dict:
     """b of the baseline and of the optimum by independent forward runs on fresh seeds: each
     design's bed made afresh at its own parameters (the seed's fluidized start mapped onto
-    it), run ``spinup + discard`` cycles and averaged over ``average``, both designs of a
-    seed as one batch. Their means, standard errors, the gain optimum / baseline of the
-    objective and its standard error (delta method with the paired covariance). With
-    ``damping_per_mass`` the gain is that of b / M (M exact)."""
-    starts = [paper_scene(frequency, velocity, seed=int(s), **scene_kw) for s in seeds]
-    settle = spinup + discard
+    it), both designs of a seed as one batch. With ``damping_per_mass`` the gain is that of
+    b / M (M exact).
+
+    Args:
+        frequency, velocity: the drive point (Hz, cm/s).
+        baseline, optimum: the two designs, {name: value}.
+        ensemble: the fresh seeds; each bed runs ``spinup + settle`` cycles, then b is
+            averaged over ``average``.
+        objective: ``damping`` or ``damping_per_mass``.
+        **scene_kw: options of :func:`granjax.build.paper_scene`.
+
+    Returns:
+        The designs' mean b and standard errors, their objectives, the gain optimum /
+        baseline of the objective and its standard error (delta method with the paired
+        covariance), the seeds and b per seed (baseline, optimum).
+    """
+    starts = [paper_scene(frequency, velocity, seed=int(s), **scene_kw) for s in ensemble.seeds]
+    settle, average = ensemble.spinup + ensemble.settle, ensemble.average
     pairs = []
     for s in starts:
         br = run_scenes(at_design([s], baseline) + at_design([s], optimum), cycles=settle + average)
@@ -239,5 +251,87 @@ def confirm(frequency, velocity, baseline: dict, optimum: dict, seeds, *, spinup
             "baseline_objective_stderr": float(math.sqrt(cov[0, 0]) / mass[0]),
             "optimum_objective": float(m1 / mass[1]),
             "optimum_objective_stderr": float(math.sqrt(cov[1, 1]) / mass[1]),
-            "seeds": [int(x) for x in seeds],
+            "seeds": [int(x) for x in ensemble.seeds],
             "per_seed": b.tolist()}
+
+
+@dataclasses.dataclass(frozen=True)
+class DesignResult:
+    """A design of the paper's box (:func:`design`).
+
+    Fields: the drive ``frequency`` (Hz) and ``velocity`` (cm/s); the design ``params``, the
+    ``objective`` and the ``bounds`` ({name: (lo, hi)}); the ``ensemble`` and the ``loop``'s
+    options it ran with; how the loop ended (``converged``, ``stopped_because``); the
+    ``optimum`` ({name: value}, the iterate where the test held), its ``optimum_iteration``,
+    ``optimum_objective`` and ``optimum_stderr``; the ``path`` (a dict per iteration: theta,
+    objective, damping, gradient (each with its standard error), step_size by name and who was
+    ``held``); the ``confirmation`` on fresh seeds (:func:`confirm`); the ``store``;
+    ``wall_seconds``; and, for a 1-D interior optimum, ``optimum_location_stderr``.
+    """
+
+    frequency: float
+    velocity: float
+    params: tuple
+    objective: str
+    bounds: dict
+    ensemble: Ensemble
+    loop: LoopOptions
+    converged: bool
+    stopped_because: str
+    optimum: dict
+    optimum_iteration: int
+    optimum_objective: float
+    optimum_stderr: float
+    path: tuple
+    confirmation: dict
+    store: Optional[str]
+    wall_seconds: float
+    optimum_location_stderr: Optional[dict] = None
+
+    @classmethod
+    def of(cls, found: dict, problem: dict, ensemble: Ensemble, loop: LoopOptions, confirmation: dict, store,
+           wall_seconds: float) -> "DesignResult":
+        """The result of the loop's ``found`` (:func:`granjax.optimise.optimise`) on ``problem``."""
+        names = problem["params"]
+
+        def by_name(values):
+            return dict(zip(names, np.asarray(values, np.float64).tolist()))
+
+        path = tuple({"theta": by_name(r["theta"]), "objective": float(r["objective"]),
+                      "objective_stderr": float(r["objective_stderr"]), "damping": float(r["damping"]),
+                      "damping_stderr": float(r["damping_stderr"]), "gradient": by_name(r["gradient"]),
+                      "gradient_stderr": by_name(r["gradient_stderr"]), "step_size": by_name(r["step_size"]),
+                      "held": r["held"]} for r in found["path"])
+        return cls(frequency=problem["frequency"], velocity=problem["velocity"], params=tuple(names),
+                   objective=problem["objective"],
+                   bounds={n: (problem["lower"][k], problem["upper"][k]) for k, n in enumerate(names)},
+                   ensemble=ensemble, loop=loop, path=path, confirmation=confirmation, store=store,
+                   wall_seconds=wall_seconds, optimum_location_stderr=found.get("optimum_location_stderr"),
+                   **{k: found[k] for k in ("converged", "stopped_because", "optimum", "optimum_iteration",
+                                            "optimum_objective", "optimum_stderr")})
+
+    def as_dict(self) -> dict:
+        """The result as plain JSON values: what ``granjax design --json`` prints (the cycles as
+        ``cycles``: ``spinup``, ``discard`` (the settle), ``average``; the loop's options and the
+        seeds at the top)."""
+        e = self.ensemble
+        out = {"frequency": self.frequency, "velocity": self.velocity, "params": list(self.params),
+               "objective": self.objective, "bounds": {n: list(b) for n, b in self.bounds.items()},
+               "cycles": {"spinup": e.spinup, "discard": e.settle, "average": e.average}, **self.loop.as_dict(),
+               **{k: getattr(self, k) for k in ("converged", "stopped_because", "optimum", "optimum_iteration",
+                                                 "optimum_objective", "optimum_stderr")}}
+        if self.optimum_location_stderr is not None:
+            out["optimum_location_stderr"] = self.optimum_location_stderr
+        out.update(path=list(self.path), confirmation=self.confirmation, store=self.store, seeds=list(e.seeds),
+                   wall_seconds=self.wall_seconds)
+        return out
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "DesignResult":
+        """The result of :meth:`as_dict`'s ``values`` (as read back from its JSON)."""
+        v, cycles = dict(values), values["cycles"]
+        ensemble = Ensemble(v.pop("seeds"), cycles["discard"], cycles["average"], cycles["spinup"])
+        loop = LoopOptions(**{f.name: v.pop(f.name) for f in dataclasses.fields(LoopOptions)})
+        del v["cycles"]
+        return cls(**{**v, "params": tuple(v["params"]), "bounds": {n: tuple(b) for n, b in v["bounds"].items()},
+                      "path": tuple(v["path"])}, ensemble=ensemble, loop=loop)

@@ -44,6 +44,7 @@ Why it works this way (docs/sensitivity.md, "The design loop", says the same for
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -103,6 +104,49 @@ def check_options(max_iterations, learning_rate, z_hold, u_tol) -> None:
                              ("z_hold", z_hold, math.inf)):
         if not (isinstance(value, (int, float)) and 0 < value <= top and math.isfinite(value)):
             raise SceneError(f"{name} must be in (0, {top:g}], got {value!r}", field=name)
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopOptions:
+    """The design loop's options (:func:`optimise`), checked when made (a SceneError naming the
+    field). Fields:
+        max_iterations: the safety cap on estimates; reaching it is reported as not converged.
+        learning_rate: every parameter's first step size, in u (a fraction of its range), in (0, 1].
+        z_hold: a gradient within this many standard errors of zero holds its parameter, > 0.
+        u_tol: the loop stops once every moving parameter's step size is below this (in u), in (0, 1].
+    """
+
+    max_iterations: int = 12
+    learning_rate: float = 0.15
+    z_hold: float = 2.0
+    u_tol: float = 0.01
+
+    def __post_init__(self):
+        check_options(self.max_iterations, self.learning_rate, self.z_hold, self.u_tol)
+        object.__setattr__(self, "max_iterations", int(self.max_iterations))
+
+    def as_dict(self) -> dict:
+        """The options as plain JSON values, in the order a design's problem stores them."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "LoopOptions":
+        """The options of :meth:`as_dict`'s ``values`` (checked as when made)."""
+        return cls(**values)
+
+
+def refuse_loose_options(options: dict, where: str) -> None:
+    """Refuse (SceneError naming the keyword) a loose loop option among ``options`` (and
+    ``iterations``): ``where`` takes ``loop=LoopOptions(...)`` instead."""
+    for name in options:
+        if name in LOOP_KEYWORDS:
+            raise SceneError(f"{where} takes the loop's options as loop=LoopOptions(...): give "
+                             f"{LOOP_KEYWORDS[name]}= there, not ", Field(name), "=", field=name)
+
+
+# The keywords a LoopOptions replaces (iterations: max_iterations, the loop's safety cap; it
+# stops on its own test), and the field that holds each.
+LOOP_KEYWORDS = {**{f.name: f.name for f in dataclasses.fields(LoopOptions)}, "iterations": "max_iterations"}
 
 
 def significance(gradient, stderr) -> np.ndarray:
@@ -168,9 +212,8 @@ def _checked(e, n_params, iteration) -> dict:
     return e
 
 
-def optimise(estimator: Callable, names, lower, upper, start, *, max_iterations: int = 12,
-             learning_rate: float = 0.15, z_hold: float = 2.0, u_tol: float = 0.01, store: Optional[str] = None,
-             meta: Optional[dict] = None) -> dict:
+def optimise(estimator: Callable, names, lower, upper, start, *, loop: LoopOptions = LoopOptions(),
+             store: Optional[str] = None, meta: Optional[dict] = None) -> dict:
     """Maximise an objective by noise-aware projected steps that stop on a test (module docstring).
 
     Args:
@@ -178,10 +221,7 @@ def optimise(estimator: Callable, names, lower, upper, start, *, max_iterations:
             ``objective_stderr``, ``gradient``, ``gradient_stderr`` (lists by parameter, theta
             units) and optionally ``damping``, ``damping_stderr`` (else the objective's).
         names, lower, upper, start: the parameters, their bounds and the first iterate.
-        max_iterations: the safety cap on estimates; reaching it is reported as not converged.
-        learning_rate: every parameter's first step size, in u (a fraction of its range).
-        z_hold: a gradient within this many standard errors of zero holds its parameter.
-        u_tol: the loop stops once every moving parameter's step size is below this (in u).
+        loop: the loop's options (:class:`LoopOptions`: max_iterations, learning_rate, z_hold, u_tol).
         store: a design store, rewritten after every iteration and resumed from.
         meta: what else defines the problem (stored with it; a resume must match).
 
@@ -198,13 +238,14 @@ def optimise(estimator: Callable, names, lower, upper, start, *, max_iterations:
     u0 = (np.asarray(start, np.float64) - lo) / (hi - lo)
     if not np.all((u0 >= 0) & (u0 <= 1)):
         raise SceneError("the start lies outside the bounds")
-    check_options(max_iterations, learning_rate, z_hold, u_tol)
+    if not isinstance(loop, LoopOptions):
+        raise SceneError(f"loop must be a granjax.optimise.LoopOptions, got {type(loop).__name__}", field="loop")
+    z_hold, u_tol = loop.z_hold, loop.u_tol
     meta = dict(meta or {})
     meta.setdefault("objective", "damping")
-    problem = problem_of(names, lo, hi, meta=meta, max_iterations=int(max_iterations),
-                         learning_rate=learning_rate, z_hold=z_hold, u_tol=u_tol)
+    problem = problem_of(names, lo, hi, meta=meta, **loop.as_dict())
     rows = stored_rows(store, problem)
-    state = {"u": u0, "step_size": np.full(len(lo), float(learning_rate)), "sign": np.zeros(len(lo))}
+    state = {"u": u0, "step_size": np.full(len(lo), float(loop.learning_rate)), "sign": np.zeros(len(lo))}
     if rows:  # resume: the loop's state after the last row written
         last = rows[-1]
         state = {"u": np.asarray(last["u_next"]), "step_size": np.asarray(last["step_size"]),
@@ -212,7 +253,7 @@ def optimise(estimator: Callable, names, lower, upper, start, *, max_iterations:
     while not rows or rows[-1]["stop"] == GOING:
         state["theta"] = lo + state["u"] * (hi - lo)
         e = _checked(estimator(dict(zip(names, state["theta"].tolist()))), len(lo), len(rows))
-        rows.append(_advance(state, e, z_hold, u_tol, len(rows), max_iterations))
+        rows.append(_advance(state, e, z_hold, u_tol, len(rows), loop.max_iterations))
         state = {"u": rows[-1]["u_next"], "step_size": rows[-1]["step_size"], "sign": rows[-1]["sign"]}
         if store is not None:
             _write(store, names, lo, hi, rows, problem, meta, z_hold, u_tol)

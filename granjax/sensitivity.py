@@ -9,8 +9,9 @@ the bed's state frozen, not the steady-state d<b>/d theta (docs/sensitivity.md).
 The estimator here (:func:`sensitivity`): for each seed, spin the bed up once at the base
 parameters from the standard fluidized start, then run the base and the 2 P perturbed copies
 (theta +- h for each of P parameters) from that same state as one batch
-(:func:`granjax.run_scenes`: common random numbers), let each settle ``discard`` cycles and
-average b (:func:`granjax.damping`) over ``average`` cycles. Central differences per seed;
+(:func:`granjax.run_scenes`: common random numbers), let each settle ``settle`` cycles and
+average b (:func:`granjax.damping`) over ``average`` cycles (the seeds and cycles of a
+:class:`granjax.Ensemble`; the result a :class:`SensitivityResult`). Central differences per seed;
 mean and standard error over seeds; the curvature (b(+h) + b(-h) - 2 b(0)) / h^2 from the same
 runs says how far the step reaches into the nonlinear range.
 
@@ -20,6 +21,7 @@ past the horizon where AD and finite differences agree.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time as _time
 from typing import Optional, Sequence
@@ -31,6 +33,7 @@ from jax import lax
 
 from .build import cavity_axis, check_value, paper_scene, with_parameter  # noqa: F401  (check_value: the CLI's bounds)
 from .engine import run, run_scenes
+from .ensemble import Ensemble, refuse_loose_keywords
 from .observables import damping
 from .scene import Scene, SceneError
 from .simulate import SimulationError, init_state, step
@@ -53,6 +56,9 @@ DEFAULT_DISCARD = 12
 # 1 % up to about 0.4 cycle at a growth of about 23 e-folds a cycle, i.e. about 9 e-folds of the
 # tangent. An AD window whose measured growth exceeds this is refused (check_ad_window).
 AD_HORIZON_EFOLDS = 9.0
+# The estimator's runs by default: 8 seeds spun up 10 cycles, each member settled
+# DEFAULT_DISCARD cycles and averaged over 4.
+DEFAULT_ENSEMBLE = Ensemble(seeds=8, settle=DEFAULT_DISCARD, average=4, spinup=10)
 
 
 # --- parameters of a scene --------------------------------------------------------------
@@ -96,6 +102,87 @@ def members(start: Scene, names: Sequence[str], steps: dict) -> list:
         theta = parameter_value(start, name)
         out += [with_parameter(start, name, theta + steps[name]), with_parameter(start, name, theta - steps[name])]
     return out
+
+
+# --- the estimator's result ------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class ParameterSensitivity:
+    """d b / d theta of one parameter, from a central difference seed by seed (:func:`central_estimates`).
+
+    Fields: ``value`` (the mean over seeds) and its ``stderr``; the ``elasticity``
+    (theta / <b_0>) d b / d theta and its ``elasticity_stderr``; ``per_seed``, the seeds'
+    differences; ``theta``, the base value; ``step``, the absolute step h; the ``curvature``
+    (b(+h) + b(-h) - 2 b_0) / h^2 and its ``curvature_stderr``; ``b_plus``, ``b_minus``, the
+    mean b at theta + h and theta - h.
+    """
+
+    value: float
+    stderr: float
+    elasticity: float
+    elasticity_stderr: float
+    per_seed: tuple
+    theta: float
+    step: float
+    curvature: float
+    curvature_stderr: float
+    b_plus: float
+    b_minus: float
+
+    def as_dict(self) -> dict:
+        return {**dataclasses.asdict(self), "per_seed": list(self.per_seed)}
+
+
+@dataclasses.dataclass(frozen=True)
+class SensitivityResult:
+    """The damping's sensitivities at a drive point (:func:`sensitivity`, :func:`estimate`).
+
+    Fields: ``damping`` <b_0> (1/s) over the seeds that ran and its ``damping_stderr``;
+    ``parameters`` ({name: :class:`ParameterSensitivity`}); ``method`` (one sentence);
+    ``seeds`` (those that ran through) and ``failed_seeds`` (left out: a member failed); the
+    cycles ``settle``, ``average`` and ``spinup`` (:class:`granjax.Ensemble`'s);
+    ``per_seed_damping`` (b_0 per seed); ``wall_seconds``; the drive ``frequency`` (Hz) and
+    ``velocity`` (cm/s), None for an estimate from given starts.
+    """
+
+    damping: float
+    damping_stderr: float
+    parameters: dict
+    method: str
+    seeds: tuple
+    failed_seeds: tuple
+    settle: int
+    average: int
+    spinup: int
+    per_seed_damping: tuple
+    wall_seconds: float
+    frequency: Optional[float] = None
+    velocity: Optional[float] = None
+
+    def as_dict(self) -> dict:
+        """The result as plain JSON values: what ``granjax sensitivity --json`` prints (the
+        cycles as ``cycles``: ``discard`` (the settle), ``average``, ``spinup``)."""
+        out = {"damping": self.damping, "damping_stderr": self.damping_stderr,
+               "sensitivity": {n: p.as_dict() for n, p in self.parameters.items()}, "method": self.method,
+               "seeds": list(self.seeds), "failed_seeds": list(self.failed_seeds),
+               "cycles": {"discard": self.settle, "average": self.average, "spinup": self.spinup},
+               "per_seed_damping": list(self.per_seed_damping), "wall_seconds": self.wall_seconds}
+        if self.frequency is not None:
+            out.update(frequency=self.frequency, velocity=self.velocity)
+        return out
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "SensitivityResult":
+        """The result of :meth:`as_dict`'s ``values`` (as read back from its JSON)."""
+        cycles = values["cycles"]
+        parameters = {n: ParameterSensitivity(**{**p, "per_seed": tuple(p["per_seed"])})
+                      for n, p in values["sensitivity"].items()}
+        return cls(damping=values["damping"], damping_stderr=values["damping_stderr"], parameters=parameters,
+                   method=values["method"], seeds=tuple(values["seeds"]), failed_seeds=tuple(values["failed_seeds"]),
+                   settle=cycles["discard"], average=cycles["average"], spinup=cycles["spinup"],
+                   per_seed_damping=tuple(values["per_seed_damping"]), wall_seconds=values["wall_seconds"],
+                   frequency=values.get("frequency"), velocity=values.get("velocity"))
 
 
 # --- the estimator ------------------------------------------------------------------------
@@ -164,67 +251,81 @@ def steps_for(starts: Sequence[Scene], names, rel_step) -> dict:
     return out
 
 
-def estimate(starts: Sequence[Scene], names, *, discard: int = DEFAULT_DISCARD, average: int = 4, rel_step=None,
-             steps: Optional[dict] = None) -> dict:
-    """Central-difference sensitivities from prepared starts (one scene per seed, its disks the
-    spun-up bed): per seed one batch of 2 P + 1 members, b over ``average`` cycles after
-    ``discard``. A seed with a failed member is left out (listed in ``failed_seeds``)."""
+def estimate(starts: Sequence[Scene], names, *, ensemble: Ensemble = DEFAULT_ENSEMBLE, rel_step=None,
+             steps: Optional[dict] = None) -> SensitivityResult:
+    """Central-difference sensitivities from prepared starts: per seed one batch of 2 P + 1
+    members, b over ``ensemble.average`` cycles after ``ensemble.settle``.
+
+    Args:
+        starts: one scene per seed of ``ensemble``, in its order, its disks the bed after
+            ``ensemble.spinup`` cycles (:func:`spun_up`).
+        names: the parameters (:data:`PARAMETERS`).
+        ensemble: the seeds and cycles (:class:`granjax.Ensemble`).
+        rel_step: h / theta, a number for all or a dict by name (default :data:`DEFAULT_REL_STEP`).
+        steps: absolute steps by name, instead of ``rel_step``.
+
+    Returns:
+        A :class:`SensitivityResult` without a drive; a seed with a failed member is left out
+        (listed in ``failed_seeds``).
+    """
     names = check_names(names)
-    if len(starts) < 2:
-        raise SceneError("a standard error over seeds needs at least 2 seeds")
-    for label, v, lo in (("discard", discard, 0), ("average", average, 1)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
-            raise SceneError(f"{label} must be a whole number of cycles >= {lo}, got {v!r}")
+    if [s.seed for s in starts] != list(ensemble.seeds):
+        raise SceneError(f"the starts' seeds {[s.seed for s in starts]} are not the ensemble's "
+                         f"{list(ensemble.seeds)}: make them with spun_up(..., ensemble.seeds, ensemble.spinup)",
+                         field="seeds")
     steps = steps_for(starts, names, rel_step) if steps is None else steps
     theta = {name: parameter_value(starts[0], name) for name in names}
     table, failed, t0 = [], [], _time.perf_counter()
     for start in starts:
-        br = run_scenes(members(start, names, steps), cycles=discard + average)
+        br = run_scenes(members(start, names, steps), cycles=ensemble.cycles)
         if any(f is not None for f in br.failures):
             failed.append(start.seed)
             continue
-        table.append([damping(r, discard_cycles=discard, cycles=average)["damping"] for r in br.results])
+        table.append([damping(r, discard_cycles=ensemble.settle, cycles=ensemble.average)["damping"]
+                      for r in br.results])
     if len(table) < 2:
         raise SimulationError(f"members of {len(failed)} seeds failed: fewer than 2 seeds left", step=0, time=0.0,
                               state=None, fault_code=0)
     out = central_estimates(np.asarray(table), steps, names, theta)
-    out.update(method=("central differences, common random numbers: per seed the base and theta +- h of each "
-                       "parameter from the same spun-up state as one batch"),
-               seeds=[s.seed for s in starts if s.seed not in failed], failed_seeds=failed,
-               cycles={"discard": discard, "average": average}, per_seed_damping=[row[0] for row in table],
-               wall_seconds=_time.perf_counter() - t0)
-    return out
+    return SensitivityResult(
+        damping=out["damping"], damping_stderr=out["damping_stderr"],
+        parameters={n: ParameterSensitivity(**{**p, "per_seed": tuple(p["per_seed"])})
+                    for n, p in out["sensitivity"].items()},
+        method=("central differences, common random numbers: per seed the base and theta +- h of each "
+                "parameter from the same spun-up state as one batch"),
+        seeds=tuple(s.seed for s in starts if s.seed not in failed), failed_seeds=tuple(failed),
+        settle=ensemble.settle, average=ensemble.average, spinup=ensemble.spinup,
+        per_seed_damping=tuple(float(row[0]) for row in table), wall_seconds=_time.perf_counter() - t0)
 
 
 def sensitivity(frequency: float = 20.0, velocity: float = 600.0, params=("gamma_n", "amplitude", "box_side"), *,
-                seeds=8, spinup: int = 10, discard: int = DEFAULT_DISCARD, average: int = 4, rel_step=None,
-                **scene_kw) -> dict:
+                ensemble: Ensemble = DEFAULT_ENSEMBLE, rel_step=None, **scene_kw) -> SensitivityResult:
     """d<b>/d theta of the effective damping at a drive point, with standard errors over seeds.
 
-    ``seeds``: a count (seeds 0..K-1) or the seeds themselves. ``spinup`` cycles are run once
-    per seed at the base parameters (``paper_scene(frequency, velocity, seed=s, **scene_kw)``);
-    then per seed one batch of the base and theta +- h of every parameter in ``params``,
-    settled ``discard`` cycles and averaged over ``average``. ``rel_step``: h / theta, a number
-    for all or a dict by name (default :data:`DEFAULT_REL_STEP`).
+    Per seed of the ensemble, ``paper_scene(frequency, velocity, seed=s, **scene_kw)`` is spun
+    up ``ensemble.spinup`` cycles at the base parameters; then one batch of the base and
+    theta +- h of every parameter, settled ``ensemble.settle`` cycles and averaged over
+    ``ensemble.average``.
 
-    Returns ``damping``, ``damping_stderr``, ``sensitivity`` ({param: value, stderr,
-    elasticity, per_seed, curvature, ...}), ``method``, ``seeds``, ``cycles``, ``wall_seconds``.
+    Args:
+        frequency, velocity: the drive point (Hz, cm/s).
+        params: the parameters (:data:`PARAMETERS`).
+        ensemble: the seeds and cycles (:class:`granjax.Ensemble`; default
+            :data:`DEFAULT_ENSEMBLE`: 8 seeds, spinup 10, settle 12, average 4).
+        rel_step: h / theta, a number for all or a dict by name (default :data:`DEFAULT_REL_STEP`).
+        **scene_kw: options of :func:`granjax.paper_scene`.
+
+    Returns:
+        A :class:`SensitivityResult` (``.as_dict()``: the JSON of ``granjax sensitivity --json``).
     """
     names = check_names(params)
-    if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
-        seeds = list(range(int(seeds)))
-    seeds = [int(s) for s in seeds]
-    if len(seeds) < 2 or len(set(seeds)) != len(seeds):
-        raise SceneError(f"need at least 2 distinct seeds, got {seeds!r}")
-    if isinstance(spinup, bool) or not isinstance(spinup, (int, np.integer)) or spinup < 0:
-        raise SceneError(f"spinup must be a whole number of cycles >= 0, got {spinup!r}")
+    refuse_loose_keywords(scene_kw, "damping_sensitivity")
     t0 = _time.perf_counter()
-    starts = spun_up(frequency, velocity, seeds, int(spinup), **scene_kw)
+    starts = spun_up(frequency, velocity, ensemble.seeds, ensemble.spinup, **scene_kw)
     steps_for(starts, names, rel_step)  # refuse a bad step before the batches
-    out = estimate(starts, names, discard=discard, average=average, rel_step=rel_step)
-    out["cycles"]["spinup"] = int(spinup)
-    out.update(frequency=float(frequency), velocity=float(velocity), wall_seconds=_time.perf_counter() - t0)
-    return out
+    out = estimate(starts, names, ensemble=ensemble, rel_step=rel_step)
+    return dataclasses.replace(out, frequency=float(frequency), velocity=float(velocity),
+                               wall_seconds=_time.perf_counter() - t0)
 
 
 # --- the guarded AD path --------------------------------------------------------------------

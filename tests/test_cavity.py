@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import granjax as gj
-from granjax.cavity_design import Ensemble, Runner, cavity_estimator, design_cavity, member_options, scan
+from granjax.cavity_design import (Ensemble, LoopOptions, Runner, cavity_estimator, design_cavity, member_options,
+                                   scan)
 
 TINY = dict(frequency=40.0, gamma=3.0, length=1.5, width=1.0, axis="x", n_grains=8, soften=1000.0,
             steps_per_contact=12, dtype="float64")
@@ -143,16 +144,17 @@ def test_a_design_store_resumed_with_another_problem_is_refused_before_any_compu
     store = str(tmp_path / "d.h5")
     ensemble = Ensemble((0, 1), settle=1, average=1)
     first = design_cavity(TINY, ["length"], {"length": (1.3, 1.8)}, ensemble=ensemble, store=store,
-                          max_iterations=1)
+                          loop=LoopOptions(max_iterations=1))
     again = design_cavity(TINY, ["length"], {"length": (1.3, 1.8)}, ensemble=ensemble, store=store,
-                          max_iterations=1)
+                          loop=LoopOptions(max_iterations=1))
     assert again["path"][0]["objective"] == first["path"][0]["objective"] and again["particle_steps"] == 0
     for change, word in [(dict(ensemble=Ensemble((0, 2), 1, 1)), "seeds"),
                          (dict(ensemble=Ensemble((0, 1), 2, 1)), "settle"),
                          (dict(objective="power"), "objective"),
                          (dict(bounds={"length": (1.2, 1.8)}), "lower"),
                          (dict(band=[{"frequency": 40.0, "gamma": 3.0, "weight": 1.0}]), "band")]:
-        options = {**dict(ensemble=ensemble, bounds={"length": (1.3, 1.8)}, store=store, max_iterations=1), **change}
+        options = {**dict(ensemble=ensemble, bounds={"length": (1.3, 1.8)}, store=store,
+                          loop=LoopOptions(max_iterations=1)), **change}
         bounds = options.pop("bounds")
         with pytest.raises(gj.SceneError, match=word) as err:
             design_cavity(TINY, ["length"], bounds, **options)

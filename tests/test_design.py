@@ -1,5 +1,7 @@
 """Damper design (granjax.design): the design loop and its resumable store, on an estimator
 with a known optimum (no simulation); the loop's own tests are tests/test_optimise.py."""
+from types import SimpleNamespace
+
 import h5py
 import numpy as np
 import pytest
@@ -18,7 +20,8 @@ def quadratic(values):
 def test_ascent_reaches_the_optimum_within_bounds_and_resumes(tmp_path):
     store = str(tmp_path / "d.h5")
     names, lo, hi = ("x", "y"), [0.0, 0.0], [6.0, 8.0]
-    full = D.optimise(quadratic, names, lo, hi, [1.0, 2.0], max_iterations=40, learning_rate=0.1)
+    loop = D.LoopOptions(max_iterations=40, learning_rate=0.1)
+    full = D.optimise(quadratic, names, lo, hi, [1.0, 2.0], loop=loop)
     assert full["converged"] and len(full["path"]) < 40
     assert [full["optimum"][n] for n in names] == pytest.approx([3.0, 8.0], abs=0.1)
     assert full["path"][-1]["held"]["y"] == "at its upper bound, gradient pointing out"
@@ -32,24 +35,25 @@ def test_ascent_reaches_the_optimum_within_bounds_and_resumes(tmp_path):
         return quadratic(values)
 
     with pytest.raises(KeyboardInterrupt):
-        D.optimise(interrupted, names, lo, hi, [1.0, 2.0], max_iterations=40, learning_rate=0.1, store=store)
+        D.optimise(interrupted, names, lo, hi, [1.0, 2.0], loop=loop, store=store)
     assert len(gj.io.read_design(store)["rows"]) == 4
-    resumed = D.optimise(quadratic, names, lo, hi, [1.0, 2.0], max_iterations=40, learning_rate=0.1, store=store)
+    resumed = D.optimise(quadratic, names, lo, hi, [1.0, 2.0], loop=loop, store=store)
     assert len(resumed["path"]) == len(full["path"])
     np.testing.assert_array_equal(resumed["path"][-1]["theta"], full["path"][-1]["theta"])
     assert resumed["optimum"] == full["optimum"]
     with h5py.File(store) as f:
         assert f["path/objective"].shape == (len(full["path"]),) and f.attrs["schema"] == gj.io.DESIGN_SCHEMA
     with pytest.raises(gj.SceneError, match="another design"):
-        D.optimise(quadratic, names, lo, [6.0, 9.0], [1.0, 2.0], max_iterations=40, learning_rate=0.1, store=store)
+        D.optimise(quadratic, names, lo, [6.0, 9.0], [1.0, 2.0], loop=loop, store=store)
     before = open(store, "rb").read()
     for change, field in ((dict(learning_rate=0.2), "learning_rate 0.1 there, 0.2 here"),
                           (dict(z_hold=3.0), "z_hold 2 there, 3 here"),
                           (dict(max_iterations=41), "max_iterations 40 there, 41 here"),
                           (dict(meta={"seeds": "0,1"}), "seeds none there, 0,1 here")):
         kw = dict(dict(learning_rate=0.1, max_iterations=40), **change)
+        meta = kw.pop("meta", None)
         with pytest.raises(gj.SceneError, match=field):
-            D.optimise(quadratic, names, lo, hi, [1.0, 2.0], store=store, **kw)
+            D.optimise(quadratic, names, lo, hi, [1.0, 2.0], store=store, meta=meta, loop=D.LoopOptions(**kw))
     assert open(store, "rb").read() == before
 
 
@@ -65,8 +69,8 @@ def test_per_mass_objective_follows_the_chain_rule(monkeypatch):
 
     def fake_estimate(starts, names, **kw):  # radius_scale's slope is per unit of the start's own scale
         per = {"radius_scale": current["radius_scale"], "gamma_n": 1.0}
-        return {"damping": b_of(current), "damping_stderr": 0.01,
-                "sensitivity": {n: {"value": slope[n] * per[n], "stderr": 0.1} for n in names}}
+        return SimpleNamespace(damping=b_of(current), damping_stderr=0.01,
+                               parameters={n: SimpleNamespace(value=slope[n] * per[n], stderr=0.1) for n in names})
 
     monkeypatch.setattr(D, "estimate", fake_estimate)
     names = ("radius_scale", "gamma_n")
@@ -97,7 +101,7 @@ def test_bad_bounds_are_refused():
     with pytest.raises(gj.SceneError, match="max_iterations"):
         D.design(params=("box_side",), iterations=3)
     with pytest.raises(gj.SceneError, match="max_iterations"):
-        D.design(params=("box_side",), max_iterations=0)
+        D.design(params=("box_side",), loop=D.LoopOptions(max_iterations=0))
 
 
 @pytest.mark.slow

@@ -370,7 +370,8 @@ def test_two_designs_on_one_store_the_second_is_refused(tmp_path):
     store = tmp_path / "d.h5"
     with files.StoreLock(store):
         with pytest.raises(files.FileError, match="being written by another granjax process"):
-            design.design(80.0, 300.0, params=("gamma_n",), seeds=2, n_grains=30, store=str(store))
+            design.design(80.0, 300.0, params=("gamma_n",), ensemble=design.Ensemble(2, 12, 4, spinup=5),
+                          n_grains=30, store=str(store))
     assert not store.exists()
 
 

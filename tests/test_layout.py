@@ -14,7 +14,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1] / "granjax"
 # host driver; observables; protocols and tools on the engine; sweeps and views; the CLI on top.
 FLOORS = [
     ("_pytree", "errors", "constants"),
-    ("materials", "fill", "checks"),  # grain materials, fill rules, input checks: JAX-free, on the constants
+    ("materials", "fill", "checks", "ensemble"),  # grain materials, fill rules, input checks, the runs
+    # behind an estimate: JAX-free, on the constants
     ("cli.limits",),
     ("scene", "files"),
     ("contact", "walls", "integrators", "ledger", "neighbors.capacity"),
@@ -90,7 +91,7 @@ def test_imports_only_reach_down(path):
 
 
 # The modules a front end may import before JAX starts: they import no JAX, directly or not.
-JAX_FREE = ("errors", "constants", "files", "materials", "fill", "checks")
+JAX_FREE = ("errors", "constants", "files", "materials", "fill", "checks", "ensemble")
 
 
 def test_the_jax_free_modules_start_no_jax():
@@ -176,7 +177,7 @@ def test_importing_the_jax_free_modules_imports_no_jax():
     import sys
 
     code = ("import sys, granjax, granjax.constants, granjax.errors, granjax.files, granjax.materials, "
-            "granjax.fill, granjax.checks; assert 'jax' not in sys.modules, 'jax imported'; "
+            "granjax.fill, granjax.checks, granjax.ensemble; assert 'jax' not in sys.modules, 'jax imported'; "
             "assert granjax.__version__; import granjax as gj; gj.paper_scene; assert 'jax' in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT.parent, timeout=HANG_TIMEOUT)
     # the command line: --help and a refused argument start no JAX

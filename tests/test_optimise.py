@@ -57,7 +57,7 @@ def test_exact_gradients_bisect_onto_the_optimum_halving_at_each_sign_change():
     """b = 5 - (x - 3)^2 on (0, 6) with exact gradients: never held for noise; the step size
     halves exactly where the gradient's sign changes, until it is below u_tol."""
     est = noisy(lambda t: 5 - (t[0] - 3) ** 2, lambda t: [-2 * (t[0] - 3)], [0.0])
-    r = O.optimise(est, ("x",), [0.0], [6.0], [1.0], max_iterations=40)
+    r = O.optimise(est, ("x",), [0.0], [6.0], [1.0], loop=O.LoopOptions(max_iterations=40))
     assert r["stopped_because"] == "step below 0.01 of the range" and r["converged"]
     sizes = [float(row["step_size"][0]) for row in r["path"]]
     signs = [np.sign(row["gradient"][0]) for row in r["path"]]
@@ -116,7 +116,7 @@ def test_an_optimum_at_a_bound_stops_there_pointing_out():
 
 def test_the_iteration_limit_is_reported_as_not_converged():
     climb = noisy(lambda t: t[0], lambda t: [1.0], [0.01])
-    r = O.optimise(climb, ("x",), [0.0], [100.0], [0.0], learning_rate=0.01, max_iterations=3)
+    r = O.optimise(climb, ("x",), [0.0], [100.0], [0.0], loop=O.LoopOptions(learning_rate=0.01, max_iterations=3))
     assert len(r["path"]) == 3 and not r["converged"]
     assert r["stopped_because"] == "iteration limit 3 reached before the stopping test held"
     assert r["optimum"]["x"] == pytest.approx(2.0) and "optimum_location_stderr" not in r
@@ -163,9 +163,10 @@ def test_every_loop_option_and_the_meta_are_part_of_the_problem(tmp_path):
     args = (PARABOLA, ("x",), [1.0], [10.0], [9.0])
     O.optimise(*args, store=store, meta={"band": "20,40"})
     before = open(store, "rb").read()
-    for change, words in ((dict(z_hold=3.0), "z_hold 2 there, 3 here"), (dict(u_tol=0.02), "u_tol 0.01 there"),
-                          (dict(max_iterations=20), "max_iterations 12 there, 20 here"),
-                          (dict(learning_rate=0.2), "learning_rate 0.15 there, 0.2 here"),
+    for change, words in ((dict(loop=O.LoopOptions(z_hold=3.0)), "z_hold 2 there, 3 here"),
+                          (dict(loop=O.LoopOptions(u_tol=0.02)), "u_tol 0.01 there"),
+                          (dict(loop=O.LoopOptions(max_iterations=20)), "max_iterations 12 there, 20 here"),
+                          (dict(loop=O.LoopOptions(learning_rate=0.2)), "learning_rate 0.15 there, 0.2 here"),
                           (dict(meta={"band": "20,60"}), "band 20,40 there, 20,60 here")):
         kw = dict(dict(meta={"band": "20,40"}), **change)
         with pytest.raises(gj.SceneError, match=words):
@@ -178,8 +179,9 @@ def test_every_loop_option_and_the_meta_are_part_of_the_problem(tmp_path):
                                             (dict(z_hold=-1.0), "z_hold"), (dict(u_tol=2.0), "u_tol"),
                                             (dict(learning_rate=0.0), "learning_rate")])
 def test_bad_loop_options_are_refused(options, words):
-    with pytest.raises(gj.SceneError, match=words):
-        O.optimise(PARABOLA, ("x",), [1.0], [10.0], [9.0], **options)
+    with pytest.raises(gj.SceneError, match=words) as err:
+        O.optimise(PARABOLA, ("x",), [1.0], [10.0], [9.0], loop=O.LoopOptions(**options))
+    assert err.value.field == next(iter(options))
 
 
 def test_a_non_finite_estimate_is_refused_and_the_path_so_far_kept(tmp_path):

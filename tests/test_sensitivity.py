@@ -73,14 +73,19 @@ def test_central_estimates_are_the_mean_and_standard_error_of_per_seed_differenc
     (dict(spinup=-1), "spinup"),
     (dict(rel_step=0.0), "relative step"),
     (dict(rel_step=0.9), "relative step"),
-    (dict(discard=1.5, spinup=0), "discard"),
+    (dict(settle=1.5, spinup=0), "settle"),
     (dict(average=0, spinup=0), "average"),
+    (dict(discard=1), "ensemble"),  # the loose keywords an ensemble replaced
 ])
-def test_bad_input_is_refused_before_any_run(kw, words):
-    args = dict(params=("mu",), seeds=2, spinup=0, n_grains=50, box_side=25.0, dtype="float64")
-    args.update(kw)
+def test_bad_input_is_refused_before_any_run(kw, words, monkeypatch):
+    monkeypatch.setattr(S, "run", lambda *a, **k: pytest.fail("a run started"))
+    monkeypatch.setattr(S, "run_scenes", lambda *a, **k: pytest.fail("a run started"))
+    runs = dict(seeds=2, spinup=0, settle=S.DEFAULT_DISCARD, average=4)
+    args = dict(params=("mu",), n_grains=50, box_side=25.0, dtype="float64")
+    for name in list(kw):
+        (runs if name in runs else args)[name] = kw[name]
     with pytest.raises(gj.SceneError, match=words):
-        S.sensitivity(80.0, 300.0, **args)
+        S.sensitivity(80.0, 300.0, ensemble=gj.Ensemble(**runs), **args)
 
 
 def test_table_of_the_wrong_shape_is_refused():
@@ -92,8 +97,8 @@ def test_table_of_the_wrong_shape_is_refused():
 def test_a_parameter_without_effect_has_zero_sensitivity_and_the_base_is_the_plain_run():
     """Friction off: mu enters nothing, so b(mu + h) = b(mu - h) = b(mu) bit for bit in every
     seed; the base member equals a plain run from the same start."""
-    out = S.sensitivity(80.0, 300.0, params=("mu",), seeds=2, spinup=0, discard=0, average=1,
-                        n_grains=50, box_side=25.0, dtype="float64", friction=False)
+    out = S.sensitivity(80.0, 300.0, params=("mu",), ensemble=gj.Ensemble(2, settle=0, average=1),
+                        n_grains=50, box_side=25.0, dtype="float64", friction=False).as_dict()
     s = out["sensitivity"]["mu"]
     assert s["per_seed"] == [0.0, 0.0] and s["stderr"] == 0.0 and s["curvature"] == 0.0
     alone = gj.damping(gj.run(small(seed=1, friction=False), cycles=1), cycles=1)["damping"]

@@ -25,7 +25,7 @@ from .messages import FIELD_OPTIONS, cli_terms, print_design_path, refuse
 from .signals import on_interrupt
 
 DEFAULT_PARAMS = "length,grain_radius"
-DEFAULT_SETTLE, DEFAULT_AVERAGE = 4, 8  # granjax.cavity_design.Ensemble's
+DEFAULT_SETTLE, DEFAULT_AVERAGE = 4, 8  # granjax.Ensemble's
 FRESH_SEED = 10_000  # the confirmation's seeds: 10000, 10001, ...
 # The options of granjax design that the paper's box alone reads.
 PAPER_ONLY = ("spinup", "plot")
@@ -285,13 +285,14 @@ def run_design(args, request):
     from ..cavity_design import design_cavity
     from ..errors import SceneError
     from ..io import annotate_design
+    from ..optimise import LoopOptions
 
     t0 = time.perf_counter()
     try:
+        loop = LoopOptions(args.max_iterations, args.learning_rate, args.z_hold, args.u_tol)
         found = design_cavity(request["base"], request["params"], request["bounds"], objective=args.objective,
                               ensemble=request["ensemble"], band=request["band"], start=request["start"],
-                              store=args.out, lock=False, max_iterations=args.max_iterations,
-                              learning_rate=args.learning_rate, z_hold=args.z_hold, u_tol=args.u_tol)
+                              store=args.out, lock=False, loop=loop)
         confirmation = confirm_band(request, found["optimum"], args.objective)
     except (SceneError, SimulationError) as e:
         return failure(args, e)

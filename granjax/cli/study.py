@@ -208,7 +208,7 @@ def _guard_design(args):
 
 
 def cmd_design(args):
-    from .. import SimulationError
+    from .. import Ensemble, LoopOptions, SimulationError
     from ..design import design
 
     if args.cavity is not None:
@@ -227,10 +227,10 @@ def cmd_design(args):
         check_output("design", args.plot, schema="png", overwrite=True, hint="")
     try:
         r = design(args.frequency, args.velocity, params=tuple(args.params), bounds=args.bounds,
-                   objective=args.objective, seeds=list(args.seeds), spinup=args.spinup, discard=args.discard,
-                   average=args.average, max_iterations=args.max_iterations, learning_rate=args.learning_rate,
-                   z_hold=args.z_hold, u_tol=args.u_tol, store=args.out, confirm_seeds=args.confirm_seeds or len(args.seeds), n_grains=args.grains,
-                   dtype=args.dtype)
+                   objective=args.objective, ensemble=Ensemble(args.seeds, args.discard, args.average, args.spinup),
+                   loop=LoopOptions(args.max_iterations, args.learning_rate, args.z_hold, args.u_tol),
+                   store=args.out, confirm_seeds=args.confirm_seeds or len(args.seeds), n_grains=args.grains,
+                   dtype=args.dtype).as_dict()
     except SimulationError as e:
         print(f"granjax design: {cli_terms(e)} (the path so far is in {args.out}; --resume continues it)",
               file=sys.stderr)
@@ -252,7 +252,7 @@ def cmd_design(args):
 
 
 def cmd_sensitivity(args):
-    from .. import SimulationError
+    from .. import Ensemble, SimulationError
     from ..sensitivity import sensitivity
 
     check_grains("sensitivity", args.grains)
@@ -263,9 +263,9 @@ def cmd_sensitivity(args):
                   ("cycles (--spinup, --discard, --average)", "--seeds, --params or cycles (--spinup, --discard, "
                                                               "--average)"))
     try:
-        r = sensitivity(args.frequency, args.velocity, params=tuple(args.params), seeds=list(args.seeds),
-                        spinup=args.spinup, discard=args.discard, average=args.average, rel_step=args.rel_step,
-                        n_grains=args.grains, dtype=args.dtype)
+        r = sensitivity(args.frequency, args.velocity, params=tuple(args.params),
+                        ensemble=Ensemble(args.seeds, args.discard, args.average, args.spinup),
+                        rel_step=args.rel_step, n_grains=args.grains, dtype=args.dtype).as_dict()
     except SimulationError as e:
         print(f"granjax sensitivity: {cli_terms(e)}", file=sys.stderr)
         return EXIT_UNSTABLE
