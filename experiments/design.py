@@ -33,18 +33,19 @@ def main(argv=None):
                    help="fresh seeds of the confirmation (default 8)")
     p.add_argument("--out-dir", default=common.DEFAULT_OUT_DIR)
     args = p.parse_args(argv)
-    from granjax import design
+    from granjax import Ensemble, LoopOptions, design
     os.makedirs(args.out_dir, exist_ok=True)
     store = os.path.join(args.out_dir, "design-quick.h5" if args.quick else "design.h5")
     if args.quick:
         kw = dict(n_grains=50, box_side=25.0, dtype="float64", bounds={"box_side": (20.0, 30.0),
-                  "wall_radius": (0.6, 1.5)}, seeds=2, spinup=0, discard=0, average=1, max_iterations=2,
-                  confirm_seeds=2, frequency=80.0)
+                  "wall_radius": (0.6, 1.5)}, ensemble=Ensemble(2, settle=0, average=1, spinup=0),
+                  loop=LoopOptions(max_iterations=2), confirm_seeds=2, frequency=80.0)
     else:
-        kw = dict(bounds={"box_side": (80.0, 120.0), "wall_radius": (0.6, 1.5)}, seeds=args.seeds, spinup=5,
-                  discard=10, average=4, max_iterations=args.max_iterations, confirm_seeds=args.confirm_seeds,
+        kw = dict(bounds={"box_side": (80.0, 120.0), "wall_radius": (0.6, 1.5)},
+                  ensemble=Ensemble(args.seeds, settle=10, average=4, spinup=5),
+                  loop=LoopOptions(max_iterations=args.max_iterations), confirm_seeds=args.confirm_seeds,
                   frequency=args.frequency)
-    out = design.design(velocity=args.velocity, params=("box_side", "wall_radius"), store=store, **kw)
+    out = design.design(velocity=args.velocity, params=("box_side", "wall_radius"), store=store, **kw).as_dict()
     path = os.path.join(args.out_dir, "design-quick.json" if args.quick else "design.json")
     common.write_json(path, out)
     from granjax import plot

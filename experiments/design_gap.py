@@ -75,7 +75,7 @@ def scan_optimum(rows, name="length", top=5, resamples=200, seed=0) -> dict:
 
 
 def one_d(args, base, seeds, loop_seeds, ensemble_cycles, lengths, start=START, tag="design_gap"):
-    from granjax.cavity_design import Ensemble, Runner, design_cavity, scan
+    from granjax.cavity_design import Ensemble, LoopOptions, Runner, design_cavity, scan
 
     settle, average = ensemble_cycles
     runner = Runner()
@@ -85,7 +85,7 @@ def one_d(args, base, seeds, loop_seeds, ensemble_cycles, lengths, start=START, 
     print(f"scan: {len(rows)} lengths x {len(seeds)} seeds in {scan_seconds:.0f} s", flush=True)
     t0 = time.perf_counter()
     loop = design_cavity(base, ["length"], {"length": (min(lengths), max(lengths))}, start={"length": start},
-                         ensemble=Ensemble(loop_seeds, settle, average), max_iterations=args.max_iterations)
+                         ensemble=Ensemble(loop_seeds, settle, average), loop=LoopOptions(args.max_iterations))
     print(f"loop: {len(loop['path'])} iterations in {time.perf_counter() - t0:.0f} s: {loop['stopped_because']}")
     best = scan_optimum(rows) if len(rows) >= 5 else {"length": math.nan, "stderr": math.nan}
     out = {"scene": base, "objective": "specific_damping", "seeds": list(seeds), "loop_seeds": list(loop_seeds),

@@ -48,7 +48,7 @@ def grid_optimum(values_a, values_b, per_seed, resamples=200, seed=0) -> dict:
 
 def two_d(args, seeds, loop_seeds):
     """Length and the grains' mean radius (20 grains: a larger grain is a heavier fill)."""
-    from granjax.cavity_design import Ensemble, Runner, design_cavity
+    from granjax.cavity_design import Ensemble, LoopOptions, Runner, design_cavity
     from granjax.cavity_design import member_options, scan
 
     ensemble = Ensemble(seeds, *args.cycles)
@@ -63,7 +63,7 @@ def two_d(args, seeds, loop_seeds):
     print(f"grid: {len(GRID_LENGTHS)} x {len(GRID_RADII)} x {len(seeds)} in {time.perf_counter() - t0:.0f} s")
     bounds = {"length": (GRID_LENGTHS[0], GRID_LENGTHS[-1]), "grain_radius": (GRID_RADII[0], GRID_RADII[-1])}
     loop = design_cavity(BASE, ["length", "grain_radius"], bounds, start=START_2D,
-                         ensemble=Ensemble(loop_seeds, *args.cycles), max_iterations=args.max_iterations)
+                         ensemble=Ensemble(loop_seeds, *args.cycles), loop=LoopOptions(args.max_iterations))
     print(f"loop: {len(loop['path'])} iterations: {loop['stopped_because']}")
     best = grid_optimum(np.array(GRID_LENGTHS), np.array(GRID_RADII), per_seed)
     mean = np.nanmean(per_seed, -1)
@@ -98,7 +98,7 @@ def _loop_record(loop, names) -> dict:
 
 def band_design(args, seeds, loop_seeds):
     """The length for a band of drives (Gamma 2, 4, 8 at 20 Hz, weights 1, 2, 1)."""
-    from granjax.cavity_design import Ensemble, Runner, band_of, design_cavity, scan
+    from granjax.cavity_design import Ensemble, LoopOptions, Runner, band_of, design_cavity, scan
 
     ensemble = Ensemble(seeds, *args.cycles)
     runner = Runner()
@@ -112,7 +112,8 @@ def band_design(args, seeds, loop_seeds):
                           "per_seed": np.sum([wi * np.asarray(rows[k]["per_seed"]) for wi, rows in zip(w, per_drive)],
                                              0).tolist()})
     loop = design_cavity(BASE, ["length"], {"length": (BAND_LENGTHS[0], BAND_LENGTHS[-1])}, start={"length": 2.9},
-                         ensemble=Ensemble(loop_seeds, *args.cycles), band=BAND, max_iterations=args.max_iterations)
+                         ensemble=Ensemble(loop_seeds, *args.cycles), band=BAND,
+                         loop=LoopOptions(args.max_iterations))
     from experiments.design_gap import scan_optimum
 
     best = scan_optimum(band_scan)
