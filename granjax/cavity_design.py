@@ -39,6 +39,8 @@ OBJECTIVES = ("specific_damping", "loss_factor", "power", "damping")
 # their central differences. grain_radius is the mean radius (the radius range scaled with it);
 # a fill fraction or mass ratio is rounded to whole grains (a step of at least one grain).
 PARAMETERS = ("length", "width", "fill_fraction", "mass_ratio", "grain_radius")
+# A cavity's bed from its seeded start: 4 seeds, settled 4 cycles, averaged over 8.
+DEFAULT_ENSEMBLE = Ensemble((0, 1, 2, 3), settle=4, average=8)
 DEFAULT_REL_STEP = {"length": 0.1, "width": 0.1, "fill_fraction": 0.15, "mass_ratio": 0.15, "grain_radius": 0.1}
 
 
@@ -177,7 +179,7 @@ def band_of(base: dict, band: Optional[Sequence]) -> tuple:
 
 
 def design_cavity(base: dict, params: Sequence[str], bounds: dict, *, objective: str = "specific_damping",
-                  ensemble: Ensemble = Ensemble(), band: Optional[Sequence] = None, start: Optional[dict] = None,
+                  ensemble: Ensemble = DEFAULT_ENSEMBLE, band: Optional[Sequence] = None, start: Optional[dict] = None,
                   rel_step=None, store: Optional[str] = None, lock: bool = True,
                   loop: LoopOptions = LoopOptions()) -> dict:
     """Maximise ``objective`` over ``params`` within ``bounds`` ({name: (lo, hi)}), from

@@ -49,7 +49,10 @@ def _seeds(value) -> tuple:
 class Ensemble:
     """The runs behind one estimate: the seeds of the beds and the cycles each one runs.
 
-    Checked when made (a SceneError naming the field). Fields:
+    Checked when made (a SceneError naming the field). The seeds and both cycle counts have no
+    defaults: how long a bed must settle depends on the scene (a fresh cavity bed settles in a
+    few cycles, a perturbed copy of the paper's bed needs about twelve), so an ensemble that
+    forgot them would measure a transient. Fields:
         seeds: a count K (seeds 0..K-1) or the seeds themselves; at least 2, distinct, >= 0.
         settle: the cycles each member runs before the average, dropped: a fresh bed settling
             from its seeded start (the cavity), or a perturbed copy answering its change (the
@@ -60,9 +63,9 @@ class Ensemble:
             is made afresh from its seed (the cavity).
     """
 
-    seeds: tuple = (0, 1, 2, 3)
-    settle: int = 4
-    average: int = 8
+    seeds: tuple
+    settle: int
+    average: int
     spinup: int = 0
 
     def __post_init__(self):

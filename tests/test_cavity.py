@@ -82,9 +82,9 @@ def test_the_length_parameter_follows_the_drive_axis():
 
 def test_ensembles_and_bounds_are_checked_before_any_compute():
     with pytest.raises(gj.SceneError, match="2 distinct"):
-        Ensemble(seeds=(3, 3))
+        Ensemble(seeds=(3, 3), settle=1, average=1)
     with pytest.raises(gj.SceneError, match="average"):
-        Ensemble(seeds=2, average=0)
+        Ensemble(seeds=2, settle=1, average=0)
     with pytest.raises(gj.SceneError, match="outside"):
         design_cavity(TINY, ["length"], {"length": (2.0, 3.0)}, ensemble=Ensemble(2, 1, 1))
     with pytest.raises(gj.SceneError, match="weights"):

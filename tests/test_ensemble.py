@@ -22,14 +22,16 @@ from granjax.cavity_design import design_cavity
 ])
 def test_a_bad_ensemble_is_refused_naming_its_field(kw, field):
     with pytest.raises(gj.SceneError, match=field) as err:
-        gj.Ensemble(**kw)
+        gj.Ensemble(**{"seeds": 2, "settle": 1, "average": 1, **kw})
     assert err.value.field == field and "\n" not in str(err.value)
 
 
 def test_an_ensemble_takes_a_count_or_seeds_and_round_trips():
     e = gj.Ensemble(np.int64(3), settle=np.int32(2), average=5, spinup=1)
     assert e.seeds == (0, 1, 2) and e.cycles == 7 and type(e.settle) is int
-    assert gj.Ensemble([4, 9]).seeds == (4, 9)
+    assert gj.Ensemble([4, 9], 1, 1).seeds == (4, 9)
+    with pytest.raises(TypeError):  # no defaults for the cycles: they depend on the scene
+        gj.Ensemble(seeds=8)
     assert gj.Ensemble.from_dict(json.loads(json.dumps(e.as_dict()))) == e
     with pytest.raises(dataclasses.FrozenInstanceError):
         e.settle = 3
@@ -80,7 +82,7 @@ def test_an_estimate_refuses_starts_of_other_seeds_and_a_cavity_a_spinup():
         design_cavity(base, ["length"], {"length": (1.25, 2.0)}, ensemble=gj.Ensemble(2, 1, 1, spinup=2))
     assert err.value.field == "spinup"
     with pytest.raises(gj.SceneError, match="confirm_seeds") as err:
-        D.fresh_ensemble(gj.Ensemble(2), 1)
+        D.fresh_ensemble(gj.Ensemble(2, 1, 1), 1)
     assert err.value.field == "confirm_seeds"
     assert D.fresh_ensemble(gj.Ensemble(2, 3, 4, 5), 2) == gj.Ensemble((10_000, 10_001), 3, 4, 5)
 
