@@ -45,7 +45,7 @@ def _range(text):
     return out
 
 
-def main(argv=None):
+def build_parser():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="CI-sized run (seconds)")
     p.add_argument("--amplitudes", type=_range, help="A/L as LO:HI:N, log-spaced (full: 0.001:0.5:6)")
@@ -69,7 +69,24 @@ def main(argv=None):
     common.add_workers(p)
     p.add_argument("--resume", action="store_true", help="continue the store of an interrupted run")
     p.add_argument("--out-dir", default=common.DEFAULT_OUT_DIR)
-    args = p.parse_args(argv)
+    return p
+
+
+def write_table(csv_path, cols, n):
+    """fig4.csv: the ``n`` points of the store's columns ``cols`` (:data:`COLUMNS`), atomically."""
+    from granjax.files import atomic_text
+
+    def write_csv(fh):
+        w = csv.writer(fh)
+        w.writerow(COLUMNS)
+        for k in range(n):
+            w.writerow([cols[c][k] if c in cols else "" for c in COLUMNS])
+
+    atomic_text(csv_path, write_csv)
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
     for k, v in (QUICK if args.quick else FULL).items():
         if getattr(args, k) is None:
             setattr(args, k, v)
@@ -84,7 +101,6 @@ def main(argv=None):
 
     from granjax import SceneError, plot
     from granjax import sweep as sw
-    from granjax.files import atomic_text
 
     amplitudes = np.geomspace(args.amplitudes[0], args.amplitudes[1], args.amplitudes[2])
     frequencies = np.geomspace(args.frequencies[0], args.frequencies[1], args.frequencies[2])
@@ -113,14 +129,7 @@ def main(argv=None):
 
     cols = sw.columns(store)
     csv_path = os.path.join(args.out_dir, "fig4.csv")
-
-    def write_csv(fh):
-        w = csv.writer(fh)
-        w.writerow(COLUMNS)
-        for k in range(n):
-            w.writerow([cols[c][k] if c in cols else "" for c in COLUMNS])
-
-    atomic_text(csv_path, write_csv)
+    write_table(csv_path, cols, n)
     png = os.path.join(args.out_dir, "fig4.png")
     plot.phase_diagram(cols, png)
     counts = store.counts()
