@@ -197,15 +197,51 @@ print(mode, n, float(out[0]), float(out[1]), time.perf_counter() - t0, base,
                       "checkpointed chunks of 150 steps", "param": "gamma_n", **results})
 
 
+def load_part(out_dir, name):
+    """The JSON of a part (its name, or a path ending in .json); None where it is not there."""
+    path = name if name.endswith(".json") else out_path(out_dir, name)
+    if not os.path.exists(path):
+        return None
+    with open(path) as fh:
+        return json.load(fh)
+
+
+def compare(e, ref):
+    """Each parameter's estimate in ``e`` against the reference slope in ``ref``: z over the
+    combined standard error."""
+    rows = {}
+    for name in [n for n in PARAMS if n in ref["slopes"] and n in e["sensitivity"]]:
+        a, r = e["sensitivity"][name], ref["slopes"][name]
+        z = (a["value"] - r["value"]) / math.hypot(a["stderr"], r["stderr"])
+        rows[name] = {"estimate": a["value"], "estimate_stderr": a["stderr"], "reference": r["value"],
+                      "reference_stderr": r["stderr"], "z": z, "agree_within_2_combined_stderr": abs(z) <= 2}
+    return rows
+
+
+def seed_scaling(st, n_d):
+    """The settle runs' standard error over all their seeds against over sets of 4, at each of
+    the ``n_d`` discards (the ratio is sqrt(seeds / 4) where the error falls as 1 / sqrt(seeds))."""
+    seeds = [r["seed"] for r in st["runs"]]
+    scaling = {}
+    for d in range(n_d):
+        per = {}
+        for n in PARAMS:
+            v = np.asarray(settle_estimates(st, d)["sensitivity"][n]["per_seed"])
+            k = len(v)
+            e_all = float(np.std(v, ddof=1) / math.sqrt(k))
+            g4 = [float(np.std(v[j:j + 4], ddof=1) / 2.0) for j in range(0, k - 3, 4)]
+            per[n] = {"stderr_all": e_all, "seeds_all": k, "stderr_4_sets": g4,
+                      "ratio_rms_4_over_all": float(math.sqrt(np.mean(np.square(g4))) / e_all)}
+        scaling[d] = per
+    return {"seeds": seeds, "by_discard": scaling,
+            "expected_ratio": math.sqrt(len(seeds) / 4)}
+
+
 def report(args):
     """Combine the parts: the estimator (committed, and from the settle runs at each D) against
     the reference; the standard error over 4 and 16 seeds; the AD path's memory."""
     def load(name):
-        path = name if name.endswith(".json") else out_path(args.out_dir, name)
-        if not os.path.exists(path):
-            return None
-        with open(path) as fh:
-            return json.load(fh)
+        return load_part(args.out_dir, name)
 
     est, ref, mem = load(ESTIMATE), load("reference"), load("ad_memory")
     ref_long = load("reference-long")  # box_side's beds settled 20 cycles (the 8 of ``ref`` are short there)
@@ -220,15 +256,6 @@ def report(args):
                                f"{REFERENCE_SEEDS[0]}-{REFERENCE_SEEDS[-1]}), spun up there, b averaged; "
                                "the slope regressed per seed, mean and standard error over seeds"}
 
-    def compare(e, ref=ref):
-        rows = {}
-        for name in [n for n in PARAMS if n in ref["slopes"] and n in e["sensitivity"]]:
-            a, r = e["sensitivity"][name], ref["slopes"][name]
-            z = (a["value"] - r["value"]) / math.hypot(a["stderr"], r["stderr"])
-            rows[name] = {"estimate": a["value"], "estimate_stderr": a["stderr"], "reference": r["value"],
-                          "reference_stderr": r["stderr"], "z": z, "agree_within_2_combined_stderr": abs(z) <= 2}
-        return rows
-
     if ref:
         out["reference"] = {n: ref["slopes"][n] for n in PARAMS}
         out["reference_cycles"] = ref["cycles"]
@@ -237,7 +264,7 @@ def report(args):
     for key, e in (("committed_estimate", est), ("committed_estimate_discard2", load(ESTIMATE_DISCARD2))):
         if not (e and ref):
             continue
-        out[key] = {"cycles": e["cycles"], "seeds": e["seeds"], "wall_seconds": e["wall_seconds"], **compare(e)}
+        out[key] = {"cycles": e["cycles"], "seeds": e["seeds"], "wall_seconds": e["wall_seconds"], **compare(e, ref)}
         if ref_long:
             out[key]["vs_reference_long"] = compare(e, ref_long)
         for n in PARAMS:
@@ -251,7 +278,7 @@ def report(args):
         for d in range(n_d):
             e = settle_estimates(st, d)
             by_d[d] = {"damping": e["damping"], "damping_stderr": e["damping_stderr"],
-                       **({"vs_reference": compare(e)} if ref else {}),
+                       **({"vs_reference": compare(e, ref)} if ref else {}),
                        **({"vs_reference_long": compare(e, ref_long)} if ref_long else {}),
                        **{n: {k: e["sensitivity"][n][k] for k in ("value", "stderr", "curvature", "curvature_stderr")}
                           for n in PARAMS}}
@@ -262,20 +289,7 @@ def report(args):
                                 for n, z in by_d[d]["vs_reference_long"].items())
             print(f"settle D = {d:2d}: b {e['damping']:.4g}  {line}")
         out["by_discard"] = by_d
-        seeds = [r["seed"] for r in st["runs"]]
-        scaling = {}
-        for d in range(n_d):
-            per = {}
-            for n in PARAMS:
-                v = np.asarray(settle_estimates(st, d)["sensitivity"][n]["per_seed"])
-                k = len(v)
-                e_all = float(np.std(v, ddof=1) / math.sqrt(k))
-                g4 = [float(np.std(v[j:j + 4], ddof=1) / 2.0) for j in range(0, k - 3, 4)]
-                per[n] = {"stderr_all": e_all, "seeds_all": k, "stderr_4_sets": g4,
-                          "ratio_rms_4_over_all": float(math.sqrt(np.mean(np.square(g4))) / e_all)}
-            scaling[d] = per
-        out["scaling"] = {"seeds": seeds, "by_discard": scaling,
-                          "expected_ratio": math.sqrt(len(seeds) / 4)}
+        out["scaling"] = seed_scaling(st, n_d)
     if mem:
         out["ad_memory"] = {m: mem[m] for m in ("forward", "reverse")}
     common.write_json(os.path.join(args.out_dir, "sensitivity_check.json"), out)
