@@ -118,21 +118,34 @@ def test_the_names_in_constants_are_the_ones_the_modules_define():
     assert tuple(integrators.SCHEMES) == constants.INTEGRATORS == build.INTEGRATORS
 
 
-# Every function of granjax is at most this many lines, docstring included, and every module
-# under MAX_MODULE_LINES.
+# Every function of granjax and of the experiment scripts is at most this many lines, docstring
+# included, and every module under MAX_MODULE_LINES.
 MAX_FUNCTION_LINES = 60
 MAX_MODULE_LINES = 500
-SHORT_FILES = FILES
+EXPERIMENTS = ROOT.parent / "experiments"
+SHORT_FILES = FILES + sorted(EXPERIMENTS.glob("*.py"))
 
 
-@pytest.mark.parametrize("path", SHORT_FILES, ids=lambda p: _module_name(p) or "__init__")
+def _short_name(path: pathlib.Path) -> str:
+    """granjax's module name (``granjax`` for its __init__), or experiments.NAME for a script."""
+    if path.parent == EXPERIMENTS:
+        return f"experiments.{path.stem}"
+    return _module_name(path) or "granjax"
+
+
+def test_the_size_bar_covers_the_experiment_scripts():
+    names = [_short_name(p) for p in SHORT_FILES]
+    assert "experiments.readings" in names and "experiments.common" in names and "granjax" in names
+
+
+@pytest.mark.parametrize("path", SHORT_FILES, ids=_short_name)
 def test_the_functions_and_modules_are_short(path):
     text = path.read_text()
     long = [(node.name, node.end_lineno - node.lineno + 1) for node in ast.walk(ast.parse(text))
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
             and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES]
-    assert not long, f"{_module_name(path) or 'granjax'}: functions over {MAX_FUNCTION_LINES} lines: {long}"
-    assert len(text.splitlines()) < MAX_MODULE_LINES, f"{_module_name(path)}: {len(text.splitlines())} lines"
+    assert not long, f"{_short_name(path)}: functions over {MAX_FUNCTION_LINES} lines: {long}"
+    assert len(text.splitlines()) < MAX_MODULE_LINES, f"{_short_name(path)}: {len(text.splitlines())} lines"
 
 
 def test_a_long_function_is_caught():
