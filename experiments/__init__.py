@@ -1,7 +1,9 @@
 """The experiment scripts: each runs as ``python experiments/NAME.py`` from any folder, and
 imports as ``experiments.NAME`` (the tests do; pyproject.toml puts the repository root on
 pytest's path). Run as a file, a script puts the repository root on ``sys.path`` so that
-``from experiments import common`` finds this package."""
+``from experiments import common`` finds this package. A file named after a script and a part
+(``readings_runs.py``, ``common_points.py``, ...) holds that part of the script: a module that
+the script imports, not a command of its own."""
 import os
 
 
