@@ -82,20 +82,20 @@ def one_step_matrices(name, hs, zeta):
     import jax
     import jax.numpy as jnp
 
-    from granjax.integrators import SCHEMES
+    from granjax.integrators import SCHEMES, Kinematics
 
     scheme = SCHEMES[name]
     zero = jnp.zeros(1)
 
     def step(y, h):
-        x, v, a = y[0:1], y[1:2], y[2:3]
-        extra = scheme.init(x, v, zero, a, zero)
+        k = Kinematics(position=y[0:1], velocity=y[1:2], spin=zero, accel=y[2:3], spin_accel=zero)
+        extra = scheme.init(k)
         if extra != ():
             extra = extra._replace(jerk=y[3:4], snap=y[4:5], crackle=y[5:6])
-        xe, ve, we, _ = scheme.predict(x, v, zero, a, zero, extra, h)
-        a_new = -xe - 2.0 * zeta * ve
-        x1, v1, _, extra1 = scheme.correct(x, v, zero, a, zero, extra, xe, ve, we, a_new, zero, h)
-        out = [x1, v1, a_new]
+        k_eval, _ = scheme.predict(k, extra, h)
+        a_new = -k_eval.position - 2.0 * zeta * k_eval.velocity
+        k1, extra1 = scheme.correct(k, extra, k_eval, a_new, zero, h)
+        out = [k1.position, k1.velocity, a_new]
         if extra1 != ():
             out += [extra1.jerk, extra1.snap, extra1.crackle]
         return jnp.concatenate(out)

@@ -2,18 +2,20 @@
 
 A scheme is a :class:`Scheme`, a pair of pure functions split around the force
 evaluation (so that the neighbour list can be brought up to date, for one scene
-or for a whole batch at once, at the positions where the forces will be read):
+or for a whole batch at once, at the positions where the forces will be read).
+Both read and return the grains' motion as a :class:`Kinematics` (x, v, Omega and
+the accelerations x'', Omega'' found at the last force evaluation):
 
-- ``predict(x, v, w, a, alpha, extra, dt) -> (x_eval, v_eval, w_eval, t_offset)``:
-  where, and with which velocities, the forces of this step are evaluated;
-  ``t_offset`` (0 or 1) says at which end of the step (t + t_offset dt).
-- ``correct(x, v, w, a, alpha, extra, x_eval, v_eval, w_eval, a_new, alpha_new, dt)
-  -> (x1, v1, w1, extra1)``: the state at t + dt from the new accelerations.
+- ``predict(k, extra, dt) -> (k_eval, t_offset)``: where, and with which
+  velocities, the forces of this step are evaluated (``k_eval``'s accelerations
+  are the prediction's); ``t_offset`` (0 or 1) says at which end of the step
+  (t + t_offset dt).
+- ``correct(k, extra, k_eval, accel, spin_accel, dt) -> (k1, extra1)``: the motion
+  at t + dt from the accelerations ``accel``, ``spin_accel`` found at ``k_eval``
+  (``k1`` carries them).
 
 ``extra`` is the scheme's own state (higher derivatives for predictor-corrector
-schemes; ``()`` for velocity Verlet), made by ``init(x, v, w, a, alpha)``.
-The accelerations (a, alpha) carried in the simulation state are those of the
-last force evaluation.
+schemes; ``()`` for velocity Verlet), made by ``init(k)``.
 
 :func:`granjax.simulate.advance` pairs the rates of a step's force evaluation
 (dissipation, wall force, elastic energy) with the time t + dt of the new state
@@ -29,33 +31,48 @@ Schemes (``Config.integrator``; stability bounds in :data:`STABILITY_LIMIT`):
 """
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple
+from typing import Callable, NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 
+class Kinematics(NamedTuple):
+    """The grains' motion at one instant, as the schemes read and return it."""
+
+    position: jax.Array  # x (N, 2) cm
+    velocity: jax.Array  # v = x' (N, 2) cm/s
+    spin: jax.Array  # Omega (N,) rad/s
+    accel: jax.Array  # a = x'' (N, 2) cm/s^2
+    spin_accel: jax.Array  # alpha = Omega' (N,) rad/s^2
+
+
 class Scheme(NamedTuple):
-    init: Callable
-    predict: Callable
-    correct: Callable
+    """One time-stepping scheme: the three functions of the module's interface and its order."""
+
+    init: Callable  # init(k) -> extra
+    predict: Callable  # predict(k, extra, dt) -> (k_eval, t_offset)
+    correct: Callable  # correct(k, extra, k_eval, accel, spin_accel, dt) -> (k1, extra1)
     order: int  # global order of accuracy of positions for smooth forces
 
 
-def _no_extra(x, v, w, a, alpha):
+def _no_extra(k):
     return ()
 
 
-def _verlet_predict(x, v, w, a, alpha, extra, dt):
+def _verlet_predict(k, extra, dt):
     # the damping and friction forces depend on velocity, which Verlet knows only
     # at the half step: they are evaluated with the prediction v + dt a
     # (second-order accurate), as is usual in DEM codes
-    x1 = x + dt * v + (0.5 * dt * dt) * a
-    return x1, v + dt * a, w + dt * alpha, 1
+    x1 = k.position + dt * k.velocity + (0.5 * dt * dt) * k.accel
+    return k._replace(position=x1, velocity=k.velocity + dt * k.accel, spin=k.spin + dt * k.spin_accel), 1
 
 
-def _verlet_correct(x, v, w, a, alpha, extra, x_eval, v_eval, w_eval, a_new, alpha_new, dt):
+def _verlet_correct(k, extra, k_eval, accel, spin_accel, dt):
     half = 0.5 * dt
-    return x_eval, v + half * (a + a_new), w + half * (alpha + alpha_new), ()
+    v1 = k.velocity + half * (k.accel + accel)
+    w1 = k.spin + half * (k.spin_accel + spin_accel)
+    return Kinematics(k_eval.position, v1, w1, accel, spin_accel), ()
 
 
 velocity_verlet = Scheme(_no_extra, _verlet_predict, _verlet_correct, 2)
@@ -65,7 +82,7 @@ velocity_verlet = Scheme(_no_extra, _verlet_predict, _verlet_correct, 2)
 # --- semi-implicit (symplectic) Euler ------------------------------------------------
 
 
-def _euler_predict(x, v, w, a, alpha, extra, dt):
+def _euler_predict(k, extra, dt):
     # v_{n+1} = v_n + dt a(x_n, v_n, t_n),  x_{n+1} = x_n + dt v_{n+1}.
     # a = a(x_n, v_n, t_n) is the acceleration carried in the state, read at the end
     # of the previous step, so the whole update happens here and this step's one
@@ -73,12 +90,12 @@ def _euler_predict(x, v, w, a, alpha, extra, dt):
     # which the next step uses. The same sequence of states as evaluating the forces
     # at the start of each step, and the ledger, the elastic energy and the
     # neighbour list of each state refer to the state's own positions and time.
-    v1 = v + dt * a
-    return x + dt * v1, v1, w + dt * alpha, 1
+    v1 = k.velocity + dt * k.accel
+    return k._replace(position=k.position + dt * v1, velocity=v1, spin=k.spin + dt * k.spin_accel), 1
 
 
-def _euler_correct(x, v, w, a, alpha, extra, x_eval, v_eval, w_eval, a_new, alpha_new, dt):
-    return x_eval, v_eval, w_eval, ()
+def _euler_correct(k, extra, k_eval, accel, spin_accel, dt):
+    return k_eval._replace(accel=accel, spin_accel=spin_accel), ()
 
 
 symplectic_euler = Scheme(_no_extra, _euler_predict, _euler_correct, 1)
@@ -98,19 +115,18 @@ GEAR_COEFFICIENTS = (3.0 / 16.0, 251.0 / 360.0, 1.0, 11.0 / 18.0, 1.0 / 6.0, 1.0
 
 class GearState(NamedTuple):
     """Higher derivatives of the Gear scheme, unscaled (so a state does not depend on
-    the dt it was made with): x''' (N, 2), x'''' (N, 2), x''''' (N, 2) of the
-    positions and Omega'', Omega''', Omega'''' (N,) of the spins. Zero at the start."""
+    the dt it was made with). Zero at the start."""
 
-    jerk: Any
-    snap: Any
-    crackle: Any
-    spin_jerk: Any
-    spin_snap: Any
-    spin_crackle: Any
+    jerk: jax.Array  # x''' (N, 2)
+    snap: jax.Array  # x'''' (N, 2)
+    crackle: jax.Array  # x''''' (N, 2)
+    spin_jerk: jax.Array  # Omega'' (N,)
+    spin_snap: jax.Array  # Omega''' (N,)
+    spin_crackle: jax.Array  # Omega'''' (N,)
 
 
-def _gear_init(x, v, w, a, alpha):
-    zx, zw = jnp.zeros_like(x), jnp.zeros_like(w)
+def _gear_init(k):
+    zx, zw = jnp.zeros_like(k.position), jnp.zeros_like(k.spin)
     return GearState(zx, zx, zx, zw, zw, zw)
 
 
@@ -127,25 +143,30 @@ def _predict_chain(dt, d):
     return out
 
 
-def _gear_predict(x, v, w, a, alpha, extra, dt):
-    xp, vp, _, _, _, _ = _predict_chain(dt, (x, v, a, extra.jerk, extra.snap, extra.crackle))
+def _gear_chains(k, extra, dt):
+    """The Taylor predictions at t + dt of the position's chain (x, v, a, x''', x'''', x''''')
+    and of the spin's (Omega, alpha, Omega'', Omega''', Omega'''')."""
+    position = _predict_chain(dt, (k.position, k.velocity, k.accel, extra.jerk, extra.snap, extra.crackle))
     # rotation: the angle is not tracked (no force depends on it), so the spin is
     # the lowest value of its chain: (Omega, alpha, Omega'', ...), see _gear_correct
-    wp, _, _, _, _ = _predict_chain(dt, (w, alpha, extra.spin_jerk, extra.spin_snap, extra.spin_crackle))
-    return xp, vp, wp, 1
+    spin = _predict_chain(dt, (k.spin, k.spin_accel, extra.spin_jerk, extra.spin_snap, extra.spin_crackle))
+    return position, spin
 
 
-def _gear_correct(x, v, w, a, alpha, extra, x_eval, v_eval, w_eval, a_new, alpha_new, dt):
+def _gear_predict(k, extra, dt):
+    (xp, vp, ap, _, _, _), (wp, alp, _, _, _) = _gear_chains(k, extra, dt)
+    return Kinematics(xp, vp, wp, ap, alp), 1
+
+
+def _gear_correct(k, extra, k_eval, accel, spin_accel, dt):
     c0, c1, _, c3, c4, c5 = GEAR_COEFFICIENTS
-    _, _, ap, jp, sp, cp = _predict_chain(dt, (x, v, a, extra.jerk, extra.snap, extra.crackle))
-    _, alp, wjp, wsp, wcp = _predict_chain(dt, (w, alpha, extra.spin_jerk, extra.spin_snap,
-                                                extra.spin_crackle))
+    (_, _, ap, jp, sp, cp), (_, alp, wjp, wsp, wcp) = _gear_chains(k, extra, dt)
     # Delta = r2(true) - r2(predicted) = dt^2/2 (a_new - a_p); r_k += c_k Delta, unscaled:
     # x += c0 Delta, v += c1 Delta / dt, x^(k) += c_k Delta k! / dt^k.
-    da = a_new - ap
+    da = accel - ap
     half_dt2 = 0.5 * dt * dt
-    x1 = x_eval + (c0 * half_dt2) * da
-    v1 = v_eval + (c1 * 0.5 * dt) * da
+    x1 = k_eval.position + (c0 * half_dt2) * da
+    v1 = k_eval.velocity + (c1 * 0.5 * dt) * da
     jerk = jp + (3.0 * c3 / dt) * da
     snap = sp + (12.0 * c4 / (dt * dt)) * da
     crackle = cp + (60.0 * c5 / (dt * dt * dt)) * da
@@ -153,12 +174,13 @@ def _gear_correct(x, v, w, a, alpha, extra, x_eval, v_eval, w_eval, a_new, alpha
     # dropped, which is exactly the 5-value Gear corrector for a first-order equation
     # Omega' = alpha (coefficients c_{k+1} (k+1)/2 = 251/720, 1, 11/12, 1/3, 1/24 on
     # s_k = dt^k/k! d^k Omega/dt^k): Omega += c1 dt/2 (alpha_new - alpha_p), ...
-    dal = alpha_new - alp
-    w1 = w_eval + (c1 * 0.5 * dt) * dal
+    dal = spin_accel - alp
+    w1 = k_eval.spin + (c1 * 0.5 * dt) * dal
     spin_jerk = wjp + (3.0 * c3 / dt) * dal
     spin_snap = wsp + (12.0 * c4 / (dt * dt)) * dal
     spin_crackle = wcp + (60.0 * c5 / (dt * dt * dt)) * dal
-    return x1, v1, w1, GearState(jerk, snap, crackle, spin_jerk, spin_snap, spin_crackle)
+    extra1 = GearState(jerk, snap, crackle, spin_jerk, spin_snap, spin_crackle)
+    return Kinematics(x1, v1, w1, accel, spin_accel), extra1
 
 
 gear = Scheme(_gear_init, _gear_predict, _gear_correct, 5)

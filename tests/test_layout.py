@@ -21,7 +21,7 @@ FLOORS = [
     ("neighbors.pairs",),
     ("neighbors.jaxmd",),
     ("neighbors",),
-    ("placement", "timestep"),
+    ("placement", "timestep", "forces"),
     ("build", "simulate"),
     ("batch",),
     ("engine",),
