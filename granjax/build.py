@@ -257,11 +257,19 @@ def make_scene(position, radius, velocity=None, spin=None, mass=None, *, seed: O
                material: Optional[Material] = None, container: Optional[Container] = None,
                drive: Optional[Drive] = None, parts: Optional[Parts] = None, numerics: Optional[Numerics] = None,
                **fields) -> Scene:
-    """A scene from explicit disks; every input is checked first.
+    """A scene from explicit disks; every input is checked first (SceneError, one line).
 
-    Positions and velocities are in the container frame (cm, cm/s), spins in rad/s. Masses
-    default to ``density * pi * R^2``; moments of inertia are m R^2 / 2. The options are
-    the objects of this module; ``fields`` set their fields by name (``mu=0.3``).
+    Args:
+      position: (N, 2) centres, cm, container frame.
+      radius: (N,) radii, cm.
+      velocity, spin: (N, 2) cm/s, container frame, and (N,) rad/s (None: at rest).
+      mass: (N,) g (None: ``density * pi * R^2``); moments of inertia are m R^2 / 2.
+      seed: the seed the disks were drawn with, kept with the scene.
+      material, container, drive, parts, numerics: the option objects of this module.
+      fields: their fields by name (``mu=0.3``).
+
+    Returns:
+      the checked :class:`granjax.Scene`, its dt set (:class:`Numerics`).
     """
     mat, box, drv, prt, num = checked(*options(material, container, drive, parts, numerics, **fields))
     disks = checked_disks(position, radius, velocity, spin, mass, mat, box)
@@ -405,14 +413,6 @@ def paper_scene(
 ) -> Scene:
     """The scene of Saluena, Poeschel and Esipov (1999), in its "random fluidized" start.
 
-    ``variant`` names a reading of the paper where it is ambiguous (:data:`VARIANTS`):
-    "literal" (default), "shear_without_meff", "smooth_walls", "fill_20", "stiff_10",
-    "stiff_10_gamma_kept", "stiff_100". A variant's
-    options are defaults; keyword arguments given explicitly win.
-
-    Give the drive by its velocity amplitude A omega (``velocity``, cm/s) or by
-    its amplitude A (``amplitude``, cm), at ``frequency`` f (Hz).
-
     Initial state (the paper leaves it open; this is granjax's seeded recipe):
     radii uniform in ``radius_range``, centres placed by random sequential
     addition inside the wall disks (or the smooth walls) with a 0.05 cm gap, velocities Gaussian with
@@ -420,7 +420,20 @@ def paper_scene(
     no spin. (Lab frame: the drive then sweeps the grains near each wall, as when
     a shaker is switched on under a fluidized bed; drawn in the container frame
     the whole bed would slam into one wall at up to 2 A omega in the first half
-    cycle.) Other keyword arguments go to :func:`make_scene`.
+    cycle.)
+
+    Args:
+      frequency: the drive's f, Hz.
+      velocity, amplitude: the drive by its velocity amplitude A omega (cm/s) or by A (cm).
+      n_grains, radius_range, box_side: the count, (R_min, R_max) and L (cm).
+      seed, init_speed: the recipe's seed and velocity spread (cm/s).
+      variant: a reading of the paper where it is ambiguous (:data:`VARIANTS`): "literal"
+        (default), "shear_without_meff", "smooth_walls", "fill_20", "stiff_10",
+        "stiff_10_gamma_kept", "stiff_100"; its options are defaults, keywords given win.
+      kwargs: further :func:`make_scene` options.
+
+    Returns:
+      the :class:`granjax.Scene`.
     """
     seed = check_recipe_types(variant, n_grains, seed, radius_range)
     n_grains, kwargs = variant_options(variant, n_grains, kwargs)

@@ -20,14 +20,15 @@ contact, so they do not depend on where inside a step the contact ends):
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
 import numpy as np
 from jax import lax
 
-from .build import hertz_contact_time, hertz_max_compression, make_scene
-from .scene import PAPER_DENSITY, PAPER_GAMMA_N, PAPER_GAMMA_S, PAPER_MODULUS, PAPER_MU, Config, SceneError
+from .build import Material, Parts, hertz_contact_time, hertz_max_compression, make_scene
+from .scene import Config, SceneError
 from .simulate import FAULT_DEEP_OVERLAP, SimulationError, init_state, step
 
 FAULT_OVERLAP = Config.fault_overlap  # a run's limit: compression over this fraction of R_1 + R_2
@@ -115,64 +116,103 @@ def _run_impact(scene, position, velocity, t_c):
     return (x0, v0, w0), dt
 
 
+@dataclasses.dataclass(frozen=True)
+class Collision:
+    """The measured outcome of one binary collision (the module doc says how each is read); CGS."""
+
+    radius1: float  # cm
+    radius2: float  # cm
+    speed: float  # relative impact speed, cm/s
+    angle: float  # degrees from head-on
+    damping: bool  # the normal damping on (gamma_n not 0)
+    restitution: float  # normal coefficient of restitution e
+    tangential_restitution: float  # v_t' / v_t of the contact point; NaN when v_t = 0
+    contact_time: float  # s
+    max_compression: float  # the deepest xi, cm
+    steps_in_contact: int
+    dt: float  # the step, s
+
+    def as_dict(self) -> dict:
+        """The fields by name, in order (what ``granjax collide --json`` prints)."""
+        return dataclasses.asdict(self)
+
+
+def _check_options(material, parts):
+    """Refuse (SceneError) a material or parts that are not the scene's option objects."""
+    if not isinstance(material, Material):
+        raise SceneError(f"material must be a granjax.Material, got {material!r}")
+    if not isinstance(parts, Parts):
+        raise SceneError(f"parts must be a granjax.Parts, got {parts!r}")
+
+
+def _impact_scene(r1, r2, m1, m2, speed, angle, material, parts, steps_per_contact, dtype):
+    """The two disks just apart in a box 20 (R_1 + R_2) wide, no walls, no gravity, moving at
+    each other in the centre-of-mass frame; after the refusals of :func:`_check_impact`.
+    Returns the scene, its start positions and velocities, and the Hertz contact time."""
+    theta = math.radians(angle)
+    # Relative velocity g = v1 - v2 points from disk 1 towards disk 2 (+x) at angle theta.
+    g = np.array([speed * math.cos(theta), speed * math.sin(theta)])
+    velocity = np.stack([g * m2 / (m1 + m2), -g * m1 / (m1 + m2)])
+    m_eff, r_eff = m1 * m2 / (m1 + m2), r1 * r2 / (r1 + r2)
+    v_n = speed * math.cos(theta)
+    t_c = _check_impact(r1 + r2, m_eff, r_eff, v_n, speed * abs(math.sin(theta)), material.modulus)
+    # the disks start just apart: 1e-6 of the contact distance, or less for a slow impact, so
+    # that they touch within a fraction of a step (dt <= t_c / steps_per_contact)
+    gap = min(1e-6 * (r1 + r2), 0.1 * v_n * t_c / steps_per_contact)
+    size = 20.0 * (r1 + r2)
+    centre = np.array([size / 2, size / 2])
+    position = np.stack([centre - [0.5 * (r1 + r2 + gap), 0.0], centre + [0.5 * (r1 + r2 + gap), 0.0]])
+    scene = make_scene(
+        position, [r1, r2], velocity, np.zeros(2), material=material,
+        parts=dataclasses.replace(parts, gravity=False), box_side=size, walls=False,
+        steps_per_contact=steps_per_contact, dtype=dtype, neighbors="all_pairs",
+    )
+    return scene, position, velocity, t_c
+
+
 def collide(
     radius1: float = 1.0,
     radius2: float = 1.0,
     speed: float = 100.0,
     angle: float = 0.0,
     *,
-    damping: bool = True,
-    friction: bool = True,
-    attractive: bool = False,
-    density: float = PAPER_DENSITY,
-    modulus: float = PAPER_MODULUS,
-    gamma_n: float = PAPER_GAMMA_N,
-    gamma_s: float = PAPER_GAMMA_S,
-    mu: float = PAPER_MU,
-    shear_mass: bool = True,
+    material: Material = Material(),
+    parts: Parts = Parts(),
     steps_per_contact: float = 400.0,
     dtype: str = "float64",
-) -> dict:
-    """Collide two free disks; return the measured outcome as a dict (see module doc).
+) -> Collision:
+    """Collide two free disks and measure the outcome (see the module doc).
 
-    Raises :class:`granjax.SceneError` for input it cannot resolve (an impact too slow or
-    too grazing for float64 positions and the step, see :func:`_check_impact`), and
-    :class:`granjax.SimulationError` when the disks would pass through each other (the
-    compression beyond :attr:`granjax.scene.Config.fault_overlap` of the contact
-    distance, predicted before the run or measured in it): no restitution is reported then.
+    Args:
+      radius1, radius2: the disks' radii, cm.
+      speed: their relative speed before the impact, cm/s.
+      angle: the relative velocity's angle from the line of centres, degrees (0: head-on;
+        strictly within (-90, 90)).
+      material: the disks' :class:`granjax.Material` (its areal density gives their masses;
+        ``gamma_n`` 0: no normal damping).
+      parts: the model's :class:`granjax.Parts` (friction, attraction, the shear force's
+        m_eff); gravity is off whatever it says (two free disks).
+      steps_per_contact: dt = t_c / this (the Hertz contact time).
+      dtype: "float64" or "float32".
+
+    Returns:
+      the :class:`Collision` (``.as_dict()``: its fields as a dict).
+
+    Raises:
+      SceneError: input it cannot resolve (an impact too slow or too grazing for float64
+        positions and the step, see :func:`_check_impact`; options that are not the objects).
+      SimulationError: the disks would pass through each other (the compression beyond
+        :attr:`granjax.scene.Config.fault_overlap` of the contact distance, predicted before
+        the run or measured in it): no restitution is reported then.
     """
-    r1, r2, m1, m2 = _checked_disks(radius1, radius2, speed, angle, density)
-    theta = math.radians(angle)
-    # Relative velocity g = v1 - v2 points from disk 1 towards disk 2 (+x) at angle theta.
-    g = np.array([speed * math.cos(theta), speed * math.sin(theta)])
-    v1, v2 = g * m2 / (m1 + m2), -g * m1 / (m1 + m2)
-    m_eff, r_eff = m1 * m2 / (m1 + m2), r1 * r2 / (r1 + r2)
-    v_n = speed * math.cos(theta)
-    t_c = _check_impact(r1 + r2, m_eff, r_eff, v_n, speed * abs(math.sin(theta)), modulus)
-    # the disks start just apart: 1e-6 of the contact distance, or less for a slow impact, so
-    # that they touch within a fraction of a step (dt <= t_c / steps_per_contact)
-    gap = min(1e-6 * (r1 + r2), 0.1 * v_n * t_c / steps_per_contact)
-    size = 20.0 * (r1 + r2)
-    centre = np.array([size / 2, size / 2])
-    pos = np.stack([centre - [0.5 * (r1 + r2 + gap), 0.0], centre + [0.5 * (r1 + r2 + gap), 0.0]])
-    scene = make_scene(
-        pos, [r1, r2], np.stack([v1, v2]), np.zeros(2),
-        density=density, box_side=size, walls=False, gravity=False,
-        friction=friction, attractive=attractive, modulus=modulus,
-        gamma_n=gamma_n if damping else 0.0, gamma_s=gamma_s, mu=mu,
-        steps_per_contact=steps_per_contact, dtype=dtype, neighbors="all_pairs", shear_mass=shear_mass,
-    )
-    (x0, v0, w0), dt = _run_impact(scene, pos, np.stack([v1, v2]), t_c)
+    _check_options(material, parts)
+    r1, r2, m1, m2 = _checked_disks(radius1, radius2, speed, angle, material.density)
+    scene, position, velocity, t_c = _impact_scene(r1, r2, m1, m2, speed, angle, material, parts,
+                                                   steps_per_contact, dtype)
+    (x0, v0, w0), dt = _run_impact(scene, position, velocity, t_c)
     out = _measure(x0, v0, w0, r1, r2, dt, speed)
-    return {
-        "radius1": r1,
-        "radius2": r2,
-        "speed": float(speed),
-        "angle": float(angle),
-        "damping": bool(damping),
-        **out,
-        "dt": dt,
-    }
+    return Collision(radius1=r1, radius2=r2, speed=float(speed), angle=float(angle),
+                     damping=bool(material.gamma_n != 0), **out, dt=dt)
 
 
 def _measure(x0, v0, w0, r1, r2, dt, speed):

@@ -24,7 +24,7 @@ import dataclasses
 import math
 import operator
 import time as _time
-from typing import Any, Optional, Sequence
+from typing import Optional, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -56,7 +56,7 @@ class MemberFailure:
     time: float
     fault_code: int
     message: str
-    start: Any = None
+    start: Optional[State] = None  # the member's State (granjax.simulate)
 
 
 @dataclasses.dataclass

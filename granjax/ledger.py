@@ -3,8 +3,7 @@
 the dissipation in contacts by kind) and the time integrals of sum m v^2, or their rates."""
 from __future__ import annotations
 
-from typing import Any
-
+import jax
 import jax.numpy as jnp
 
 from ._pytree import pytree_dataclass
@@ -39,7 +38,7 @@ class Ledger:
     one each (on a CPU each small operation of the step costs about as much as its arithmetic).
     """
 
-    values: Any  # (..., len(LEDGER_FIELDS)) float64 (wide_dtype)
+    values: jax.Array  # (..., len(LEDGER_FIELDS)) float64 (wide_dtype)
 
     @staticmethod
     def of(**fields):

@@ -24,6 +24,13 @@ def balance_error(initial: dict, final: dict) -> float:
 
     Scaled by the largest of |W_walls|, D and |Delta E| (the terms of the
     balance), so it reads as "fraction of the energy that flowed".
+
+    Args:
+      initial, final: rows of :func:`granjax.simulate.observe` (``total_lab``, ``wall_work``
+        and the dissipation parts) at the start and the end.
+
+    Returns:
+      |Delta E - (W_walls - D)| / that scale.
     """
     d_energy = final["total_lab"] - initial["total_lab"]
     w = final["wall_work"] - initial["wall_work"]
@@ -33,7 +40,17 @@ def balance_error(initial: dict, final: dict) -> float:
 
 
 def run_summary(result) -> dict:
-    """Averages over the whole run: the numbers ``granjax run --json`` prints."""
+    """Averages over the whole run: the numbers ``granjax run --json`` prints.
+
+    Args:
+      result: a :class:`granjax.RunResult`.
+
+    Returns:
+      a dict: the drive (``frequency``, ``amplitude``, ``velocity``, ``gamma``), ``dt``,
+      ``steps``, ``simulated_time``, ``n_grains``, the mean kinetic energies (erg), the wall
+      and dissipation powers (erg/s; ``dissipation_parts`` by kind), ``balance_error``,
+      ``max_overlap``, the run's wall time and throughput, ``neighbor_reallocations``.
+    """
     scene = result.scene
     p = scene.params
     rec = result.records
@@ -77,7 +94,19 @@ def _rows(result):
 
 
 def cycle_window(result, discard_cycles: float = 0.0, cycles=None):
-    """Row indices (start, end) of whole drive cycles after ``discard_cycles``."""
+    """Row indices (start, end) of whole drive cycles after ``discard_cycles``.
+
+    Args:
+      result: a :class:`granjax.RunResult` of a driven scene, records on cycle boundaries.
+      discard_cycles: cycles to skip at the start.
+      cycles: cycles to take (None: every whole cycle left).
+
+    Returns:
+      (start, end) into the records with the initial row prepended (row k: after k records).
+
+    Raises:
+      ValueError: an undriven scene, records off the cycle boundaries, or too few cycles.
+    """
     spc = result.scene.steps_per_cycle
     if not spc:
         raise ValueError("cycle averages need a driven scene with a whole number of steps per cycle")
@@ -104,6 +133,16 @@ def damping(result, *, discard_cycles: float = 0.0, cycles=None, frame: str = "c
     P_diss is the dissipated work in contacts per time (estimate (ii)); the power
     the walls transmit (estimate (i)) is reported beside it, and
     ``power_mismatch`` = |P_walls - P_diss| / P_diss.
+
+    Args:
+      result: a :class:`granjax.RunResult` of a driven scene.
+      discard_cycles, cycles: the window (:func:`cycle_window`).
+      frame: "container" or "lab", the velocities of the denominator.
+
+    Returns:
+      a dict: ``damping`` (b, 1/s), ``frame``, ``dissipation_power``, ``wall_power`` (erg/s),
+      ``power_mismatch``, ``mean_sum_mv2``, ``window`` (start and end time, s),
+      ``cycles_averaged``.
     """
     if frame not in ("container", "lab"):
         raise ValueError(f"frame must be 'container' or 'lab', got {frame!r}")
@@ -128,6 +167,19 @@ def damping(result, *, discard_cycles: float = 0.0, cycles=None, frame: str = "c
     }
 
 
+def _cell_sums(mid, u, m, L, cells):
+    """(grains, mass, momentum x, momentum y) in each cell of a cells x cells grid over [0, L]^2,
+    of the grains at positions ``mid`` with velocities ``u`` and masses ``m``."""
+    ix = np.clip((mid[..., 0] / L * cells).astype(int), 0, cells - 1)
+    iy = np.clip((mid[..., 1] / L * cells).astype(int), 0, cells - 1)
+    flat = (iy * cells + ix).ravel()
+    count = np.bincount(flat, minlength=cells * cells).reshape(cells, cells)
+    mass = np.bincount(flat, m.ravel(), cells * cells).reshape(cells, cells)
+    px = np.bincount(flat, (m * u[..., 0]).ravel(), cells * cells).reshape(cells, cells)
+    py = np.bincount(flat, (m * u[..., 1]).ravel(), cells * cells).reshape(cells, cells)
+    return count, mass, px, py
+
+
 def velocity_field(result, *, discard_cycles: float = 0.0, cycles=None, cells: int = 20,
                    min_occupancy: float = 0.5):
     """Cycle-averaged velocity field (Fig. 1), container frame, on a cells x cells grid.
@@ -139,10 +191,16 @@ def velocity_field(result, *, discard_cycles: float = 0.0, cycles=None, cells: i
     mass, over the cycles of the window. Needs a run with ``snapshot_every_chunk``
     and one cycle per chunk (the default for driven scenes).
 
-    Returns dict with ``vx``, ``vy`` (cells x cells, row index y, column index x;
-    NaN in cells visited by fewer than ``min_occupancy`` grains per cycle on
-    average), ``occupancy``, ``x``, ``y`` (cell centres) and
-    ``max_collective_velocity``: V, the longest arrow (Fig. 2).
+    Args:
+      result: a :class:`granjax.RunResult` with one snapshot per drive cycle.
+      discard_cycles, cycles: the cycles to skip, and to average over (None: the rest).
+      cells: the grid's cells along each side.
+      min_occupancy: grains per cycle, on average, below which a cell's velocity is NaN.
+
+    Returns:
+      a dict with ``vx``, ``vy`` (cm/s; cells x cells, row index y, column index x; NaN in
+      cells visited less than ``min_occupancy``), ``occupancy``, ``x``, ``y`` (cell centres,
+      cm) and ``max_collective_velocity``: V, the longest arrow (Fig. 2).
     """
     snaps = result.snapshots
     spc = result.scene.steps_per_cycle
@@ -162,13 +220,7 @@ def velocity_field(result, *, discard_cycles: float = 0.0, cycles=None, cells: i
     mid = 0.5 * (pos[1:] + pos[:-1])
     m = np.broadcast_to(np.asarray(result.scene.params.mass, np.float64), u.shape[:2])
     L = float(result.scene.params.box_side)
-    ix = np.clip((mid[..., 0] / L * cells).astype(int), 0, cells - 1)
-    iy = np.clip((mid[..., 1] / L * cells).astype(int), 0, cells - 1)
-    flat = (iy * cells + ix).ravel()
-    count = np.bincount(flat, minlength=cells * cells).reshape(cells, cells)
-    mass = np.bincount(flat, m.ravel(), cells * cells).reshape(cells, cells)
-    px = np.bincount(flat, (m * u[..., 0]).ravel(), cells * cells).reshape(cells, cells)
-    py = np.bincount(flat, (m * u[..., 1]).ravel(), cells * cells).reshape(cells, cells)
+    count, mass, px, py = _cell_sums(mid, u, m, L, cells)
     occupancy = count / (stop - start)
     keep = occupancy >= min_occupancy
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -45,6 +45,13 @@ def wall_positions(box_side, per_side: int):
 
     ``box_side`` may be traced (gradients w.r.t. the container size flow
     through the wall positions); ``per_side`` is static.
+
+    Args:
+      box_side: L, cm.
+      per_side: disks on each side (a Python int).
+
+    Returns:
+      (4 per_side, 2): the centres, cm, bottom, right, top, then left side.
     """
     k = jnp.arange(per_side, dtype=jnp.result_type(box_side))
     s = k * (box_side / per_side)
@@ -58,25 +65,58 @@ def wall_positions(box_side, per_side: int):
 
 
 def scene_walls(scene):
-    """(n_wall, 2) host array: the wall-disk centres of a scene (none without rough walls)."""
+    """The wall-disk centres of a scene, on the host.
+
+    Args:
+      scene: a :class:`granjax.Scene`.
+
+    Returns:
+      (n_wall, 2) numpy array, cm ((0, 2) without rough walls).
+    """
     if not scene.config.walls:
         return np.zeros((0, 2))
     return np.asarray(wall_positions(scene.params.box_side, scene.config.wall_per_side))
 
 
 def container_position(t, amplitude, omega, xp=jnp):
-    """x(t) = A sin(omega t), lab frame. ``xp``: the array module (``numpy`` for host arrays)."""
+    """x(t) = A sin(omega t), lab frame.
+
+    Args:
+      t: time, s.
+      amplitude, omega: A (cm) and omega (rad/s).
+      xp: the array module (``numpy`` for host arrays).
+
+    Returns:
+      x(t), cm.
+    """
     return amplitude * xp.sin(omega * t)
 
 
 def container_velocity(t, amplitude, omega, xp=jnp):
-    """x'(t) = A omega cos(omega t). ``xp``: the array module (``numpy`` for host arrays)."""
+    """x'(t) = A omega cos(omega t).
+
+    Args:
+      t: time, s.
+      amplitude, omega: A (cm) and omega (rad/s).
+      xp: the array module (``numpy`` for host arrays).
+
+    Returns:
+      x'(t), cm/s.
+    """
     return amplitude * omega * xp.cos(omega * t)
 
 
 def container_acceleration(t, amplitude, omega):
     """x''(t) = -A omega^2 sin(omega t); a grain feels -m x''(t) along the drive axis in the
-    container frame."""
+    container frame.
+
+    Args:
+      t: time, s.
+      amplitude, omega: A (cm) and omega (rad/s).
+
+    Returns:
+      x''(t), cm/s^2.
+    """
     return -amplitude * omega**2 * jnp.sin(omega * t)
 
 
@@ -87,6 +127,15 @@ def backstop_compression(position, radius, box_side, box_height=None, lid: bool 
     Order: left (x = 0), right (x = L), bottom (y = 0), top (y = H; H = L when
     ``box_height`` is None, the paper's square). Values are R - distance to the line, not
     clipped: positive means in contact.
+
+    Args:
+      position: (N, 2) grain centres, cm.
+      radius: (N,) radii, cm.
+      box_side, box_height: L and H, cm (H None: L).
+      lid: whether there is a top wall.
+
+    Returns:
+      (N, 4), or (N, 3) without a lid: the compressions, cm.
     """
     x, y = position[:, 0], position[:, 1]
     height = box_side if box_height is None else box_height

@@ -65,7 +65,9 @@ def test_collide_json_keys():
     p = granjax("collide", "--radius1", "0.6", "--radius2", "1.4", "--speed", "300", "--angle", "20", "--json")
     assert p.returncode == 0, p.stderr
     r = json.loads(p.stdout)
-    assert {"restitution", "tangential_restitution", "contact_time", "max_compression"} <= set(r)
+    assert list(r) == ["radius1", "radius2", "speed", "angle", "damping", "restitution", "tangential_restitution",
+                       "contact_time", "max_compression", "steps_in_contact", "dt"]
+    assert r["radius1"] == 0.6 and r["angle"] == 20.0 and r["damping"] is True
     assert 0.9 < r["restitution"] < 1.0 and 0 < r["tangential_restitution"] < 1.0
 
 

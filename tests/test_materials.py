@@ -7,7 +7,7 @@ import re
 import numpy as np
 import pytest
 
-from granjax import make_scene
+from granjax import Material, make_scene
 from granjax.collide import collide
 from granjax.constants import MAX_FILL, mean_disk_area
 from granjax.errors import SceneError
@@ -29,7 +29,7 @@ def sphere_collision(name, radius, speed, angle=0.0, *, soften=1.0, v_ref=None, 
     areal = 4.0 / 3.0 * rho * radius
     assert areal * math.pi * radius**2 == pytest.approx(float(sphere_masses(radius, rho)), rel=1e-14)
     options = {**material_options(name, radius, soften=soften, v_ref=v_ref), **override}
-    return collide(radius, radius, speed, angle, density=areal, **options)
+    return collide(radius, radius, speed, angle, material=Material(density=areal, **options))
 
 
 # --- calibration against the model's own collision -------------------------------------
@@ -40,15 +40,15 @@ def sphere_collision(name, radius, speed, angle=0.0, *, soften=1.0, v_ref=None, 
 def test_restitution_at_the_reference_speed_is_the_presets(name, soften):
     material = MATERIALS[name]
     out = sphere_collision(name, RADIUS, material.restitution_speed, soften=soften)
-    assert abs(out["restitution"] - material.restitution) < TOL["float64"]["restitution"]
+    assert abs(out.restitution - material.restitution) < TOL["float64"]["restitution"]
 
 
 def test_restitution_is_matched_at_the_speed_asked_for_and_there_only():
     """v_ref = 30 cm/s: e is the preset's there; at 3 cm/s the model's e is higher (1 - e grows
     as v^{1/5}), by far more than the tolerance."""
     e = MATERIALS["nylon"].restitution
-    at_ref = sphere_collision("nylon", RADIUS, 30.0, v_ref=30.0)["restitution"]
-    slower = sphere_collision("nylon", RADIUS, 3.0, v_ref=30.0)["restitution"]
+    at_ref = sphere_collision("nylon", RADIUS, 30.0, v_ref=30.0).restitution
+    slower = sphere_collision("nylon", RADIUS, 3.0, v_ref=30.0).restitution
     assert abs(at_ref - e) < TOL["float64"]["restitution"]
     expected = pade_restitution(damping_for_restitution(e) * 0.1**0.2)
     assert abs(slower - expected) < TOL["float64"]["restitution"]
@@ -62,12 +62,12 @@ def test_shear_damping_lets_the_coulomb_cap_govern_an_impact():
     impact would keep its slip."""
     mu = MATERIALS["steel"].mu
     stopped = sphere_collision("steel", RADIUS, 100.0, 45.0)
-    assert abs(stopped["tangential_restitution"]) < 0.01
-    assert sphere_collision("steel", RADIUS, 100.0, 45.0, gamma_s=30.0)["tangential_restitution"] > 0.99
+    assert abs(stopped.tangential_restitution) < 0.01
+    assert sphere_collision("steel", RADIUS, 100.0, 45.0, gamma_s=30.0).tangential_restitution > 0.99
     sliding = sphere_collision("steel", RADIUS, 100.0, 80.0)
     v_n, v_t = 100.0 * math.cos(math.radians(80.0)), 100.0 * math.sin(math.radians(80.0))
-    full_slide = 1.0 - 3.0 * mu * (1.0 + sliding["restitution"]) * v_n / v_t
-    assert abs(sliding["tangential_restitution"] - full_slide) < 0.01
+    full_slide = 1.0 - 3.0 * mu * (1.0 + sliding.restitution) * v_n / v_t
+    assert abs(sliding.tangential_restitution - full_slide) < 0.01
     t_c = contact_time(MATERIALS["steel"], RADIUS, 100.0)
     assert 3 * material_options("steel", RADIUS)["gamma_s"] * t_c == pytest.approx(3 * SHEAR_RATE_CONTACTS)
 

@@ -14,13 +14,13 @@ def test_shear_without_meff_is_the_literal_law_with_gamma_s_divided_by_m_eff():
     # equal disks R = 1: m = 2 pi, m_eff = pi; a glancing impact slides viscously (small v)
     m_eff = 2 * math.pi / 2
     kw = dict(speed=5.0, angle=40.0)
-    without = gj.collide_pair(1.0, 1.0, shear_mass=False, gamma_s=30.0, **kw)
-    literal_scaled = gj.collide_pair(1.0, 1.0, gamma_s=30.0 / m_eff, **kw)
-    literal = gj.collide_pair(1.0, 1.0, gamma_s=30.0, **kw)
-    assert without["tangential_restitution"] == pytest.approx(literal_scaled["tangential_restitution"],
-                                                              rel=TOL["float64"]["same_route"])
+    without = gj.collide_pair(1.0, 1.0, material=gj.Material(gamma_s=30.0), parts=gj.Parts(shear_mass=False), **kw)
+    literal_scaled = gj.collide_pair(1.0, 1.0, material=gj.Material(gamma_s=30.0 / m_eff), **kw)
+    literal = gj.collide_pair(1.0, 1.0, material=gj.Material(gamma_s=30.0), **kw)
+    assert without.tangential_restitution == pytest.approx(literal_scaled.tangential_restitution,
+                                                           rel=TOL["float64"]["same_route"])
     # and it is a different law from the literal one at the same gamma_s
-    assert abs(without["tangential_restitution"] - literal["tangential_restitution"]) > 1e-3
+    assert abs(without.tangential_restitution - literal.tangential_restitution) > 1e-3
 
 
 def test_fill_20_fills_twenty_percent_and_the_literal_scene_sixteen():

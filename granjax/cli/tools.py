@@ -51,13 +51,14 @@ def add_collide_and_bench_parsers(sub):
 
 
 def cmd_collide(args):
-    from .. import SimulationError
+    from .. import Material, SimulationError
     from ..collide import collide
 
     if not (-90 < args.angle < 90):
         refuse("collide", "--angle must lie strictly between -90 and 90 degrees")
+    material = Material(gamma_n=0.0) if args.no_damping else Material()
     try:
-        r = collide(args.radius1, args.radius2, args.speed, args.angle, damping=not args.no_damping)
+        r = collide(args.radius1, args.radius2, args.speed, args.angle, material=material).as_dict()
     except SimulationError as e:
         print(f"granjax collide: {cli_terms(e)}", file=sys.stderr)
         return EXIT_UNSTABLE
