@@ -22,7 +22,7 @@ FLOORS = [
     ("neighbors.pairs",),
     ("neighbors.jaxmd",),
     ("neighbors",),
-    ("placement", "timestep"),
+    ("placement", "timestep", "forces"),
     ("build", "simulate"),
     ("batch",),
     ("engine",),
