@@ -82,11 +82,11 @@ def _parts(scene, state):
 
     def predict(s):
         ev = simulate.evaluation_point(config, params, s)
-        return _feedback(s, ev.position, ev.velocity)
+        return _feedback(s, ev.kinematics.position, ev.kinematics.velocity)
 
     def check(s):
         ev = simulate.evaluation_point(config, params, s)
-        fixed = s.nbrs.replace(reference=ev.position)  # nothing moved since the last build
+        fixed = s.nbrs.replace(reference=ev.kinematics.position)  # nothing moved since the last build
         return _feedback(s, nb.update_one(config, params, fixed, simulate.neighbor_positions(config, params, ev)).i)
 
     def forces(s):
@@ -94,7 +94,7 @@ def _parts(scene, state):
         return _feedback(s, a, alpha, aux["overlap"])
 
     def advance(s):
-        ev = simulate.Evaluation(s.position, s.velocity, s.spin, simulate.time_of(s, params))
+        ev = simulate.Evaluation(s.kinematics, simulate.time_of(s, params))
         new = simulate.advance(config, params, s, ev, s.nbrs)
         return _feedback(s, new.position, new.work.values, new.fault_code)
 
