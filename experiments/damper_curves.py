@@ -136,9 +136,11 @@ def draw(rows, fits, path):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from granjax.plot import add_legend, save_figure
     import matplotlib.ticker
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), layout="constrained")
     for ax, key, label in ((axes[0], "loss_factor", "loss factor eta"), (axes[1], "mass_ratio", "|M*| / M")):
         for scene, marker in (("vertical", "o"), ("horizontal", "s")):
             mine = [r for r in rows if r["scene"] == scene and r[key] > 0]
@@ -156,9 +158,8 @@ def draw(rows, fits, path):
         ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
         ax.set_xlabel("Gamma = A omega^2 / g")
         ax.set_ylabel(label)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+        add_legend(ax, fontsize=8)
+    save_figure(fig, path)
 
 
 def main(argv=None):

@@ -165,6 +165,8 @@ def draw(out, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from granjax.plot import add_legend, save_figure
+
     fig, ax = plt.subplots(figsize=(6, 4))
     scan = out["scan"]
     ax.errorbar([r["length"] for r in scan], [r["objective"] for r in scan], [r["stderr"] for r in scan], fmt="o",
@@ -181,9 +183,8 @@ def draw(out, path):
     ax.axvline(out["loop"]["optimum"]["length"], color="C3", ls=":", label="loop's optimum")
     ax.set_xlabel("cavity length along the drive (cm)")
     ax.set_ylabel("c_eff / M (1/s)")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    add_legend(ax, fontsize=8)
+    save_figure(fig, path)
 
 
 def main(argv=None):

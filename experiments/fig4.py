@@ -50,8 +50,8 @@ def build_parser():
     p.add_argument("--quick", action="store_true", help="CI-sized run (seconds)")
     p.add_argument("--amplitudes", type=_range, help="A/L as LO:HI:N, log-spaced (full: 0.001:0.5:6)")
     p.add_argument("--frequencies", type=_range, help="omega/sqrt(g/L) as LO:HI:N, log-spaced (full: 5:160:6)")
-    p.add_argument("--discard", type=int, help="cycles discarded per point (full: 10)")
-    p.add_argument("--average", type=int, help="cycles averaged per point (full: 10)")
+    for name, done in (("discard", "discarded"), ("average", "averaged")):
+        p.add_argument(f"--{name}", type=int, help=f"cycles {done} per point (full: 10)")
     p.add_argument("--grains", type=int, help="number of grains (full: 500)")
     p.add_argument("--max-velocity", type=float, default=2000.0,
                    help="drop grid points with A omega above this (cm/s; default 2000, the paper's range)")

@@ -48,6 +48,16 @@ def add_legend(ax, **kwargs):
         ax.legend(**kwargs)
 
 
+def _saved_against_drive(fig, ax, path, ylabel: str, fontsize: int):
+    """The figure, log-log against the drive's velocity amplitude, with its legend, saved."""
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(r"$A\omega$ (cm/s)")
+    ax.set_ylabel(ylabel)
+    add_legend(ax, fontsize=fontsize)
+    return save_figure(fig, path)
+
+
 def _marker(frequency, seen):
     for f, m in FREQUENCY_MARKERS.items():
         if math.isclose(frequency, f, rel_tol=1e-6):
@@ -164,12 +174,7 @@ def collective_velocity(points, path, *, critical=None, max_mismatch=0.1):
                 label=f"not steady (mismatch > {max_mismatch:.0%})")
     if critical is not None and np.isfinite(critical):
         ax.axvline(critical, color="k", ls=":", lw=1, label=f"onset {critical:.3g} cm/s")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel(r"$A\omega$ (cm/s)")
-    ax.set_ylabel("V (cm/s)")
-    add_legend(ax, fontsize=8)
-    return save_figure(fig, path)
+    return _saved_against_drive(fig, ax, path, "V (cm/s)", fontsize=8)
 
 
 def damping(points, path, *, x="velocity", fit=None, L=PAPER_BOX, g=GRAVITY):
@@ -344,12 +349,7 @@ def variants(points, path, *, C_g=0.1, C_l=0.45, L=PAPER_BOX, g=GRAVITY):
         v = np.geomspace(cols["velocity"].astype(float).min(), cols["velocity"].astype(float).max(), 100)
         ax.plot(v, C_g * v / L, "k--", lw=0.8, label=f"paper: {C_g:g} A$\\omega$/L")
         ax.plot(v, C_l * g / v, "k-.", lw=0.8, label=f"paper: {C_l:g} g/(A$\\omega$)")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel(r"$A\omega$ (cm/s)")
-    ax.set_ylabel("b (1/s), container frame")
-    add_legend(ax, fontsize=7)
-    return save_figure(fig, path)
+    return _saved_against_drive(fig, ax, path, "b (1/s), container frame", fontsize=7)
 
 
 def design_path(result: dict, path):

@@ -93,16 +93,7 @@ def container_position(t, amplitude, omega, xp=jnp):
 
 
 def container_velocity(t, amplitude, omega, xp=jnp):
-    """x'(t) = A omega cos(omega t).
-
-    Args:
-      t: time, s.
-      amplitude, omega: A (cm) and omega (rad/s).
-      xp: the array module (``numpy`` for host arrays).
-
-    Returns:
-      x'(t), cm/s.
-    """
+    """x'(t) = A omega cos(omega t), cm/s; the arguments as :func:`container_position`'s."""
     return amplitude * omega * xp.cos(omega * t)
 
 
