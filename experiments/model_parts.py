@@ -160,7 +160,7 @@ def measure_kernels(variants, *, n, box, warm_steps, calls, rounds, log):
     loops = {}
     for name, kw in variants.items():
         scene = gj.paper_scene(20.0, 600.0, n_grains=n, box_side=box, **kw)
-        state = gj.run(scene, steps=warm_steps, record_every=warm_steps).state
+        state = gj.run(scene, steps=warm_steps, record=gj.Record(every=warm_steps)).state
         cfg = scene.config
 
         def loop(params, state, cfg=cfg):

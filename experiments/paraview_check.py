@@ -77,7 +77,7 @@ def stored_run(folder):
     from granjax.io import write_run
 
     scene = granjax.paper_scene(frequency=40, velocity=300, n_grains=40, box_side=25.0, dtype="float32")
-    result = granjax.run(scene, cycles=1, snapshot_every_chunk=True, snapshots_per_cycle=SNAPSHOTS_PER_CYCLE)
+    result = granjax.run(scene, cycles=1, record=granjax.Record(snapshots=True, per_cycle=SNAPSHOTS_PER_CYCLE))
     path = os.path.join(folder, "run.h5")
     write_run(path, result)
     with h5py.File(path, "r") as f:

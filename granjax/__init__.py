@@ -33,8 +33,8 @@ _EXPORTS = {
     ("simulate", "init_state"), "observe": ("simulate", "observe"), "rollout": ("simulate",
     "rollout"), "step": ("simulate", "step"),
     "BatchResult": ("engine", "BatchResult"), "MemberFailure": ("engine", "MemberFailure"),
-    "RunResult": ("engine", "RunResult"), "run": ("engine", "run"), "run_scenes": ("engine",
-    "run_scenes"),
+    "Record": ("engine", "Record"), "RunResult": ("engine", "RunResult"), "run": ("engine", "run"),
+    "run_scenes": ("engine", "run_scenes"),
     "collide_pair": ("collide", "collide"),
     "damping": ("observables", "damping"), "gamma": ("observables", "gamma"), "run_summary":
     ("observables", "run_summary"), "scaled_units": ("observables", "scaled_units"),

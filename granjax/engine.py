@@ -14,9 +14,10 @@ through :class:`Driver`, which between jitted chunks
   for the others; a single run turns that into a :class:`granjax.SimulationError` with
   the last good state.
 
-Records: ``records_per_cycle`` rows of :func:`granjax.simulate.observe` per drive cycle
-(the scene's, 20 by default) when run by cycles; every ``record_every`` steps when run by
-steps. Snapshots (positions, velocities, spins) at the start and after every chunk.
+What a run keeps is a :class:`Record`: ``records_per_cycle`` rows of
+:func:`granjax.simulate.observe` per drive cycle (the scene's, 20 by default) when run by
+cycles, a row every ``Record.every`` steps when run by steps; with ``Record.snapshots``, the
+positions, velocities and spins at the start and after every chunk.
 """
 from __future__ import annotations
 
@@ -215,26 +216,74 @@ class Driver:
                          wall, self.reallocations, record_every=int(record_every[b]))
 
 
-def _whole(name: str, value, minimum: int = 1) -> int:
-    """``value`` as an int >= ``minimum``, refusing fractions, bools and non-numbers."""
+def _whole(name: str, value, minimum: int = 1, field=None) -> int:
+    """``value`` as an int >= ``minimum``, refusing fractions, bools and non-numbers
+    (:class:`SceneError` about ``field``)."""
     try:
         number = operator.index(value)
     except TypeError:
         if isinstance(value, float) and value.is_integer():
             number = int(value)
         else:
-            raise SceneError(f"{name} must be a whole number, got {value!r}") from None
+            raise SceneError(f"{name} must be a whole number, got {value!r}", field=field) from None
     if isinstance(value, bool) or number < minimum:
-        raise SceneError(f"{name} must be a whole number >= {minimum}, got {value!r}")
+        raise SceneError(f"{name} must be a whole number >= {minimum}, got {value!r}", field=field)
     return number
 
 
-def plan_by_cycles(scenes: Sequence[Scene], cycles, snapshots_per_cycle: int = 1) -> tuple:
-    """(chunks, record_every): ``snapshots_per_cycle`` chunks a drive cycle of every member
-    (a snapshot can follow each), ``records_per_cycle`` rows a cycle; chunks is a list of
+@dataclasses.dataclass(frozen=True)
+class Record:
+    """What :func:`run` and :func:`run_scenes` keep besides the end state (checked when made).
+
+    Args:
+        every: steps between two rows of :func:`granjax.simulate.observe` when run by steps
+            (and by a fraction of a drive cycle); None: the scene's ``records_per_cycle`` rows a
+            drive cycle where a cycle is a whole number of steps, else every 50 steps. By whole
+            drive cycles in chunks of a fraction of a cycle (``per_cycle`` > 1, or
+            :func:`run_scenes`), the rows are the scene's ``records_per_cycle`` a cycle and
+            ``every`` is not read.
+        chunk_steps: steps of one jitted chunk when run by steps (None: one drive cycle, else
+            50 rows); by whole drive cycles, not read.
+        snapshots: keep the positions, velocities and spins at the start and after every
+            chunk (the cycle-averaged velocity fields and the movies are drawn from them).
+        per_cycle: by whole drive cycles, the chunks (so the snapshots) a drive cycle; it must
+            divide the scene's ``records_per_cycle`` (a snapshot is taken at a record).
+
+    Raises:
+        SceneError: a value that is not a whole number >= 1 (``snapshots``: not a bool), its
+            ``field`` the argument's name.
+    """
+
+    every: Optional[int] = None
+    chunk_steps: Optional[int] = None
+    snapshots: bool = False
+    per_cycle: int = 1
+
+    def __post_init__(self):
+        for name in ("every", "chunk_steps"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, _whole(f"Record {name}", getattr(self, name), field=name))
+        object.__setattr__(self, "per_cycle", _whole("Record per_cycle", self.per_cycle, field="per_cycle"))
+        if not isinstance(self.snapshots, (bool, np.bool_)):
+            raise SceneError(f"Record snapshots must be True or False, got {self.snapshots!r}", field="snapshots")
+        object.__setattr__(self, "snapshots", bool(self.snapshots))
+
+
+def _record(record) -> "Record":
+    """``record`` (None: the default :class:`Record`), refusing anything else."""
+    if record is None:
+        return Record()
+    if not isinstance(record, Record):
+        raise SceneError(f"record must be a granjax.Record, got {type(record).__name__}", field="record")
+    return record
+
+
+def plan_by_cycles(scenes: Sequence[Scene], cycles, per_cycle: int = 1) -> tuple:
+    """(chunks, record_every): ``per_cycle`` chunks a drive cycle of every member (a snapshot
+    can follow each), ``records_per_cycle`` rows a cycle; chunks is a list of
     (n_records, every (B,))."""
     cycles = _whole("cycles", cycles)
-    per = _whole("snapshots_per_cycle", snapshots_per_cycle)
+    per = _whole("per_cycle", per_cycle, field="per_cycle")
     rpc = {s.records_per_cycle for s in scenes}
     if len(rpc) != 1:
         raise SceneError("the scenes of a batch must record the same number of rows per cycle")
@@ -244,8 +293,8 @@ def plan_by_cycles(scenes: Sequence[Scene], cycles, snapshots_per_cycle: int = 1
             raise SceneError(f"scene {k}: running by drive cycles needs a driven scene with the automatic dt "
                              f"(a whole number of steps per cycle, a multiple of records_per_cycle = {rpc})")
     if rpc % per:
-        raise SceneError(f"snapshots_per_cycle ({per}) must divide the scene's records_per_cycle ({rpc}): "
-                         f"a snapshot is taken at a record")
+        raise SceneError(f"Record per_cycle ({per}) must divide the scene's records_per_cycle ({rpc}): "
+                         f"a snapshot is taken at a record", field="per_cycle")
     every = np.array([s.steps_per_cycle // rpc for s in scenes], np.int32)
     return [(rpc // per, every)] * (cycles * per), every
 
@@ -259,10 +308,10 @@ def plan_by_steps(scenes: Sequence[Scene], steps, record_every=None, chunk_steps
     rpc = scenes[0].records_per_cycle
     if record_every is None:
         record_every = spc // rpc if spc and spc % rpc == 0 else 50
-    every = min(_whole("record_every", record_every), steps)
+    every = min(_whole("record_every", record_every, field="every"), steps)
     if chunk_steps is None:
         chunk_steps = spc if spc else 50 * every
-    per_chunk = max(1, _whole("chunk_steps", chunk_steps) // every)
+    per_chunk = max(1, _whole("chunk_steps", chunk_steps, field="chunk_steps") // every)
     chunks, done = [], 0
     while done < steps:
         n_rec = min(per_chunk, (steps - done) // every)
@@ -274,51 +323,47 @@ def plan_by_steps(scenes: Sequence[Scene], steps, record_every=None, chunk_steps
     return chunks, np.full(len(scenes), every, np.int32)
 
 
-def run_scenes(scenes: Sequence[Scene], *, cycles=None, steps=None, states=None, record_every=None,
-               chunk_steps=None, snapshot_every_chunk: bool = False, snapshots_per_cycle: int = 1,
+def run_scenes(scenes: Sequence[Scene], *, cycles=None, steps=None, states=None, record: Optional[Record] = None,
                progress: bool = False, desc: str = "granjax", devices=None, known_capacities=()) -> BatchResult:
     """Run every scene for ``cycles`` whole drive cycles or ``steps`` steps, together.
 
-    Returns per-member :class:`RunResult` objects, which the observables
-    (:func:`granjax.damping`, :func:`granjax.velocity_field`) read as they read a single run.
-    ``states``: a state per scene to start from. By cycles, a chunk is
-    1 / ``snapshots_per_cycle`` of a drive cycle (which must divide the scenes'
-    ``records_per_cycle``), and ``snapshot_every_chunk`` keeps a snapshot after each. ``devices``: the devices to shard the batch
-    over (default: all local ones). ``known_capacities``: neighbour capacities
-    (:class:`granjax.neighbors.Capacity`) already compiled, which the batch takes where one is
-    at most a rung above what it needs (:func:`granjax.neighbors.reusable`).
+    The per-member :class:`RunResult` objects are read by the observables
+    (:func:`granjax.damping`, :func:`granjax.velocity_field`) as they read a single run.
+
+    Args:
+        scenes: the members of the batch.
+        cycles: whole drive cycles of every member (give this or ``steps``).
+        steps: steps of every member.
+        states: a state per scene to start from (None: the scenes' own).
+        record: what to keep (:class:`Record`; None: ``Record()``). By cycles a chunk is
+            1 / ``record.per_cycle`` of a drive cycle.
+        progress: show a progress bar; ``desc`` is its label.
+        devices: the devices to shard the batch over (None: all local ones).
+        known_capacities: neighbour capacities (:class:`granjax.neighbors.Capacity`) already
+            compiled, which the batch takes where one is at most a rung above what it needs
+            (:func:`granjax.neighbors.reusable`).
+
+    Returns:
+        A :class:`BatchResult`: a RunResult per member (None where it failed) and the failures.
     """
-    scenes = list(scenes)
+    scenes, record = list(scenes), _record(record)
     if (steps is None) == (cycles is None):
         raise SceneError("give exactly one of steps or cycles")
     for scene in scenes:
         check_params(scene.params)  # a NaN or negative material constant is bad input, not a dt problem
     if cycles is not None:
-        chunks, record_every = plan_by_cycles(scenes, cycles, snapshots_per_cycle)
+        chunks, record_every = plan_by_cycles(scenes, cycles, record.per_cycle)
     else:
-        chunks, record_every = plan_by_steps(scenes, steps, record_every, chunk_steps)
+        chunks, record_every = plan_by_steps(scenes, steps, record.every, record.chunk_steps)
     driver = Driver(scenes, states=states, devices=devices, known_capacities=known_capacities)
     initial = driver.observe()
-    rows, snapshots = [], []
-    if snapshot_every_chunk:
-        snapshots.append(driver.snapshot())
+    snapshots = [driver.snapshot()] if record.snapshots else []
     by_cycles = cycles is not None
     bar = _bar(progress, desc, int(cycles) if by_cycles else sum(n * int(e[0]) for n, e in chunks),
                "cycle" if by_cycles else "step")
     t_start = _time.perf_counter()
     try:
-        for n_rec, every in chunks:
-            rec = driver.chunk(n_rec, every)
-            if rec is None:
-                break
-            rows.append(rec)
-            if snapshot_every_chunk:
-                snapshots.append(driver.snapshot())
-            if bar is not None:
-                bar.update(1 / snapshots_per_cycle if by_cycles else n_rec * int(every[0]))
-                t_max = float(np.max(np.asarray(driver.state.step) * np.asarray(driver.params.dt, np.float64)))
-                bar.set_postfix_str(f"t={t_max:.4g} s" + (f", {int(driver.active[:driver.n].sum())}/{driver.n} "
-                                                          f"running" if driver.n > 1 else ""))
+        rows = _advance(driver, chunks, record, bar, by_cycles, snapshots)
     finally:
         if bar is not None:
             bar.close()
@@ -326,6 +371,25 @@ def run_scenes(scenes: Sequence[Scene], *, cycles=None, steps=None, states=None,
     results = [driver.result(b, initial[b], rows, snapshots, wall, record_every) for b in range(driver.n)]
     return BatchResult(results, driver.failures[:driver.n], wall, driver.reallocations,
                        int(np.max(np.asarray(driver.state.step))), driver.capacity)
+
+
+def _advance(driver: Driver, chunks: list, record: Record, bar, by_cycles: bool, snapshots: list) -> list:
+    """Run the planned chunks (until no member is left running): the rows, a block per chunk;
+    with ``record.snapshots``, a snapshot after each chunk is appended to ``snapshots``."""
+    rows = []
+    for n_rec, every in chunks:
+        rec = driver.chunk(n_rec, every)
+        if rec is None:
+            break
+        rows.append(rec)
+        if record.snapshots:
+            snapshots.append(driver.snapshot())
+        if bar is not None:
+            bar.update(1 / record.per_cycle if by_cycles else n_rec * int(every[0]))
+            t_max = float(np.max(np.asarray(driver.state.step) * np.asarray(driver.params.dt, np.float64)))
+            bar.set_postfix_str(f"t={t_max:.4g} s" + (f", {int(driver.active[:driver.n].sum())}/{driver.n} "
+                                                      f"running" if driver.n > 1 else ""))
+    return rows
 
 
 def _bar(progress: bool, desc: str, total: int, unit: str):
@@ -336,28 +400,39 @@ def _bar(progress: bool, desc: str, total: int, unit: str):
     return tqdm(total=total, unit=unit, unit_scale=unit == "step", desc=desc, leave=True)
 
 
-def run(scene: Scene, *, steps=None, cycles=None, state: Optional[State] = None, record_every=None,
-        chunk_steps=None, snapshot_every_chunk: bool = False, snapshots_per_cycle: int = 1,
+def run(scene: Scene, *, steps=None, cycles=None, state: Optional[State] = None, record: Optional[Record] = None,
         progress: bool = False) -> RunResult:
     """Run one scene for ``steps`` steps or ``cycles`` drive cycles (a batch of one).
 
-    Records a row of :func:`granjax.simulate.observe` every ``record_every`` steps (default:
-    the scene's ``records_per_cycle`` rows a drive cycle, else every 50 steps); chunks default
-    to one drive cycle. ``cycles`` may be fractional here (rounded to whole steps). With
-    ``snapshot_every_chunk`` the positions, velocities and spins are kept at the start and
-    after every chunk: the cycle-averaged velocity fields are computed from them. A run that
-    goes unstable raises :class:`granjax.SimulationError` with the last good state.
-    ``snapshots_per_cycle`` > 1 (whole ``cycles`` only) keeps that many snapshots a cycle.
+    Args:
+        scene: the scene.
+        steps: steps to run (give this or ``cycles``).
+        cycles: drive cycles to run; fractional here (rounded to whole steps) unless
+            ``record.per_cycle`` > 1, which needs whole cycles.
+        state: the state to start from (None: the scene's own).
+        record: what to keep (:class:`Record`; None: ``Record()``): a row of
+            :func:`granjax.simulate.observe` every ``record.every`` steps (default: the
+            scene's ``records_per_cycle`` rows a drive cycle, else every 50 steps), chunks of
+            one drive cycle by default; ``Record(snapshots=True)`` keeps the positions,
+            velocities and spins at the start and after every chunk (``per_cycle`` of them a
+            cycle): the cycle-averaged velocity fields are computed from them.
+        progress: show a progress bar.
+
+    Returns:
+        The :class:`RunResult`.
+
+    Raises:
+        granjax.SimulationError: the run went unstable (it holds the last good state).
     """
-    if cycles is not None and steps is None and snapshots_per_cycle == 1:
+    record = _record(record)
+    if cycles is not None and steps is None and record.per_cycle == 1:
         if not scene.steps_per_cycle:
             raise SceneError("cycles needs a driven scene with dt=None (a whole number of steps per cycle)")
         if isinstance(cycles, bool) or not (isinstance(cycles, (int, float)) and cycles > 0 and math.isfinite(cycles)):
             raise SceneError(f"cycles must be a positive number, got {cycles!r}")
         steps, cycles = max(1, int(round(cycles * scene.steps_per_cycle))), None
     br = run_scenes([scene], steps=steps, cycles=cycles, states=None if state is None else [state],
-                    record_every=record_every, chunk_steps=chunk_steps, snapshot_every_chunk=snapshot_every_chunk,
-                    snapshots_per_cycle=snapshots_per_cycle, progress=progress, devices=jax.local_devices()[:1])
+                    record=record, progress=progress, devices=jax.local_devices()[:1])
     if br.failures[0] is not None:
         raise_failure(scene, br.failures[0])
     return br.results[0]

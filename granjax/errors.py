@@ -15,7 +15,8 @@ from typing import Optional, Union
 ADVICE = {
     "smaller_dt": "Use a smaller dt or dt=None for the automatic rule",
     "float64": "Use dtype='float64' (or allow_coarse_float32=True to run anyway)",
-    "snapshots": "run with snapshots (granjax.run(..., snapshot_every_chunk=True) or granjax run --snapshots)",
+    "snapshots": ("run with snapshots (granjax.run(..., record=granjax.Record(snapshots=True)) or "
+                  "granjax run --snapshots)"),
     # a run that went unstable (granjax.SimulationError)
     "unstable_dt": "a smaller dt (or the automatic rule) usually cures this",
     "deep_overlap": ("at strong drives this soft material crushes grains nearly through each other whatever "

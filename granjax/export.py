@@ -127,7 +127,7 @@ def _read_snapshots(f, path, which) -> Snapshots:
         raise SceneError(f"{path} is not a granjax run file (no disks/radius or drive attributes)")
     if which == "snapshots":
         if "snapshots" not in f or "snapshots/time" not in f or len(f["snapshots/time"]) == 0:
-            raise SceneError(f"{path} holds no snapshots:", field="snapshot_every_chunk", advice="snapshots")
+            raise SceneError(f"{path} holds no snapshots:", field="snapshots", advice="snapshots")
         data = {k: f["snapshots/" + k][()] for k in _FIELDS}
     else:
         g = f[which]
@@ -336,10 +336,10 @@ def scene_snapshots(scene, time, step, position, velocity, spin, *, path="<memor
 
 
 def snapshots_of(result) -> Snapshots:
-    """The snapshots of an in-memory :class:`granjax.RunResult` (run with ``snapshot_every_chunk``)."""
+    """The snapshots of an in-memory :class:`granjax.RunResult` (run with ``Record(snapshots=True)``)."""
     sn, scene = result.snapshots, result.scene
     if not sn or len(sn.get("time", ())) == 0:
-        raise SceneError("this run kept no snapshots: run it with snapshot_every_chunk=True")
+        raise SceneError("this run kept no snapshots: run it with record=granjax.Record(snapshots=True)")
     return scene_snapshots(scene, sn["time"], sn["step"], sn["position"], sn["velocity"], sn["spin"])
 
 

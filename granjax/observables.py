@@ -136,7 +136,7 @@ def velocity_field(result, *, discard_cycles: float = 0.0, cycles=None, cells: i
     that cycle divided by the period, (r(t + T) - r(t)) / T: exact, and free of
     the oscillation at the drive frequency that dominates sampled velocities. It
     is binned at the grain's mid-cycle position (r(t) + r(t + T)) / 2, weighted by
-    mass, over the cycles of the window. Needs a run with ``snapshot_every_chunk``
+    mass, over the cycles of the window. Needs a run with ``Record(snapshots=True)``
     and one cycle per chunk (the default for driven scenes).
 
     Returns dict with ``vx``, ``vy`` (cells x cells, row index y, column index x;
@@ -147,7 +147,7 @@ def velocity_field(result, *, discard_cycles: float = 0.0, cycles=None, cells: i
     snaps = result.snapshots
     spc = result.scene.steps_per_cycle
     if not snaps or not spc:
-        raise ValueError("run a driven scene with snapshot_every_chunk=True to get velocity fields")
+        raise ValueError("run a driven scene with record=Record(snapshots=True) to get velocity fields")
     t = np.asarray(snaps["step"])
     period = spc * float(result.scene.params.dt)
     if len(t) > 1 and not np.all(np.diff(t) == spc):

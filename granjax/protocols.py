@@ -26,7 +26,7 @@ from .damper import ContainerResponse, container_response
 from .observables import damping, gamma, scaled_units, velocity_field
 from .scene import Scene, SceneError
 from .build import paper_scene
-from .engine import run, run_scenes
+from .engine import Record, run, run_scenes
 from .observables import run_summary
 
 DEFAULT_FIELD_CELLS = 20  # velocity-field grid: 5 cm cells in the paper's box (0: no field)
@@ -93,7 +93,7 @@ def fast_cooling(frequency: float, velocity: Optional[float] = None, amplitude: 
     if not (discard >= 0 and average > 0):
         raise SceneError(f"need discard >= 0 and average > 0 cycles, got {discard}, {average}")
     scene = paper_scene(frequency=frequency, velocity=velocity, amplitude=amplitude, seed=seed, **scene_kwargs)
-    result = run(scene, cycles=discard + average, snapshot_every_chunk=bool(field_cells), progress=progress)
+    result = run(scene, cycles=discard + average, record=Record(snapshots=bool(field_cells)), progress=progress)
     return point_summary(result, discard=discard, average=average, field_cells=field_cells), result
 
 
@@ -197,7 +197,7 @@ def run_chains(chains: Sequence[Chain], make_scene: Callable, *, cycles: int, ba
             ks = todo[start:start + batch_size]
             built = [chain_scene(chains[k], make_scene, **(scene_kwargs or {})) for k in ks]
             scenes = [b[0] for b in built]
-            br = run_scenes(scenes, cycles=cycles, snapshot_every_chunk=True, known_capacities=known(scenes),
+            br = run_scenes(scenes, cycles=cycles, record=Record(snapshots=True), known_capacities=known(scenes),
                             desc=f"rung {rung + 1}/{top}", **run_kw)
             items = []
             for k, (scene, fresh), res, fail in zip(ks, built, br.results, br.failures):

@@ -11,7 +11,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from .constants import SWEEP_FIELDS as FIELDS  # the observables a point record holds
-from .engine import run_scenes
+from .engine import Record, run_scenes
 from .protocols import Chain, HostState, point_summary, run_chains
 from .sweep_spec import SweepSpec
 from .sweep_store import ChainEnd, SweepStore
@@ -105,7 +105,7 @@ def fast_task(payload, emit):
     gave ``devices``; no neighbour capacity is taken from another task."""
     spec = payload["spec"]
     scenes = [point_scene(spec, f, v, s) for _, f, v, s in payload["points"]]
-    br = run_scenes(scenes, cycles=spec.discard + spec.average, snapshot_every_chunk=True,
+    br = run_scenes(scenes, cycles=spec.discard + spec.average, record=Record(snapshots=True),
                     devices=task_devices(payload.get("devices")), progress=False)
     points = [(i, _outcome(spec, res, fail, br)) for (i, *_), res, fail in zip(payload["points"], br.results,
                                                                             br.failures)]

@@ -32,8 +32,8 @@ def _scenes(neighbors="list"):
 @pytest.fixture(scope="module")
 def batch_and_singles():
     scenes = _scenes()
-    br = gj.run_scenes(scenes, cycles=1, snapshot_every_chunk=True)
-    singles = [gj.run(s, cycles=1, snapshot_every_chunk=True) for s in scenes]
+    br = gj.run_scenes(scenes, cycles=1, record=gj.Record(snapshots=True))
+    singles = [gj.run(s, cycles=1, record=gj.Record(snapshots=True)) for s in scenes]
     return scenes, br, singles
 
 

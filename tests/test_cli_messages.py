@@ -46,7 +46,7 @@ def test_an_unstable_run_says_what_cures_it_in_the_command_lines_words():
     s = gj.make_scene([[10.0, 10.0], [12.2, 10.0]], [1.0, 1.0], [[500.0, 0.0], [-500.0, 0.0]], box_side=30.0,
                       walls=False, gravity=False, dt=3e-3, allow_unstable_dt=True, dtype="float64")
     with pytest.raises(gj.SimulationError) as info:
-        gj.run(s, steps=200, record_every=1)
+        gj.run(s, steps=200, record=gj.Record(every=1))
     e = info.value
     assert e.advice == "unstable_dt" and ".state" in str(e) and errors.ADVICE["unstable_dt"] in str(e)
     assert cli_terms(e) == f"{e.reason} {ADVICE['unstable_dt']}" and ".state" not in cli_terms(e)

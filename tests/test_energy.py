@@ -19,7 +19,7 @@ def conservative_scene(dtype="float64", n=100, box=30.0, seed=3):
 def test_conservative_scene_energy_drift(dtype):
     """Damping and friction off, no drive: |E - E0| / E0 small over 1e5 steps at the automatic dt."""
     scene = conservative_scene(dtype)
-    result = gj.run(scene, steps=100_000, record_every=1000)
+    result = gj.run(scene, steps=100_000, record=gj.Record(every=1000))
     e = result.records["total_lab"]
     e0 = result.initial["total_lab"]
     drift = np.max(np.abs(e - e0)) / abs(e0)

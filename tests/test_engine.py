@@ -48,22 +48,53 @@ def test_records_per_cycle_is_honoured(per_cycle):
                                rtol=TOL["float64"]["record_times"])
 
 
-def test_snapshots_per_cycle():
+def test_snapshots_per_cycle_of_a_record():
     scene = _scene()
-    res = gj.run(scene, cycles=2, snapshot_every_chunk=True, snapshots_per_cycle=4)
+    res = gj.run(scene, cycles=2, record=gj.Record(snapshots=True, per_cycle=4))
     assert res.snapshots["position"].shape == (2 * 4 + 1, 40, 2)
     np.testing.assert_array_equal(np.diff(res.snapshots["step"]), scene.steps_per_cycle // 4)
     # a snapshot is taken at a record: the rate must divide the records per cycle
-    with pytest.raises(gj.SceneError, match="snapshots_per_cycle"):
-        gj.run(scene, cycles=1, snapshot_every_chunk=True, snapshots_per_cycle=3)
+    with pytest.raises(gj.SceneError, match="per_cycle"):
+        gj.run(scene, cycles=1, record=gj.Record(snapshots=True, per_cycle=3))
 
 
-@pytest.mark.parametrize("kw", [dict(steps=2.7), dict(steps=0), dict(steps=True), dict(steps=10, record_every=0),
-                                dict(steps=10, record_every=1.5), dict(cycles=0), dict(cycles=float("nan")),
-                                dict(steps=10, cycles=1), dict()])
+@pytest.mark.parametrize("kw", [dict(steps=2.7), dict(steps=0), dict(steps=True), dict(cycles=0),
+                                dict(cycles=float("nan")), dict(steps=10, cycles=1), dict()])
 def test_bad_step_counts_are_refused(kw):
     with pytest.raises(gj.SceneError):
         gj.run(_scene(), **kw)
+
+
+@pytest.mark.parametrize("field, value", [("every", 0), ("every", 1.5), ("every", True), ("chunk_steps", 0),
+                                          ("chunk_steps", "100"), ("per_cycle", 0), ("per_cycle", 2.5),
+                                          ("per_cycle", None), ("snapshots", 1), ("snapshots", "yes")])
+def test_a_bad_record_is_refused_when_made(field, value):
+    """Record checks its fields when made: one line that names the field, before any run."""
+    with pytest.raises(gj.SceneError) as e:
+        gj.Record(**{field: value})
+    assert e.value.field == field and field in str(e.value) and "\n" not in str(e.value)
+
+
+def test_a_record_is_frozen_and_takes_whole_floats():
+    """A whole float is taken as its int (as the step counts are); the fields cannot be changed
+    after the check; run() refuses anything that is not a Record."""
+    record = gj.Record(every=10.0, chunk_steps=200.0, per_cycle=4.0)
+    assert (record.every, record.chunk_steps, record.per_cycle) == (10, 200, 4)
+    assert type(record.every) is int and record == gj.Record(every=10, chunk_steps=200, per_cycle=4)
+    with pytest.raises(AttributeError):
+        record.every = 0
+    with pytest.raises(gj.SceneError) as e:
+        gj.run(_scene(), steps=10, record=dict(every=10))
+    assert e.value.field == "record"
+
+
+def test_record_every_and_chunk_steps_set_the_rows_and_chunks():
+    """Record(every, chunk_steps) by steps: a row every ``every`` steps, a snapshot after every
+    chunk of ``chunk_steps``."""
+    res = gj.run(_scene(), steps=120, record=gj.Record(every=10, chunk_steps=40, snapshots=True))
+    np.testing.assert_array_equal(np.diff(res.snapshots["step"]), 40)
+    assert len(res.records["time"]) == 12 and res.record_every == 10
+    assert res.snapshots["step"][0] == 0 and res.snapshots["step"][-1] == 120
 
 
 def test_the_drive_follows_params_replace():

@@ -74,7 +74,7 @@ def test_forced_unstable_dt_stops_with_step_time_and_last_good_state():
     s = gj.make_scene(pos, [1.0, 1.0], vel, box_side=30.0, walls=False, gravity=False, dt=3e-3,
                       allow_unstable_dt=True, dtype="float64")
     with pytest.raises(SimulationError) as info:
-        gj.run(s, steps=200, record_every=1)
+        gj.run(s, steps=200, record=gj.Record(every=1))
     e = info.value
     assert f"step {e.step}" in str(e) and "t = " in str(e)
     assert int(e.state.step) == e.step - 1

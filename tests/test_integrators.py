@@ -359,13 +359,13 @@ N_BOX_STEPS = 3000
 @pytest.mark.parametrize("name", SCHEME_NAMES)
 def test_energy_drift_and_ledger(name):
     conservative = box_scene(name, conservative=True)
-    result = gj.run(conservative, steps=N_BOX_STEPS, record_every=100, chunk_steps=N_BOX_STEPS)
+    result = gj.run(conservative, steps=N_BOX_STEPS, record=gj.Record(every=100, chunk_steps=N_BOX_STEPS))
     e, e0 = result.records["total_lab"], result.initial["total_lab"]
     drift = np.max(np.abs(e - e0)) / abs(e0)
     assert np.max(result.records["elastic"]) > 0  # it collided
     assert result.records["normal_gg"][-1] == 0
     assert drift < DRIFT[name], drift
-    driven = gj.run_summary(gj.run(box_scene(name, conservative=False), steps=N_BOX_STEPS, record_every=100,
-                                   chunk_steps=N_BOX_STEPS))
+    driven = gj.run_summary(gj.run(box_scene(name, conservative=False), steps=N_BOX_STEPS,
+                                   record=gj.Record(every=100, chunk_steps=N_BOX_STEPS)))
     assert driven["dissipation_power"] > 0 and driven["wall_power"] != 0
     assert driven["balance_error"] < BALANCE[name], driven["balance_error"]

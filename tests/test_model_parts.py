@@ -30,14 +30,14 @@ STEPS = 1000
 
 @pytest.fixture(scope="module")
 def frictionless_reference():
-    return gj.run(shaken_pile(friction=False), steps=STEPS, record_every=STEPS // 10)
+    return gj.run(shaken_pile(friction=False), steps=STEPS, record=gj.Record(every=STEPS // 10))
 
 
 @pytest.mark.parametrize("zero", [dict(mu=0.0), dict(gamma_s=0.0)])
 def test_friction_off_equals_friction_on_in_a_frictionless_scene(zero, frictionless_reference):
     """With mu = 0 (or gamma_S = 0) eq. (2) gives F_S = 0: the scene without the tangential part
     follows the same trajectory (and its spins stay zero)."""
-    on = gj.run(shaken_pile(friction=True, **zero), steps=STEPS, record_every=STEPS // 10)
+    on = gj.run(shaken_pile(friction=True, **zero), steps=STEPS, record=gj.Record(every=STEPS // 10))
     off = frictionless_reference
     assert off.records["elastic"].max() > 0  # the grains did collide
     assert off.state.spin.shape == on.state.spin.shape
@@ -51,7 +51,7 @@ def test_friction_off_equals_friction_on_in_a_frictionless_scene(zero, frictionl
 
 def test_friction_matters_where_it_plays_a_role(frictionless_reference):
     """The comparison above can fail: with mu = 0.5 the trajectories part."""
-    on = gj.run(shaken_pile(friction=True), steps=STEPS, record_every=STEPS // 10)
+    on = gj.run(shaken_pile(friction=True), steps=STEPS, record=gj.Record(every=STEPS // 10))
     diff = np.max(np.abs(np.asarray(on.state.position) - np.asarray(frictionless_reference.state.position)))
     assert diff > 1e-6
     assert on.records["tangential_gg"][-1] > 0
@@ -107,7 +107,7 @@ def wall_shots(speed, stiffness, gamma_n=GAMMA_N):
     m, k = half_space_constants(1.4, stiffness)
     t_c = 3.218065 * (m**2 / (k**2 * speed)) ** 0.2  # the longer of the two contacts
     steps = int(1.6 * t_c / float(scene.params.dt)) + 20
-    result = gj.run(scene, steps=steps, record_every=steps)
+    result = gj.run(scene, steps=steps, record=gj.Record(every=steps))
     v = np.asarray(result.state.velocity)
     return np.array([v[0, 0], v[1, 1]]) / speed, result, radii
 
@@ -167,14 +167,14 @@ def test_no_grain_escapes_a_stiff_smooth_wall_and_a_soft_one_is_reported():
     vel = np.full((3, 2), [-2000.0, 0.0])
     scene = gj.make_scene(pos, [0.6, 1.4, 1.4], vel, box_side=40.0, walls="smooth", wall_stiffness=10.0,
                           gravity=False, neighbors="all_pairs")
-    r = gj.run(scene, steps=800, record_every=100)
+    r = gj.run(scene, steps=800, record=gj.Record(every=100))
     x = np.asarray(r.state.position)
     assert np.all(x > 0.0) and np.all(x < 40.0)
     assert float(r.state.velocity[0, 0]) > 0  # bounced
     soft = gj.make_scene([[0.65, 20.0]], [0.6], [[-3000.0, 0.0]], box_side=40.0, walls="smooth",
                          gravity=False, neighbors="all_pairs")
     with pytest.raises(SimulationError, match="left the container"):
-        gj.run(soft, steps=800, record_every=100)
+        gj.run(soft, steps=800, record=gj.Record(every=100))
 
 
 # --- a shaken smooth-walled box: energy balance, and the neighbour list on it -------------------

@@ -79,8 +79,8 @@ def test_overflow_is_detected_and_run_matches_all_pairs():
     tight = settled_pile()
     tight = tight.replace(config=dataclasses.replace(tight.config, capacity_multiplier=1.0))
     ref = settled_pile(neighbors="all_pairs")
-    r1 = gj.run(tight, steps=2000, record_every=100)
-    r2 = gj.run(ref, steps=2000, record_every=100)
+    r1 = gj.run(tight, steps=2000, record=gj.Record(every=100))
+    r2 = gj.run(ref, steps=2000, record=gj.Record(every=100))
     assert r1.reallocations >= 1
     np.testing.assert_allclose(np.asarray(r1.state.position), np.asarray(r2.state.position),
                                atol=T["list_trajectory"])
@@ -382,10 +382,10 @@ def test_the_spare_room_after_an_overflow_grows_with_the_retries_of_that_chunk_o
         attempts.append(attempt)
         return real_grown(config, params_b, positions_b, nbrs_b, attempt, known)
 
-    ref = gj.run(scene, steps=800, record_every=100)
+    ref = gj.run(scene, steps=800, record=gj.Record(every=100))
     monkeypatch.setattr(nb, "overflowed", over)
     monkeypatch.setattr(nb, "grown", grown)
-    r = gj.run(scene, steps=800, record_every=100, chunk_steps=100)
+    r = gj.run(scene, steps=800, record=gj.Record(every=100, chunk_steps=100))
     assert attempts == [1, 1, 1, 2] and r.reallocations == 4
     np.testing.assert_allclose(np.asarray(r.state.position), np.asarray(ref.state.position),
                                atol=T["regrown_trajectory"])

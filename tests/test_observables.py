@@ -66,7 +66,7 @@ def test_velocity_field_of_a_uniform_drift():
     vel = np.tile([12.0, -5.0], (n, 1))
     scene = gj.make_scene(pos, np.full(n, 1.0), vel, walls=False, gravity=False, frequency=20.0, amplitude=0.0,
                           dtype="float64")
-    r = gj.run(scene, cycles=2, snapshot_every_chunk=True)
+    r = gj.run(scene, cycles=2, record=gj.Record(snapshots=True))
     f = velocity_field(r, discard_cycles=1, cycles=1, cells=10)
     occupied = ~np.isnan(f["vx"])
     assert occupied.sum() >= 50
@@ -140,7 +140,7 @@ def test_velocity_field_removes_the_drive_oscillation():
     vel = np.tile([-A * omega, 0.0], (n, 1))  # at rest in the lab at t = 0
     scene = gj.make_scene(pos, np.full(n, 1.0), vel, walls=False, gravity=False, frequency=20.0, amplitude=A,
                           dtype="float64")
-    r = gj.run(scene, cycles=3, snapshot_every_chunk=True)
+    r = gj.run(scene, cycles=3, record=gj.Record(snapshots=True))
     f = velocity_field(r, cells=10)
     occupied = ~np.isnan(f["vx"])
     assert occupied.sum() >= 20
@@ -151,7 +151,7 @@ def test_velocity_field_removes_the_drive_oscillation():
 def test_velocity_field_in_float32_long_times():
     """float32 times drift from whole multiples of the period; the cycle check uses steps."""
     scene = gj.paper_scene(n_grains=60, frequency=40.0, velocity=300.0, dtype="float32")
-    r = gj.run(scene, cycles=12, snapshot_every_chunk=True)
+    r = gj.run(scene, cycles=12, record=gj.Record(snapshots=True))
     f = velocity_field(r, discard_cycles=2)
     assert np.isfinite(f["max_collective_velocity"])
     assert list(np.diff(r.snapshots["step"])) == [scene.steps_per_cycle] * 12

@@ -165,7 +165,7 @@ def test_forced_unstable_run_stops_with_an_error(integrator):
     _, dt_max = head_on_pair(integrator)
     scene, _ = head_on_pair(integrator, dt=1.5 * dt_max, allow=True)
     with pytest.raises(SimulationError, match="simulation unstable at step .* left the container") as info:
-        gj.run(scene, steps=200, record_every=20)
+        gj.run(scene, steps=200, record=gj.Record(every=20))
     err = info.value
     assert 0 < err.step <= 200 and err.time == pytest.approx(err.step * 1.5 * dt_max)
     assert np.all(np.isfinite(np.asarray(err.state.position)))

@@ -50,7 +50,7 @@ def vtk_xdmf():
 def run(tmp_path_factory):
     """A small float32 run with snapshots, its arrays as stored, and its three exports."""
     scene = granjax.paper_scene(frequency=40, velocity=300, n_grains=40, box_side=25.0, dtype="float32")
-    result = granjax.run(scene, cycles=1, snapshot_every_chunk=True, snapshots_per_cycle=SNAPSHOTS_PER_CYCLE)
+    result = granjax.run(scene, cycles=1, record=granjax.Record(snapshots=True, per_cycle=SNAPSHOTS_PER_CYCLE))
     folder = tmp_path_factory.mktemp("viewers")
     path = folder / "run.h5"
     write_run(path, result)

@@ -18,7 +18,7 @@ SNAPSHOTS_PER_CYCLE = 4
 @pytest.fixture(scope="module")
 def run_file(tmp_path_factory):
     scene = granjax.paper_scene(frequency=40, velocity=300, n_grains=40, box_side=25.0, dtype="float64")
-    result = granjax.run(scene, cycles=1, snapshot_every_chunk=True, snapshots_per_cycle=SNAPSHOTS_PER_CYCLE)
+    result = granjax.run(scene, cycles=1, record=granjax.Record(snapshots=True, per_cycle=SNAPSHOTS_PER_CYCLE))
     path = tmp_path_factory.mktemp("viz") / "run.h5"
     write_run(path, result)
     return path
@@ -284,11 +284,12 @@ def test_a_run_file_without_snapshots_is_refused(bare_file, tmp_path):
 
 
 @pytest.mark.parametrize("per_cycle", [3, 40])
-def test_snapshots_per_cycle_must_divide_records_per_cycle(per_cycle):
+def test_the_record_per_cycle_must_divide_records_per_cycle(per_cycle):
     scene = granjax.paper_scene(frequency=40, velocity=300, n_grains=40, box_side=25.0, dtype="float64")
     with pytest.raises(granjax.SceneError) as e:
-        granjax.run(scene, cycles=1, snapshot_every_chunk=True, snapshots_per_cycle=per_cycle)
-    _one_line(e, "snapshots_per_cycle", "records_per_cycle")
+        granjax.run(scene, cycles=1, record=granjax.Record(snapshots=True, per_cycle=per_cycle))
+    _one_line(e, "per_cycle", "records_per_cycle")
+    assert e.value.field == "per_cycle"
 
 
 def test_unknown_formats_are_refused(run_file, tmp_path):
@@ -310,7 +311,7 @@ def test_the_run_file_stores_the_container_position_at_each_snapshot(tmp_path):
     """snapshots/container_position is x(t) = A sin(omega t) at snapshots/time, and the lab-frame
     positions the export computes are the stored ones plus it."""
     scene = granjax.paper_scene(frequency=40.0, velocity=300.0, n_grains=30, box_side=20.0, dtype="float64")
-    result = granjax.run(scene, cycles=1, snapshot_every_chunk=True, snapshots_per_cycle=4)
+    result = granjax.run(scene, cycles=1, record=granjax.Record(snapshots=True, per_cycle=4))
     path = tmp_path / "run.h5"
     write_run(path, result)
     with h5py.File(path, "r") as f:

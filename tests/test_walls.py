@@ -40,7 +40,7 @@ def test_small_fast_disk_shot_into_the_crevice_does_not_escape(speed):
     touching wall disks: it bounces back (the backstop holds)."""
     scene = gj.make_scene(np.array([[2.0, 51.0]]), [0.6], np.array([[-speed, 0.0]]), box_side=100.0,
                           gravity=False)
-    r = gj.run(scene, steps=300, record_every=10)
+    r = gj.run(scene, steps=300, record=gj.Record(every=10))
     assert float(r.state.velocity[0, 0]) > 0  # on its way back
     assert np.asarray(r.state.position)[0, 0] > 0.6
 
@@ -49,7 +49,7 @@ def test_pile_driven_into_the_crevice_does_not_escape():
     pos = np.array([[2.0, 51.0], [4.05, 51.0], [6.9, 51.0]])
     scene = gj.make_scene(pos, [0.6, 1.4, 1.4], np.full((3, 2), [-4000.0, 0.0]), box_side=100.0,
                           gravity=False)
-    r = gj.run(scene, steps=600, record_every=10)
+    r = gj.run(scene, steps=600, record=gj.Record(every=10))
     assert np.all(np.asarray(r.state.position) > 0.6)
 
 

@@ -159,7 +159,7 @@ def cmd_run(args):
     _resolve_run(args)
     if args.protocol:
         return _cmd_protocol(args)
-    from .. import SimulationError, run, run_summary
+    from .. import Record, SimulationError, run, run_summary
     from ..io import write_run
 
     given = args.amplitude is not None or args.gamma is not None
@@ -175,8 +175,8 @@ def cmd_run(args):
         refuse("run", f"--cycles {args.cycles:g} is less than one time step")
     guard_steps("run", [steps], scene.config.n_total, args.max_hours)
     try:
-        result = run(scene, progress=not args.no_progress, snapshot_every_chunk=args.snapshots,
-                     snapshots_per_cycle=args.snapshots_per_cycle, **kw)
+        result = run(scene, progress=not args.no_progress,
+                     record=Record(snapshots=args.snapshots, per_cycle=args.snapshots_per_cycle), **kw)
     except SimulationError as e:
         print(f"granjax run: {cli_terms(e)}", file=sys.stderr)
         return EXIT_UNSTABLE
