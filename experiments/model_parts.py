@@ -247,7 +247,7 @@ def measure_damping(point, kw, *, n, box, seed, discard, average, variant):
         row.update(status="failed", error=str(e).split(". ")[0], steps=int(e.step), wall_seconds=math.nan)
         return row
     tangential, wall = window_fractions(result, discard)
-    row.update({k: summary[k] for k in ("damping", "damping_lab_frame", "power_mismatch", "balance_error", "mean_sum_mv2",
+    row.update({k: getattr(summary, k) for k in ("damping", "damping_lab_frame", "power_mismatch", "balance_error", "mean_sum_mv2",
                                         "max_overlap", "max_collective_velocity", "steps", "dt", "wall_seconds")})
     row.update(tangential_fraction=tangential, wall_fraction=wall, status="ok", error="")
     return row

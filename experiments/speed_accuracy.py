@@ -25,7 +25,7 @@ cost  wall seconds per simulated second of the paper scene (500 grains, f = 20 H
       seeds. (It runs the very program of (c) and (d): only parameters differ.)
 (c)   the energy-balance residual (granjax.observables.balance_error) of the shaken paper scene
       over its first 2 cycles from the fluidized start, mean over seeds.
-(d)   the damping b (eq. 4, container frame; point_summary(discard, average)["damping"]) at two
+(d)   the damping b (eq. 4, container frame; point_summary(discard, average).damping) at two
       points of the paper, a convective point (f = 20 Hz, A omega = 600 cm/s: Fig. 1c's rolls)
       and a gas point (f = 40 Hz, A omega = 1000 cm/s, Gamma = 256), against a reference run
       (gear, float64, the smallest dt of this part), on the same seeds: the relative error is the
@@ -300,7 +300,7 @@ def paper_runs(cfg, scene_kw, parts, runs, save):
                    "max_overlap": float(np.max(res.records["max_overlap"]))}
             if in_d:
                 ps = point_summary(res, discard=cfg["discard"], average=cfg["average"], field_cells=0)
-                out.update(damping=ps["damping"], power_mismatch=ps["power_mismatch"])
+                out.update(damping=ps.damping, power_mismatch=ps.power_mismatch)
             return out
         return summary
 

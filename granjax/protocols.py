@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Callable, Iterable, Optional, Sequence
+from typing import Any, Callable, Iterable, NamedTuple, Optional, Sequence
 
 import numpy as np
 
@@ -54,42 +54,124 @@ def damper_columns(response: Optional[ContainerResponse]) -> dict:
     return {k: float(getattr(response, DAMPER_SOURCES.get(k, k))) for k in DAMPER_FIELDS}
 
 
-def point_summary(result, *, discard: float, average: float, field_cells: int) -> dict:
-    """The observables of one (A, omega) point, as the CLI and the sweeps report them."""
+@dataclasses.dataclass(frozen=True)
+class PointSummary:
+    """The observables of one (A, omega) point, as the CLI and the sweeps report them.
+
+    The drive (``frequency`` Hz, ``amplitude`` cm, ``velocity`` = A omega cm/s, ``gamma``,
+    ``scaled``: :func:`granjax.scaled_units`), the run (``dt``, ``steps``, the
+    ``discard_cycles`` and ``average_cycles`` of the window), the damping b and its two power
+    estimates (:func:`granjax.damping`, container and lab frame), the largest cycle-averaged
+    velocity ``max_collective_velocity`` (None: no velocity field was asked for), the damper
+    measures (``damper_columns``: :data:`granjax.constants.DAMPER_FIELDS` -> value, NaN without
+    a drive), the ledger's ``balance_error``, the deepest overlap and the run's wall time; and,
+    once a protocol has set them, its ``protocol`` and ``status``.
+    """
+
+    frequency: float
+    amplitude: float
+    velocity: float
+    gamma: float
+    scaled: dict
+    dt: float
+    steps: int
+    discard_cycles: float
+    average_cycles: float
+    damping: float
+    wall_power: float
+    dissipation_power: float
+    power_mismatch: float
+    mean_sum_mv2: float
+    damping_lab_frame: float
+    max_collective_velocity: Optional[float]
+    damper_columns: dict
+    balance_error: float
+    max_overlap: float
+    wall_seconds: float
+    protocol: Optional[str] = None
+    status: Optional[str] = None
+
+    def as_dict(self) -> dict:
+        """The summary as the files and the command line's JSON hold it: flat (the damper
+        measures among the others), without the fields that are None."""
+        out = {}
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if field.name == "damper_columns":
+                out.update(value)
+            elif value is not None:
+                out[field.name] = value
+        return out
+
+
+@dataclasses.dataclass(frozen=True)
+class PointFailure:
+    """A slow-cooling rung that went unstable: its drive, the step and time of the fault and
+    the reason."""
+
+    protocol: str
+    frequency: float
+    amplitude: float
+    velocity: float
+    error_step: int
+    error_time: float
+    message: str
+    status: str = "failed"
+
+    def as_dict(self) -> dict:
+        """The failure as the command line's JSON holds it."""
+        return {"status": self.status, **{k: v for k, v in dataclasses.asdict(self).items() if k != "status"}}
+
+
+def point_summary(result, *, discard: float, average: float, field_cells: int) -> PointSummary:
+    """The observables of one (A, omega) point, as the CLI and the sweeps report them.
+
+    Args:
+        result: the point's :class:`granjax.RunResult` (with snapshots where ``field_cells``).
+        discard: drive cycles left out at the start of the window.
+        average: drive cycles averaged over.
+        field_cells: the velocity field's grid (0: no field, ``max_collective_velocity`` None).
+
+    Returns:
+        The :class:`PointSummary`.
+    """
     scene = result.scene
     f, A = scene.frequency, scene.amplitude
     omega = 2 * math.pi * f
-    L = float(scene.params.box_side)
-    out = {
-        "frequency": f,
-        "amplitude": A,
-        "velocity": A * omega,
-        "gamma": gamma(A, omega, float(scene.params.g)),
-        "scaled": scaled_units(A, omega, L, float(scene.params.g)),
-        "dt": float(scene.params.dt),
-        "steps": result.steps,
-        "discard_cycles": discard,
-        "average_cycles": average,
-    }
     d = damping(result, discard_cycles=discard, cycles=average)
-    out.update({k: d[k] for k in ("damping", "wall_power", "dissipation_power", "power_mismatch",
-                                  "mean_sum_mv2")})
-    out["damping_lab_frame"] = damping(result, discard_cycles=discard, cycles=average, frame="lab")["damping"]
+    top = None
     if field_cells:
-        field = velocity_field(result, discard_cycles=discard, cycles=average, cells=field_cells)
-        out["max_collective_velocity"] = field["max_collective_velocity"]
-    out.update(damper_columns(damper_measures(result, discard=discard, average=average)))
+        top = velocity_field(result, discard_cycles=discard, cycles=average, cells=field_cells)["max_collective_velocity"]
     s = run_summary(result)
-    out["balance_error"] = s["balance_error"]
-    out["max_overlap"] = s["max_overlap"]
-    out["wall_seconds"] = result.wall_seconds
-    return out
+    return PointSummary(
+        frequency=f, amplitude=A, velocity=A * omega, gamma=gamma(A, omega, float(scene.params.g)),
+        scaled=scaled_units(A, omega, float(scene.params.box_side), float(scene.params.g)),
+        dt=float(scene.params.dt), steps=result.steps, discard_cycles=discard, average_cycles=average,
+        **{k: d[k] for k in ("damping", "wall_power", "dissipation_power", "power_mismatch", "mean_sum_mv2")},
+        damping_lab_frame=damping(result, discard_cycles=discard, cycles=average, frame="lab")["damping"],
+        max_collective_velocity=top,
+        damper_columns=damper_columns(damper_measures(result, discard=discard, average=average)),
+        balance_error=s["balance_error"], max_overlap=s["max_overlap"], wall_seconds=result.wall_seconds)
 
 
 def fast_cooling(frequency: float, velocity: Optional[float] = None, amplitude: Optional[float] = None, *,
                  discard: float = 30, average: float = 30, seed: int = 0,
                  field_cells: int = DEFAULT_FIELD_CELLS, progress: bool = False, **scene_kwargs):
-    """One point from the standard fluidized start. Returns (summary dict, RunResult)."""
+    """One point from the standard fluidized start.
+
+    Args:
+        frequency: the drive's frequency (Hz); ``velocity`` (A omega, cm/s) or ``amplitude``
+            (cm) its strength.
+        discard: drive cycles left out before the average.
+        average: drive cycles averaged over.
+        seed: the fluidized start's seed.
+        field_cells: the velocity field's grid (0: none, and no snapshots kept).
+        progress: show a progress bar.
+        scene_kwargs: passed on to :func:`granjax.paper_scene`.
+
+    Returns:
+        (:class:`PointSummary`, :class:`granjax.RunResult`).
+    """
     if not (discard >= 0 and average > 0):
         raise SceneError(f"need discard >= 0 and average > 0 cycles, got {discard}, {average}")
     scene = paper_scene(frequency=frequency, velocity=velocity, amplitude=amplitude, seed=seed, **scene_kwargs)
@@ -167,6 +249,19 @@ class HostState:
         return HostState(*(np.asarray(x, np.float64) for x in (state.position, state.velocity, state.spin)))
 
 
+class RungResult(NamedTuple):
+    """One member of a slow-cooling batch, as :func:`run_chains` hands it to ``on_batch``: the
+    chain's index, the rung, its scene, its :class:`granjax.RunResult` (None: it failed), its
+    :class:`granjax.MemberFailure` (None: it ran to its end), and whether it started afresh."""
+
+    chain: int
+    rung: int
+    scene: Scene
+    result: Any
+    failure: Any
+    fresh: bool
+
+
 def chain_scene(chain: Chain, make_scene: Callable, **scene_kwargs):
     """The scene of a chain's next rung and whether it starts afresh: from the previous rung's
     end state, or (the first rung, or the previous rung failed) the standard fluidized start."""
@@ -181,13 +276,20 @@ def run_chains(chains: Sequence[Chain], make_scene: Callable, *, cycles: int, ba
                on_batch: Optional[Callable] = None, known=lambda scenes: (), scene_kwargs=None, **run_kw):
     """Advance every chain to its last rung, rung by rung, ``batch_size`` chains a batch.
 
-    ``make_scene(frequency, velocity)`` builds a fresh point; ``on_batch(items, batch_result)``
-    is called after every batch with one ``(chain index, rung, scene, RunResult or None,
-    MemberFailure or None, started afresh)`` per member; ``known(scenes)``: neighbour
-    capacities the batch may reuse. Chains of near frequencies share a batch (members run
-    in lockstep by cycles). The batches depend only on which rungs are left, so a resumed
-    run forms the ones an uninterrupted run would have. A failed rung leaves the chain to
-    start afresh at its next rung.
+    Chains of near frequencies share a batch (members run in lockstep by cycles). The batches
+    depend only on which rungs are left, so a resumed run forms the ones an uninterrupted run
+    would have. A failed rung leaves the chain to start afresh at its next rung.
+
+    Args:
+        chains: the chains (:class:`Chain`), advanced in place (``rung``, ``state``).
+        make_scene: ``make_scene(frequency, velocity)`` builds a fresh point.
+        cycles: whole drive cycles of every rung.
+        batch_size: chains a batch.
+        on_batch: ``on_batch(items, batch_result)`` after every batch, one :class:`RungResult`
+            per member among ``items``.
+        known: ``known(scenes)``: neighbour capacities the batch may reuse.
+        scene_kwargs: the options :func:`continue_scene` passes on to a continued rung's scene.
+        run_kw: passed on to :func:`granjax.run_scenes` (``progress``, ``devices``).
     """
     top = max((len(c.velocities) for c in chains), default=0)
     for rung in range(top):
@@ -203,7 +305,7 @@ def run_chains(chains: Sequence[Chain], make_scene: Callable, *, cycles: int, ba
             for k, (scene, fresh), res, fail in zip(ks, built, br.results, br.failures):
                 chains[k].state = None if res is None else HostState.of(res.state)
                 chains[k].rung = rung + 1
-                items.append((k, rung, scene, res, fail, fresh))
+                items.append(RungResult(k, rung, scene, res, fail, fresh))
             if on_batch is not None:
                 on_batch(items, br)
 
@@ -213,9 +315,21 @@ def slow_cooling(frequency: float, amplitudes: Iterable[float], *, discard: floa
                  on_point=None, **scene_kwargs) -> list:
     """Run the amplitudes in order (largest first), each from the end of the last.
 
-    Returns the list of point summaries (a failed rung: ``{"status": "failed", ...}`` with
-    the step, time and reason; the next rung then starts afresh); ``on_point(summary,
-    result)`` is called after each point that ran to its end (for storing as it goes).
+    Args:
+        frequency: the drive's frequency (Hz).
+        amplitudes: the rungs' amplitudes A (cm), largest first.
+        discard: drive cycles left out before the average, a rung.
+        average: drive cycles averaged over, a rung (``discard + average`` whole).
+        seed: the fluidized start's seed.
+        field_cells: the velocity field's grid (0: none).
+        progress: show a progress bar.
+        on_point: ``on_point(summary, result)`` after each point that ran to its end (for
+            storing as it goes).
+        scene_kwargs: passed on to :func:`granjax.paper_scene`.
+
+    Returns:
+        One :class:`PointSummary` (``protocol`` "slow", ``status`` "ok") per rung, or a
+        :class:`PointFailure` where the rung went unstable (the next rung then starts afresh).
     """
     amplitudes = list(amplitudes)
     if not amplitudes:
@@ -229,14 +343,14 @@ def slow_cooling(frequency: float, amplitudes: Iterable[float], *, discard: floa
         return paper_scene(frequency=f, amplitude=velocity / omega, seed=seed, **scene_kwargs)
 
     def collect(items, br):
-        for _, _, scene, res, fail, _ in items:
+        for item in items:
+            scene, res, fail = item.scene, item.result, item.failure
             if res is None:
-                points.append({"status": "failed", "protocol": "slow", "frequency": frequency,
-                               "amplitude": scene.amplitude, "velocity": scene.amplitude * omega,
-                               "error_step": fail.step, "error_time": fail.time, "message": fail.message})
+                points.append(PointFailure("slow", frequency, scene.amplitude, scene.amplitude * omega, fail.step,
+                                           fail.time, fail.message))
                 continue
             summary = point_summary(res, discard=discard, average=average, field_cells=field_cells)
-            summary["protocol"], summary["status"] = "slow", "ok"
+            summary = dataclasses.replace(summary, protocol="slow", status="ok")
             points.append(summary)
             if on_point is not None:
                 on_point(summary, res)

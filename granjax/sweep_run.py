@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Optional, Sequence
+from typing import Any, NamedTuple, Optional, Sequence
 
 import numpy as np
 
@@ -15,6 +15,76 @@ from .engine import Record, run_scenes
 from .protocols import Chain, HostState, point_summary, run_chains
 from .sweep_spec import SweepSpec
 from .sweep_store import ChainEnd, SweepStore
+
+
+class PointTask(NamedTuple):
+    """A fast-cooling point of a task: its record index in the store, its drive and its seed
+    (None: the spec's)."""
+
+    index: int
+    frequency: float
+    velocity: float
+    seed: Optional[int]
+
+
+@dataclasses.dataclass(frozen=True)
+class FastBatch:
+    """A fast-cooling task's payload (pickled to a worker): the spec, the batch's points
+    (:class:`PointTask`), each point's cost in the same order, the devices (None: one)."""
+
+    spec: SweepSpec
+    points: tuple
+    costs: tuple
+    devices: Any = None
+
+    def stored_points(self) -> list:
+        """The store indices of the points the task stores, in the order of ``costs``."""
+        return [p.index for p in self.points]
+
+
+@dataclasses.dataclass(frozen=True)
+class ChainRun:
+    """A slow-cooling chain's task payload (pickled to a worker): the spec, the chain's name,
+    its rungs' store indices, frequency and velocities A omega (largest first), the rung to
+    resume at and the end state of the rung before it (:class:`granjax.protocols.HostState`;
+    None: afresh), the seed, the pending rungs' costs, the devices (None: one)."""
+
+    spec: SweepSpec
+    chain: Any
+    indices: tuple
+    frequency: float
+    velocities: tuple
+    rung: int
+    state: Any
+    seed: Any
+    costs: tuple
+    devices: Any = None
+
+    def stored_points(self) -> list:
+        """The store indices of the rungs the task stores (the pending ones), in the order of
+        ``costs``."""
+        return list(self.indices[self.rung:])
+
+
+class RungStored(NamedTuple):
+    """What a chain task emits as a rung ends: the rung's store index and record fields,
+    whether it started afresh, the rung, its end state (None: it failed) and the neighbour
+    capacity its batch ended with."""
+
+    index: int
+    record: dict
+    fresh: bool
+    rung: int
+    state: Any
+    capacity: Any
+
+
+class TaskDone(NamedTuple):
+    """A task's last word: the neighbour capacity it ended with (None: a chain, whose rungs
+    were emitted) and one ``(record index, record fields)`` per point it stores now."""
+
+    capacity: Any = None
+    points: tuple = ()
 
 
 def point_scene(spec: SweepSpec, frequency, velocity, seed=None):
@@ -42,11 +112,12 @@ def check_scene(spec: SweepSpec, frequency, velocity):
 def _fill(record, summary, result, spec):
     from .observables import velocity_field
 
-    record.update({k: summary.get(k, np.nan) for k in FIELDS})
-    record["max_collective_velocity"] = summary.get("max_collective_velocity", np.nan)
-    record["gamma"] = summary["gamma"]
-    record["scaled_amplitude"] = summary["scaled"]["amplitude"]
-    record["scaled_frequency"] = summary["scaled"]["frequency"]
+    columns = summary.as_dict()
+    record.update({k: columns.get(k, np.nan) for k in FIELDS})
+    record["max_collective_velocity"] = columns.get("max_collective_velocity", np.nan)
+    record["gamma"] = summary.gamma
+    record["scaled_amplitude"] = summary.scaled["amplitude"]
+    record["scaled_frequency"] = summary.scaled["frequency"]
     if spec.field_cells:
         field = velocity_field(result, discard_cycles=spec.discard, cycles=spec.average, cells=spec.field_cells)
         record["field_vx"], record["field_vy"] = field["vx"], field["vy"]
@@ -99,35 +170,49 @@ def task_devices(devices):
     return list(devices) if devices is not None else jax.local_devices()[:1]
 
 
-def fast_task(payload, emit):
-    """A batch of fast-cooling points (a worker's task): returns the capacity the batch ended
-    with and one ``(record index, record fields)`` per point. Single-device unless the caller
-    gave ``devices``; no neighbour capacity is taken from another task."""
-    spec = payload["spec"]
-    scenes = [point_scene(spec, f, v, s) for _, f, v, s in payload["points"]]
+def fast_task(payload: FastBatch, emit) -> TaskDone:
+    """A batch of fast-cooling points (a worker's task). Single-device unless the caller gave
+    ``devices``; no neighbour capacity is taken from another task.
+
+    Args:
+        payload: the batch.
+        emit: unused (a batch is stored whole, when it is done).
+
+    Returns:
+        The capacity the batch ended with and one ``(record index, record fields)`` per point.
+    """
+    spec = payload.spec
+    scenes = [point_scene(spec, p.frequency, p.velocity, p.seed) for p in payload.points]
     br = run_scenes(scenes, cycles=spec.discard + spec.average, record=Record(snapshots=True),
-                    devices=task_devices(payload.get("devices")), progress=False)
-    points = [(i, _outcome(spec, res, fail, br)) for (i, *_), res, fail in zip(payload["points"], br.results,
-                                                                            br.failures)]
-    return {"capacity": br.capacity, "points": points}
+                    devices=task_devices(payload.devices), progress=False)
+    points = tuple((p.index, _outcome(spec, res, fail, br))
+                   for p, res, fail in zip(payload.points, br.results, br.failures))
+    return TaskDone(br.capacity, points)
 
 
-def chain_task(payload, emit):
-    """One slow-cooling chain from its ``rung`` on (a worker's task): ``emit`` hands over each
-    rung as it ends: its record index and fields, whether it started afresh, the end state."""
-    spec = payload["spec"]
-    seed, indices = payload["seed"], payload["indices"]
-    chain = Chain(payload["frequency"], payload["velocities"], rung=payload["rung"], state=payload["state"])
+def chain_task(payload: ChainRun, emit) -> TaskDone:
+    """One slow-cooling chain from its ``rung`` on (a worker's task).
+
+    Args:
+        payload: the chain.
+        emit: called with a :class:`RungStored` as each rung ends.
+
+    Returns:
+        An empty :class:`TaskDone` (every rung was emitted).
+    """
+    spec = payload.spec
+    chain = Chain(payload.frequency, payload.velocities, rung=payload.rung, state=payload.state)
 
     def on_batch(items, br):
-        for _, rung, _, res, fail, fresh in items:
-            emit({"index": indices[rung], "record": _outcome(spec, res, fail, br), "fresh": fresh, "rung": rung,
-                  "state": None if res is None else HostState.of(res.state), "capacity": br.capacity})
+        for item in items:
+            res = item.result
+            emit(RungStored(payload.indices[item.rung], _outcome(spec, res, item.failure, br), item.fresh, item.rung,
+                            None if res is None else HostState.of(res.state), br.capacity))
 
-    run_chains([chain], lambda f, v: point_scene(spec, f, v, seed), cycles=spec.discard + spec.average,
+    run_chains([chain], lambda f, v: point_scene(spec, f, v, payload.seed), cycles=spec.discard + spec.average,
                batch_size=1, on_batch=on_batch, scene_kwargs=spec.scene_options(),
-               progress=False, devices=task_devices(payload.get("devices")))
-    return {}
+               progress=False, devices=task_devices(payload.devices))
+    return TaskDone()
 
 
 def point_cost(spec: SweepSpec, scene) -> float:
@@ -142,11 +227,10 @@ def fast_tasks(store: SweepStore, batch_size: int, devices=None) -> list:
     spec = store.spec
     tasks = []
     for indices, scenes in batches_fast(store, batch_size):
-        points = [(i, store.records[i]["frequency"], store.records[i]["velocity"], store.records[i].get("seed"))
-                  for i in indices]
-        costs = [point_cost(spec, s) for s in scenes]
-        tasks.append(Task(("fast", indices[0]), fast_task, dict(spec=spec, points=points, devices=devices, costs=costs),
-                          sum(costs)))
+        points = tuple(PointTask(i, store.records[i]["frequency"], store.records[i]["velocity"],
+                                 store.records[i].get("seed")) for i in indices)
+        costs = tuple(point_cost(spec, s) for s in scenes)
+        tasks.append(Task(("fast", indices[0]), fast_task, FastBatch(spec, points, costs, devices), sum(costs)))
     return tasks
 
 
@@ -176,11 +260,10 @@ def chain_tasks(store: SweepStore, devices=None, only=None) -> list:
         seed = recs[0].get("seed", spec.seed)
         # every scene of the ladder is built (and so checked) before any compute: a point the
         # scene rules refuse (e.g. float32 at a slow drive) stops the sweep here, not midway
-        costs = [point_cost(spec, point_scene(spec, recs[k]["frequency"], recs[k]["velocity"], seed))
-                 for k in range(rung, len(recs))]
-        payload = dict(spec=spec, chain=name, indices=idx, frequency=recs[0]["frequency"],
-                       velocities=[r["velocity"] for r in recs], rung=rung, state=state, seed=seed, devices=devices,
-                       costs=costs)
+        costs = tuple(point_cost(spec, point_scene(spec, recs[k]["frequency"], recs[k]["velocity"], seed))
+                      for k in range(rung, len(recs)))
+        payload = ChainRun(spec, name, tuple(idx), recs[0]["frequency"], tuple(r["velocity"] for r in recs), rung,
+                           state, seed, costs, devices)
         tasks.append(Task(("slow", name), chain_task, payload, sum(costs)))
     return tasks
 
@@ -244,9 +327,7 @@ def run_sweeps(stores: Sequence[SweepStore], *, batch_size: int = 1, progress: b
 def task_points(task) -> list:
     """The store indices of the points a task will store (a chain: its pending rungs), in the
     order of the payload's ``costs``."""
-    if "points" in task.payload:
-        return [p[0] for p in task.payload["points"]]
-    return list(task.payload["indices"][task.payload["rung"]:])
+    return task.payload.stored_points()
 
 
 class SweepProgress:
@@ -260,7 +341,7 @@ class SweepProgress:
         self.share = {}  # (store, index) -> that point's cost (steps per cycle x cycles x grains)
 
     def add(self, k, task):
-        for i, cost in zip(task_points(task), task.payload["costs"]):
+        for i, cost in zip(task_points(task), task.payload.costs):
             self.share[(k, i)] = cost
 
     def start(self, file=None):
@@ -300,18 +381,17 @@ def _plan(store: SweepStore, batch_size, devs, on_point, on_batch):
         if on_point is not None:
             on_point(i)
 
-    def on_emit(task, m):  # a chain's rung
-        i = m["index"]
-        if m["fresh"]:
-            store.records[i]["chain_start"] = 1
-        if m["state"] is not None:
-            store.chain_states[task.payload["chain"]] = ChainEnd(m["rung"], m["state"])
-        store_point(i, m["record"], m["capacity"])
+    def on_emit(task, rung: RungStored):  # a chain's rung
+        if rung.fresh:
+            store.records[rung.index]["chain_start"] = 1
+        if rung.state is not None:
+            store.chain_states[task.payload.chain] = ChainEnd(rung.rung, rung.state)
+        store_point(rung.index, rung.record, rung.capacity)
         store.flush()
 
-    def on_done(task, result):
-        for i, rec in result.get("points", ()):
-            store_point(i, rec, result["capacity"])
+    def on_done(task, result: TaskDone):
+        for i, rec in result.points:
+            store_point(i, rec, result.capacity)
         store.flush()
         if on_batch is not None:
             on_batch(store)
@@ -319,7 +399,7 @@ def _plan(store: SweepStore, batch_size, devs, on_point, on_batch):
     def rebuild(task):
         if spec.protocol == "fast":
             return task  # nothing of a batch is stored before all of it is
-        again = chain_tasks(store, devs, only=task.payload["chain"])
+        again = chain_tasks(store, devs, only=task.payload.chain)
         return again[0] if again else None
 
     def on_lost(task, reason):

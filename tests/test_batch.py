@@ -48,7 +48,7 @@ def test_members_equal_their_single_runs(batch_and_singles):
             np.testing.assert_allclose(rb.records[k], r.records[k], rtol=1e-6, atol=1e-6 * abs(r.records[k]).max())
         pb = gj.protocols.point_summary(rb, discard=0, average=1, field_cells=4)
         ps = gj.protocols.point_summary(r, discard=0, average=1, field_cells=4)
-        assert pb["damping"] == pytest.approx(ps["damping"], rel=1e-6)
+        assert pb.damping == pytest.approx(ps.damping, rel=1e-6)
 
 
 def test_a_batch_of_one_runs_the_single_scene_step(batch_and_singles):

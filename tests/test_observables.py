@@ -87,9 +87,9 @@ def test_two_dissipation_estimates_agree_at_the_convective_point():
     runs above 3 %), over 30 cycles 0.5-1.2 % (seeds 0, 1, 5); the first 2 cycles after the fluidized
     start differ by ~130 % (the start's energy draining), hence the discarded cycles."""
     point, result = fast_cooling(20.0, 600.0, discard=10, average=30)
-    assert point["power_mismatch"] < TOL["float32"]["power_mismatch"]
-    assert point["damping"] > 0 and point["damping_lab_frame"] > point["damping"]
-    assert point["balance_error"] < TOL["float32"]["balance_averaged"]  # fast_cooling: the paper scene, float32
+    assert point.power_mismatch < TOL["float32"]["power_mismatch"]
+    assert point.damping > 0 and point.damping_lab_frame > point.damping
+    assert point.balance_error < TOL["float32"]["balance_averaged"]  # fast_cooling: the paper scene, float32
 
 
 @pytest.mark.slow  # end to end or long: the full suite runs it

@@ -88,9 +88,10 @@ def test_slow_cooling_chains_continue_from_the_previous_point(tmp_path):
     ref = gj.slow_cooling(50.0, amps, discard=1, average=1, n_grains=30, dtype="float64", field_cells=0)
     mine = [r for r in store.records if r["frequency"] == 50.0]
     for x, y in zip(sorted(mine, key=lambda r: r["rung"]), ref):
-        assert x["velocity"] == pytest.approx(y["velocity"])
-        assert x["wall_power"] == pytest.approx(y["wall_power"], rel=1e-4)
-        assert x["damping"] == pytest.approx(y["damping"], rel=1e-4)
+        assert y.status == "ok" and y.protocol == "slow"
+        assert x["velocity"] == pytest.approx(y.velocity)
+        assert x["wall_power"] == pytest.approx(y.wall_power, rel=1e-4)
+        assert x["damping"] == pytest.approx(y.damping, rel=1e-4)
 
 
 @pytest.mark.slow  # end to end or long: the full suite runs it
@@ -274,3 +275,31 @@ def test_the_box_side_of_a_sweep_reaches_its_scenes_and_is_part_of_its_spec(tmp_
     scaled = sw.scaled_grid([0.01], [20.0], box_side=50.0, **base)
     assert scaled.box_side == 50.0
     assert scaled.velocities[0] == pytest.approx(0.01 * 50.0 * 20.0 * np.sqrt(981.0 / 50.0))
+
+
+def test_the_tasks_payloads_are_named_and_pickle(tmp_path):
+    """A sweep's tasks go to worker processes and Dask: their payloads are named records that
+    come back from pickle equal, and say which store points they fill, in the order of their
+    costs."""
+    import pickle
+
+    from granjax.sweep_run import ChainRun, FastBatch, PointTask, RungStored, TaskDone
+
+    fast = sw.grid_spec([40.0], [300.0, 400.0], discard=1, average=1, n_grains=30, dtype="float64", field_cells=0)
+    slow = sw.grid_spec([40.0], [400.0, 300.0], protocol="slow", discard=1, average=1, n_grains=30,
+                        dtype="float64", field_cells=0)
+    with sw.SweepStore.open(tmp_path / "f.h5", fast, resume=False) as fs, \
+            sw.SweepStore.open(tmp_path / "s.h5", slow, resume=False) as ss:
+        batch, = sw.fast_tasks(fs, 2)
+        chain, = sw.chain_tasks(ss)
+    assert isinstance(batch.payload, FastBatch) and isinstance(chain.payload, ChainRun)
+    assert all(isinstance(p, PointTask) for p in batch.payload.points)
+    assert [p.velocity for p in batch.payload.points] == [300.0, 400.0]
+    assert sw.task_points(batch) == [p.index for p in batch.payload.points] == [0, 1]
+    assert chain.payload.rung == 0 and sw.task_points(chain) == list(chain.payload.indices)
+    assert len(chain.payload.costs) == len(sw.task_points(chain)) == 2 and chain.cost == sum(chain.payload.costs)
+    for payload in (batch.payload, chain.payload):
+        again = pickle.loads(pickle.dumps(payload))
+        assert again == payload and type(again) is type(payload)
+    message = RungStored(3, {"status": "ok"}, True, 1, None, None)
+    assert pickle.loads(pickle.dumps(message)).index == 3 and TaskDone().points == ()

@@ -3,6 +3,7 @@ drive cycles, or a cooling protocol, to HDF5; the summary holds what the contain
 (``damper``: :func:`granjax.container_response` over the run's whole cycles)."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -257,19 +258,18 @@ def _cmd_protocol(args):
     try:
         if args.protocol == "fast":
             summary, result = fast_cooling(args.frequency, velocity, **common)
-            summary["protocol"] = "fast"
-            points = [summary]
+            points = [dataclasses.replace(summary, protocol="fast")]
             last["result"] = result
         else:
             def keep(summary, result):
                 last["result"] = result
 
             points = slow_cooling(args.frequency, amps, on_point=keep, **common)
-            summary = points[-1]
     except SimulationError as e:
         print(f"granjax run: {cli_terms(e)}", file=sys.stderr)
         return EXIT_UNSTABLE
-    summary = dict(summary, damper=damper_block(last["result"], discard=args.discard, average=args.average))
+    points = [p.as_dict() for p in points]  # as the run file and the JSON hold them
+    summary = dict(points[-1], damper=damper_block(last["result"], discard=args.discard, average=args.average))
     write_run(args.out, last["result"], extra_attrs={"point": json.dumps(summary)}, overwrite=args.overwrite)
     summary = dict(summary, out=args.out)
     if args.protocol == "slow":
