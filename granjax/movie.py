@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import warnings
+from typing import Any, Optional
 
 import numpy as np
 
@@ -43,10 +44,47 @@ class Movie:
     writer: str
 
 
-def quantity_values(snaps: Snapshots, quantity: str) -> np.ndarray:
-    """(S, N) values of ``quantity`` (a key of :data:`QUANTITIES`) per snapshot and grain."""
+@dataclasses.dataclass(frozen=True)
+class Look:
+    """How the bed is drawn, in a movie (:func:`movie`) or a picture (:func:`bed`).
+
+    Args:
+        quantity: the grains' colour, a key of :data:`QUANTITIES` (checked when made).
+        frame: ``"lab"`` (the container moves as x(t) = A sin(omega t)) or ``"container"``
+            (checked when made).
+        width: the frame's width in pixels (at least 16; rounded up to even).
+        height: the frame's height in pixels (the same).
+        dpi: the figure's dots per inch.
+        vmin: the colour scale's low end (None: from the values; see :func:`colour_norm`).
+        vmax: its high end (None: from the values).
+        cmap: a matplotlib colour map (None: coolwarm for a signed quantity, else viridis).
+        title: the line above the bed (None: the drive).
+    """
+
+    quantity: str = "speed"
+    frame: str = "lab"
+    width: int = 720
+    height: int = 600
+    dpi: int = 100
+    vmin: Optional[float] = None
+    vmax: Optional[float] = None
+    cmap: Any = None
+    title: Optional[str] = None
+
+    def __post_init__(self):
+        _check_quantity(self.quantity)
+        if self.frame not in ("lab", "container"):
+            raise SceneError(f"frame must be 'lab' or 'container', got {self.frame!r}")
+
+
+def _check_quantity(quantity):
     if quantity not in QUANTITIES:
         raise SceneError(f"unknown quantity {quantity!r}: choose one of {', '.join(QUANTITIES)}")
+
+
+def quantity_values(snaps: Snapshots, quantity: str) -> np.ndarray:
+    """(S, N) values of ``quantity`` (a key of :data:`QUANTITIES`) per snapshot and grain."""
+    _check_quantity(quantity)
     v = snaps.lab_velocity() if quantity.endswith("_lab") else snaps.velocity
     v = np.asarray(v, np.float64)
     if quantity.startswith("speed"):
@@ -224,31 +262,40 @@ def movie_writer(out, fps: float):
     return path, _gif_writer(fps), "pillow"
 
 
-def movie(source, out, *, quantity: str = "speed", frame: str = "lab", fps: float = 10.0, stride: int = 1,
-          width: int = 720, height: int = 600, dpi: int = 100, vmin=None, vmax=None, cmap=None,
-          progress: bool = True, title=None) -> Movie:
+def movie(source, out, look: Optional[Look] = None, *, fps: float = 10.0, stride: int = 1,
+          progress: bool = True) -> Movie:
     """A movie of a run's snapshots, one frame per snapshot (every ``stride``-th).
 
-    ``source``: a run file written by :func:`granjax.io.write_run` with snapshots, a
-    :class:`granjax.RunResult` run with ``snapshot_every_chunk=True``, or a
-    :class:`granjax.export.Snapshots`. ``out``: ``.mp4`` or ``.gif``. ``quantity``: the colour
-    (:data:`QUANTITIES`), on one scale for the whole movie (``vmin``/``vmax`` to fix it).
-    ``width`` x ``height``: frame size in pixels. Returns a :class:`Movie`.
+    Args:
+        source: a run file written by :func:`granjax.io.write_run` with snapshots, a
+            :class:`granjax.RunResult` run with ``record=granjax.Record(snapshots=True)``, or a
+            :class:`granjax.export.Snapshots`.
+        out: the movie's path, ``.mp4`` or ``.gif``.
+        look: how the bed is drawn (:class:`Look`; None: ``Look()``); its colour scale is one
+            for the whole movie.
+        fps: frames a second.
+        stride: draw every ``stride``-th snapshot.
+        progress: show a progress bar of the frames.
+
+    Returns:
+        The :class:`Movie` written.
     """
+    look = look or Look()
     snaps = as_snapshots(source)
     if isinstance(stride, bool) or not isinstance(stride, (int, np.integer)) or stride < 1:
         raise SceneError(f"stride must be a whole number >= 1, got {stride!r}")
     path, writer, name = movie_writer(out, fps)
-    width, height = _even(width), _even(height)
-    values = quantity_values(snaps, quantity)
-    norm = colour_norm(values, quantity, vmin, vmax)
-    fig = _figure(width, height, dpi)
-    art = BedArtists(fig, snaps, values, norm, quantity=quantity, frame=frame, cmap=cmap, title=title)
+    width, height = _even(look.width), _even(look.height)
+    values = quantity_values(snaps, look.quantity)
+    norm = colour_norm(values, look.quantity, look.vmin, look.vmax)
+    fig = _figure(width, height, look.dpi)
+    art = BedArtists(fig, snaps, values, norm, quantity=look.quantity, frame=look.frame, cmap=look.cmap,
+                     title=look.title)
     frames = range(0, len(snaps), int(stride))
     from tqdm.auto import tqdm
 
     def write(name):
-        with writer.saving(fig, name, dpi):
+        with writer.saving(fig, name, look.dpi):
             for s in tqdm(frames, desc="granjax movie", unit="frame", disable=not progress):
                 art.show(s)
                 writer.grab_frame()
@@ -257,31 +304,54 @@ def movie(source, out, *, quantity: str = "speed", frame: str = "lab", fps: floa
     return Movie(path, len(frames), (width, height), name)
 
 
-def bed_figure(source, snapshot=-1, *, which="snapshots", quantity: str = "speed", frame: str = "lab",
-               width: int = 720, height: int = 600, dpi: int = 100, vmin=None, vmax=None, cmap=None, title=None):
-    """One state of a run as a :class:`matplotlib.figure.Figure`: snapshot ``snapshot`` (an index
-    into the snapshots, -1 the last), or with ``which="final"`` / ``"initial"`` that state of the
-    run file (no snapshots needed). The colour scale is that snapshot's own unless given."""
+def bed_figure(source, snapshot=-1, look: Optional[Look] = None, *, which="snapshots"):
+    """One state of a run as a :class:`matplotlib.figure.Figure`.
+
+    Args:
+        source: as for :func:`movie` (a run file, a RunResult, a Snapshots).
+        snapshot: an index into the snapshots (-1: the last); not read for ``"final"`` and
+            ``"initial"``.
+        look: how the bed is drawn (:class:`Look`; None: ``Look()``); the colour scale is that
+            snapshot's own unless ``look.vmin`` / ``look.vmax`` are given.
+        which: ``"snapshots"``, or ``"final"`` / ``"initial"``: that state of the run file (no
+            snapshots needed).
+
+    Returns:
+        The figure.
+    """
+    look = look or Look()
     snaps = as_snapshots(source, which=which)
     s = int(snapshot) if which == "snapshots" else 0
     if not -len(snaps) <= s < len(snaps):
         raise SceneError(f"snapshot {snapshot} out of range: the run holds {len(snaps)} snapshots")
     s %= len(snaps)
-    values = quantity_values(snaps, quantity)
-    norm = colour_norm(values[s], quantity, vmin, vmax)
-    fig = _figure(_even(width), _even(height), dpi)
-    art = BedArtists(fig, snaps, values, norm, quantity=quantity, frame=frame, cmap=cmap, title=title)
+    values = quantity_values(snaps, look.quantity)
+    norm = colour_norm(values[s], look.quantity, look.vmin, look.vmax)
+    fig = _figure(_even(look.width), _even(look.height), look.dpi)
+    art = BedArtists(fig, snaps, values, norm, quantity=look.quantity, frame=look.frame, cmap=look.cmap,
+                     title=look.title)
     art.show(s)
     return fig
 
 
-def bed(source, out, snapshot=-1, **kwargs):
-    """:func:`bed_figure` saved as a PNG to ``out``; returns the figure."""
+def bed(source, out, snapshot=-1, look: Optional[Look] = None, *, which="snapshots"):
+    """:func:`bed_figure` saved as a PNG.
+
+    Args:
+        source: as for :func:`movie`.
+        out: the picture's path (``.png``).
+        snapshot: as for :func:`bed_figure`.
+        look: how the bed is drawn (:class:`Look`; None: ``Look()``).
+        which: as for :func:`bed_figure`.
+
+    Returns:
+        The figure.
+    """
     out = os.fspath(out)
     if not out.lower().endswith(".png"):
         raise SceneError(f"unknown picture format for {out!r}: the output must end in .png")
     check_target(out)  # the folder exists and takes a file
-    fig = bed_figure(source, snapshot, **kwargs)
+    fig = bed_figure(source, snapshot, look, which=which)
 
     atomic_binary(out, lambda fh: fig.savefig(fh, format="png", dpi=fig.dpi))
     return fig

@@ -53,7 +53,7 @@ def test_gif_movie_has_a_frame_per_snapshot_and_the_asked_size(run_file, tmp_pat
     from PIL import Image
 
     n = len(_snapshots(run_file)[0]["time"])
-    m = movie.movie(run_file, tmp_path / "bed.gif", width=320, height=240, progress=False)
+    m = movie.movie(run_file, tmp_path / "bed.gif", movie.Look(width=320, height=240), progress=False)
     assert m.path == os.fspath(tmp_path / "bed.gif") and m.frames == n and m.writer == "pillow"
     with Image.open(m.path) as im:
         assert im.n_frames == n
@@ -62,7 +62,8 @@ def test_gif_movie_has_a_frame_per_snapshot_and_the_asked_size(run_file, tmp_pat
         im.seek(n - 1)
         last = np.asarray(im.convert("RGB"))
     assert np.any(first != last)  # the grains moved
-    half = movie.movie(run_file, tmp_path / "half.gif", stride=2, width=200, height=160, progress=False)
+    half = movie.movie(run_file, tmp_path / "half.gif", movie.Look(width=200, height=160), stride=2,
+                       progress=False)
     with Image.open(half.path) as im:
         assert im.n_frames == half.frames == (n + 1) // 2
 
@@ -73,7 +74,7 @@ def test_mp4_without_ffmpeg_falls_back_to_gif(run_file, tmp_path, monkeypatch):
 
     monkeypatch.setattr(FFMpegWriter, "isAvailable", classmethod(lambda cls: False))
     with pytest.warns(UserWarning, match="ffmpeg"):
-        m = movie.movie(run_file, tmp_path / "bed.mp4", width=200, height=160, progress=False)
+        m = movie.movie(run_file, tmp_path / "bed.mp4", movie.Look(width=200, height=160), progress=False)
     assert m.path == os.fspath(tmp_path / "bed.gif") and not (tmp_path / "bed.mp4").exists()
     with Image.open(m.path) as im:
         assert im.n_frames == m.frames
@@ -89,7 +90,7 @@ def test_mp4_without_a_system_ffmpeg_uses_imageio_ffmpeg(run_file, tmp_path, mon
     exe = imageio_ffmpeg.get_ffmpeg_exe()
     assert movie.ffmpeg_executable() == exe
     n = len(_snapshots(run_file)[0]["time"])
-    m = movie.movie(run_file, tmp_path / "bed.mp4", fps=5, width=320, height=240, progress=False)
+    m = movie.movie(run_file, tmp_path / "bed.mp4", movie.Look(width=320, height=240), fps=5, progress=False)
     assert m.path == os.fspath(tmp_path / "bed.mp4") and m.writer == "ffmpeg" and m.frames == n
     assert (tmp_path / "bed.mp4").read_bytes()[4:8] == b"ftyp"
     frames = imageio_ffmpeg.read_frames(m.path)
@@ -104,8 +105,9 @@ def test_mp4_without_a_system_ffmpeg_uses_imageio_ffmpeg(run_file, tmp_path, mon
 def test_bed_picture_of_a_snapshot_and_of_the_final_state(run_file, bare_file, tmp_path):
     from PIL import Image
 
-    movie.bed(run_file, tmp_path / "snap.png", 2, quantity="spin", width=300, height=260)
-    movie.bed(bare_file, tmp_path / "final.png", which="final", frame="container", width=300, height=260)
+    movie.bed(run_file, tmp_path / "snap.png", 2, movie.Look(quantity="spin", width=300, height=260))
+    movie.bed(bare_file, tmp_path / "final.png", look=movie.Look(frame="container", width=300, height=260),
+              which="final")
     for name in ("snap.png", "final.png"):
         with Image.open(tmp_path / name) as im:
             assert im.size == (300, 260)
@@ -296,7 +298,8 @@ def test_unknown_formats_are_refused(run_file, tmp_path):
     cases = [(lambda: export.export(run_file, "vtk"), "unknown export format"),
              (lambda: movie.movie(run_file, tmp_path / "bed.avi", progress=False), "unknown movie format"),
              (lambda: movie.bed(run_file, tmp_path / "bed.jpg"), "unknown picture format"),
-             (lambda: movie.bed(run_file, tmp_path / "b.png", quantity="colour"), "unknown quantity"),
+             (lambda: movie.bed(run_file, tmp_path / "b.png", movie.Look(quantity="colour")), "unknown quantity"),
+             (lambda: movie.Look(frame="moon"), "frame must be"),
              (lambda: movie.bed(run_file, tmp_path / "b.png", 99), "out of range"),
              (lambda: export.write_extxyz(run_file, tmp_path / "b.xyz", frame="moon"), "frame"),
              (lambda: export.load_snapshots(tmp_path / "missing.h5"), "no such run file")]

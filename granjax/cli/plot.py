@@ -60,7 +60,7 @@ def _cmd_movie(args):
 
     from ..export import load_snapshots
     from ..io import RUN_SCHEMA
-    from ..movie import movie, movie_path
+    from ..movie import Look, movie, movie_path
 
     if not args.out.lower().endswith((".mp4", ".gif")):
         refuse("plot", f"--out: a movie must end in .mp4 or .gif, got {args.out!r}")
@@ -73,7 +73,7 @@ def _cmd_movie(args):
               f"{path} instead of {args.out}", file=sys.stderr)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # the fallback to GIF, said above in the CLI's words
-        m = movie(snaps, args.out, quantity=args.quantity or "speed", frame=args.frame or "lab",
+        m = movie(snaps, args.out, Look(quantity=args.quantity or "speed", frame=args.frame or "lab"),
                   fps=args.fps or 10.0, stride=args.stride or 1, progress=not args.no_progress)
     print(f"written {m.path} ({m.frames} frames of {m.size[0]} x {m.size[1]} pixels, {m.writer})")
     return 0
@@ -111,7 +111,7 @@ def _sweep_point_snapshots(args):
 def _cmd_bed(args):
     from ..export import load_snapshots
     from ..io import RUN_SCHEMA, SWEEP_SCHEMA
-    from ..movie import bed
+    from ..movie import Look, bed
 
     _png_out(args.out)
     kind = input_kind("plot", args.store, (RUN_SCHEMA, SWEEP_SCHEMA))
@@ -128,7 +128,7 @@ def _cmd_bed(args):
             refuse("plot", f"--snapshot {index} is out of range: {args.store} holds {len(snaps)} snapshots "
                             f"(0 to {len(snaps) - 1}, or -1 for the last)")
     check_output("plot", args.out, schema="png", overwrite=True, hint="")
-    bed(snaps, args.out, index, quantity=args.quantity or "speed", frame=args.frame or "lab")
+    bed(snaps, args.out, index, Look(quantity=args.quantity or "speed", frame=args.frame or "lab"))
     print(f"written {args.out}")
     return 0
 
