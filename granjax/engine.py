@@ -308,7 +308,7 @@ def plan_by_steps(scenes: Sequence[Scene], steps, record_every=None, chunk_steps
     rpc = scenes[0].records_per_cycle
     if record_every is None:
         record_every = spc // rpc if spc and spc % rpc == 0 else 50
-    every = min(_whole("record_every", record_every, field="every"), steps)
+    every = min(_whole("every", record_every, field="every"), steps)
     if chunk_steps is None:
         chunk_steps = spc if spc else 50 * every
     per_chunk = max(1, _whole("chunk_steps", chunk_steps, field="chunk_steps") // every)

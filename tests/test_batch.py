@@ -193,3 +193,26 @@ def test_a_batch_grows_its_spare_room_with_the_retries_of_one_chunk_only(monkeyp
     br = gj.run_scenes(scenes, cycles=7)
     assert attempts == [1, 1, 1, 2] and br.reallocations == 4
     assert all(f is None for f in br.failures)
+
+
+def test_a_point_summary_is_named_and_flat_as_the_files_hold_it(batch_and_singles):
+    """point_summary: a PointSummary read by name; as_dict() is the flat record of the run file's
+    and the JSON's point (keys in this order, the damper measures among them), without the
+    velocity field where none was asked for."""
+    import dataclasses
+
+    from granjax.constants import DAMPER_FIELDS
+
+    result = batch_and_singles[2][0]
+    ps = gj.protocols.point_summary(result, discard=0, average=1, field_cells=4)
+    flat = ps.as_dict()
+    assert list(flat) == ["frequency", "amplitude", "velocity", "gamma", "scaled", "dt", "steps", "discard_cycles",
+                          "average_cycles", "damping", "wall_power", "dissipation_power", "power_mismatch",
+                          "mean_sum_mv2", "damping_lab_frame", "max_collective_velocity", *DAMPER_FIELDS,
+                          "balance_error", "max_overlap", "wall_seconds"]
+    assert flat["damping"] == ps.damping == gj.damping(result, discard_cycles=0, cycles=1)["damping"]
+    assert flat["steps"] == result.steps and flat["velocity"] == pytest.approx(150.0, rel=1e-12)
+    bare = gj.protocols.point_summary(result, discard=0, average=1, field_cells=0)
+    assert bare.max_collective_velocity is None and "max_collective_velocity" not in bare.as_dict()
+    tagged = dataclasses.replace(ps, protocol="slow", status="ok").as_dict()
+    assert list(tagged)[-2:] == ["protocol", "status"] and tagged["protocol"] == "slow"
