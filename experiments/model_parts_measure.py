@@ -91,7 +91,7 @@ def measure_kernels(variants, *, n, box, warm_steps, calls, rounds, log):
     loops = {}
     for name, kw in variants.items():
         scene = gj.paper_scene(20.0, 600.0, n_grains=n, box_side=box, **kw)
-        state = gj.run(scene, steps=warm_steps, record_every=warm_steps).state
+        state = gj.run(scene, steps=warm_steps, record=gj.Record(every=warm_steps)).state
         cfg = scene.config
 
         def loop(params, state, cfg=cfg):
@@ -178,7 +178,7 @@ def measure_damping(point, kw, *, n, box, seed, discard, average, variant):
         row.update(status="failed", error=str(e).split(". ")[0], steps=int(e.step), wall_seconds=math.nan)
         return row
     tangential, wall = window_fractions(result, discard)
-    row.update({k: summary[k] for k in ("damping", "damping_lab_frame", "power_mismatch", "balance_error", "mean_sum_mv2",
+    row.update({k: getattr(summary, k) for k in ("damping", "damping_lab_frame", "power_mismatch", "balance_error", "mean_sum_mv2",
                                         "max_overlap", "max_collective_velocity", "steps", "dt", "wall_seconds")})
     row.update(tangential_fraction=tangential, wall_fraction=wall, status="ok", error="")
     return row

@@ -194,7 +194,7 @@ def shaken(cfg, in_d):
                "max_overlap": float(np.max(res.records["max_overlap"]))}
         if in_d:
             ps = point_summary(res, discard=cfg["discard"], average=cfg["average"], field_cells=0)
-            out.update(damping=ps["damping"], power_mismatch=ps["power_mismatch"])
+            out.update(damping=ps.damping, power_mismatch=ps.power_mismatch)
         return out
     return summary
 

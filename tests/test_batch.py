@@ -32,8 +32,8 @@ def _scenes(neighbors="list"):
 @pytest.fixture(scope="module")
 def batch_and_singles():
     scenes = _scenes()
-    br = gj.run_scenes(scenes, cycles=1, snapshot_every_chunk=True)
-    singles = [gj.run(s, cycles=1, snapshot_every_chunk=True) for s in scenes]
+    br = gj.run_scenes(scenes, cycles=1, record=gj.Record(snapshots=True))
+    singles = [gj.run(s, cycles=1, record=gj.Record(snapshots=True)) for s in scenes]
     return scenes, br, singles
 
 
@@ -48,7 +48,7 @@ def test_members_equal_their_single_runs(batch_and_singles):
             np.testing.assert_allclose(rb.records[k], r.records[k], rtol=1e-6, atol=1e-6 * abs(r.records[k]).max())
         pb = gj.protocols.point_summary(rb, discard=0, average=1, field_cells=4)
         ps = gj.protocols.point_summary(r, discard=0, average=1, field_cells=4)
-        assert pb["damping"] == pytest.approx(ps["damping"], rel=1e-6)
+        assert pb.damping == pytest.approx(ps.damping, rel=1e-6)
 
 
 def test_a_batch_of_one_runs_the_single_scene_step(batch_and_singles):
@@ -193,3 +193,26 @@ def test_a_batch_grows_its_spare_room_with_the_retries_of_one_chunk_only(monkeyp
     br = gj.run_scenes(scenes, cycles=7)
     assert attempts == [1, 1, 1, 2] and br.reallocations == 4
     assert all(f is None for f in br.failures)
+
+
+def test_a_point_summary_is_named_and_flat_as_the_files_hold_it(batch_and_singles):
+    """point_summary: a PointSummary read by name; as_dict() is the flat record of the run file's
+    and the JSON's point (keys in this order, the damper measures among them), without the
+    velocity field where none was asked for."""
+    import dataclasses
+
+    from granjax.constants import DAMPER_FIELDS
+
+    result = batch_and_singles[2][0]
+    ps = gj.protocols.point_summary(result, discard=0, average=1, field_cells=4)
+    flat = ps.as_dict()
+    assert list(flat) == ["frequency", "amplitude", "velocity", "gamma", "scaled", "dt", "steps", "discard_cycles",
+                          "average_cycles", "damping", "wall_power", "dissipation_power", "power_mismatch",
+                          "mean_sum_mv2", "damping_lab_frame", "max_collective_velocity", *DAMPER_FIELDS,
+                          "balance_error", "max_overlap", "wall_seconds"]
+    assert flat["damping"] == ps.damping == gj.damping(result, discard_cycles=0, cycles=1)["damping"]
+    assert flat["steps"] == result.steps and flat["velocity"] == pytest.approx(150.0, rel=1e-12)
+    bare = gj.protocols.point_summary(result, discard=0, average=1, field_cells=0)
+    assert bare.max_collective_velocity is None and "max_collective_velocity" not in bare.as_dict()
+    tagged = dataclasses.replace(ps, protocol="slow", status="ok").as_dict()
+    assert list(tagged)[-2:] == ["protocol", "status"] and tagged["protocol"] == "slow"

@@ -3,6 +3,7 @@ drive cycles, or a cooling protocol, to HDF5; the summary holds what the contain
 (``damper``: :func:`granjax.container_response` over the run's whole cycles)."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -159,7 +160,7 @@ def cmd_run(args):
     _resolve_run(args)
     if args.protocol:
         return _cmd_protocol(args)
-    from .. import SimulationError, run, run_summary
+    from .. import Record, SimulationError, run, run_summary
     from ..io import write_run
 
     given = args.amplitude is not None or args.gamma is not None
@@ -175,8 +176,8 @@ def cmd_run(args):
         refuse("run", f"--cycles {args.cycles:g} is less than one time step")
     guard_steps("run", [steps], scene.config.n_total, args.max_hours)
     try:
-        result = run(scene, progress=not args.no_progress, snapshot_every_chunk=args.snapshots,
-                     snapshots_per_cycle=args.snapshots_per_cycle, **kw)
+        result = run(scene, progress=not args.no_progress,
+                     record=Record(snapshots=args.snapshots, per_cycle=args.snapshots_per_cycle), **kw)
     except SimulationError as e:
         print(f"granjax run: {cli_terms(e)}", file=sys.stderr)
         return EXIT_UNSTABLE
@@ -257,19 +258,18 @@ def _cmd_protocol(args):
     try:
         if args.protocol == "fast":
             summary, result = fast_cooling(args.frequency, velocity, **common)
-            summary["protocol"] = "fast"
-            points = [summary]
+            points = [dataclasses.replace(summary, protocol="fast")]
             last["result"] = result
         else:
             def keep(summary, result):
                 last["result"] = result
 
             points = slow_cooling(args.frequency, amps, on_point=keep, **common)
-            summary = points[-1]
     except SimulationError as e:
         print(f"granjax run: {cli_terms(e)}", file=sys.stderr)
         return EXIT_UNSTABLE
-    summary = dict(summary, damper=damper_block(last["result"], discard=args.discard, average=args.average))
+    points = [p.as_dict() for p in points]  # as the run file and the JSON hold them
+    summary = dict(points[-1], damper=damper_block(last["result"], discard=args.discard, average=args.average))
     write_run(args.out, last["result"], extra_attrs={"point": json.dumps(summary)}, overwrite=args.overwrite)
     summary = dict(summary, out=args.out)
     if args.protocol == "slow":
