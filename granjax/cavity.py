@@ -32,7 +32,16 @@ AXES = ("x", "y")
 
 def cavity_drive(frequency, velocity=None, amplitude=None, gamma=None, g=GRAVITY) -> tuple:
     """(f, A) from exactly one of the velocity amplitude A omega, the amplitude A or Gamma =
-    A omega^2 / g at frequency f."""
+    A omega^2 / g at frequency f.
+
+    Args:
+      frequency: f, Hz.
+      velocity, amplitude, gamma: A omega (cm/s), A (cm) or Gamma (dimensionless); one of them.
+      g: gravity, cm/s^2 (Gamma's).
+
+    Returns:
+      (f, A), Hz and cm, checked (SceneError: not exactly one of the three, or a bad number).
+    """
     given = [k for k, v in (("velocity", velocity), ("amplitude", amplitude), ("gamma", gamma)) if v is not None]
     if len(given) != 1:
         raise SceneError(f"give the drive by exactly one of velocity, amplitude or gamma, got "
@@ -45,7 +54,16 @@ def cavity_drive(frequency, velocity=None, amplitude=None, gamma=None, g=GRAVITY
 
 def open_top_headroom(amplitude, omega, width, g=GRAVITY) -> float:
     """The room an open top leaves, in units of the cavity's height: twice the height a grain
-    thrown up at twice the container's peak speed reaches, and at least 3 heights."""
+    thrown up at twice the container's peak speed reaches, and at least 3 heights.
+
+    Args:
+      amplitude, omega: the drive's A (cm) and angular frequency (rad/s).
+      width: the cavity's height H, cm (the unit of the headroom).
+      g: gravity, cm/s^2 (0: 3 heights).
+
+    Returns:
+      the headroom, in heights (>= 3).
+    """
     top = width + 4.0 * (amplitude * omega) ** 2 / g if g > 0 else 3.0 * width
     return max(3.0, top / width)
 
@@ -112,7 +130,16 @@ def seed_free_dt(radius_range, masses, options: dict) -> float:
     """The automatic time step of a cavity from its radius range (the lightest pair two grains
     of the smallest radius, the heaviest the largest) rather than from the radii a seed drew:
     every seed and every design of one grain size gets the same dt, so their members share a
-    batch and a compiled program."""
+    batch and a compiled program.
+
+    Args:
+      radius_range: (R_min, R_max), cm.
+      masses: the grains' masses (g) from their radii, a function of a radius array.
+      options: :func:`granjax.make_scene`'s options of the cavity.
+
+    Returns:
+      dt, s.
+    """
     radius = np.array([radius_range[0], radius_range[1]], np.float64)
     mat, box, drv, prt, num = checked(*scene_options(**options))
     disks = (np.zeros((2, 2)), radius, masses(radius), np.zeros((2, 2)), np.zeros(2))

@@ -45,7 +45,15 @@ DEFAULT_REL_STEP = {"length": 0.1, "width": 0.1, "fill_fraction": 0.15, "mass_ra
 
 
 def member_options(base: dict, values: dict) -> dict:
-    """cavity_scene's keyword arguments of the design ``values`` on ``base``."""
+    """cavity_scene's keyword arguments of the design ``values`` on ``base``.
+
+    Args:
+      base: :func:`granjax.cavity_scene`'s keyword arguments of the base design.
+      values: {design parameter (:data:`PARAMETERS`): value} (cm for lengths and radii).
+
+    Returns:
+      the keyword arguments, ``base`` updated (an unknown parameter: SceneError).
+    """
     options = dict(base)
     for name, value in values.items():
         if name not in PARAMETERS:
@@ -64,7 +72,15 @@ def member_options(base: dict, values: dict) -> dict:
 
 
 def parameter_value(base: dict, name: str) -> float:
-    """The value of design parameter ``name`` in ``base`` (cavity_scene's defaults where unset)."""
+    """The value of design parameter ``name`` in ``base`` (cavity_scene's defaults where unset).
+
+    Args:
+      base: :func:`granjax.cavity_scene`'s keyword arguments.
+      name: one of :data:`PARAMETERS` (grain_radius: the radius range's midpoint).
+
+    Returns:
+      the value (cm for lengths and radii); SceneError where neither base nor a default sets it.
+    """
     defaults = {k: p.default for k, p in inspect.signature(cavity_scene).parameters.items()
                 if p.default is not inspect.Parameter.empty}
     if name == "grain_radius":
@@ -77,7 +93,16 @@ def parameter_value(base: dict, name: str) -> float:
 
 
 def objective_of(result, objective: str, ensemble: Ensemble) -> float:
-    """The objective of one member's run over its averaging window."""
+    """The objective of one member's run over its averaging window.
+
+    Args:
+      result: the member's :class:`granjax.RunResult`.
+      objective: one of :data:`OBJECTIVES`.
+      ensemble: its :class:`granjax.Ensemble` (the window: ``settle`` then ``average`` cycles).
+
+    Returns:
+      the objective: damping b (1/s), c_eff / M (1/s), the loss factor or the power (erg/s).
+    """
     window = dict(discard_cycles=ensemble.settle, cycles=ensemble.average)
     if objective == "damping":
         return float(damping(result, **window)["damping"])
@@ -118,7 +143,20 @@ def _mean_and_stderr(per_seed: np.ndarray) -> tuple:
 def cavity_estimator(base: dict, names, objective: str, ensemble: Ensemble, *, rel_step=None,
                      runner: Optional[Runner] = None) -> Callable:
     """The estimator :func:`granjax.optimise.optimise` climbs: the objective and its gradient
-    by central differences at a design, all members of all seeds as batches."""
+    by central differences at a design, all members of all seeds as batches.
+
+    Args:
+      base: :func:`granjax.cavity_scene`'s keyword arguments of the base design.
+      names: the design parameters varied (:data:`PARAMETERS`).
+      objective: one of :data:`OBJECTIVES`.
+      ensemble: the seeds and cycles of every estimate.
+      rel_step: {name: relative difference step} (default :data:`DEFAULT_REL_STEP`).
+      runner: the :class:`Runner` that runs the members (None: a new one).
+
+    Returns:
+      estimator(values) -> {"objective", "objective_stderr", "gradient", "gradient_stderr"}, the
+      gradient per unit of each parameter; its ``runner`` attribute is the runner.
+    """
     steps = {n: (rel_step or {}).get(n, DEFAULT_REL_STEP[n]) for n in names}
     runner = runner or Runner()
 
@@ -148,6 +186,13 @@ def scan(base: dict, name: str, values: Sequence[float], objective: str, ensembl
     """The brute-force reference: the objective at each value of one parameter (the rest as in
     ``base``), mean and standard error over the ensemble's seeds, every member one batch.
 
+    Args:
+      base: :func:`granjax.cavity_scene`'s keyword arguments of the base design.
+      name, values: the design parameter and its values (its unit: cm for lengths).
+      objective: one of :data:`OBJECTIVES`.
+      ensemble: the seeds and cycles of every point.
+      runner: the :class:`Runner` (None: a new one).
+
     Returns:
         [{name: value, "objective": mean, "stderr": standard error, "per_seed": [...]}, ...]
     """
@@ -164,7 +209,15 @@ def scan(base: dict, name: str, values: Sequence[float], objective: str, ensembl
 def band_of(base: dict, band: Optional[Sequence]) -> tuple:
     """(base options per drive point, weights): ``band`` lists drive points as dicts of
     cavity_scene's drive options (frequency and one of velocity, amplitude, gamma) with a
-    ``weight``; None: the base's drive alone."""
+    ``weight``; None: the base's drive alone.
+
+    Args:
+      base: :func:`granjax.cavity_scene`'s keyword arguments of the base design.
+      band: the drive points (Hz; cm/s, cm or Gamma), each with an optional ``weight`` (1).
+
+    Returns:
+      (list of keyword arguments, list of weights); an empty band: SceneError.
+    """
     if band is None:
         return [base], [1.0]
     if not band:
@@ -227,7 +280,16 @@ def design_cavity(base: dict, params: Sequence[str], bounds: dict, *, objective:
 
 def widened_corners(names, lo, hi, rel_step=None) -> list:
     """Every corner of the bounds' box widened by the central differences' steps (a member at a
-    bound lies a step beyond it), as {name: value} dicts: the extremes an estimate can reach."""
+    bound lies a step beyond it), as {name: value} dicts: the extremes an estimate can reach.
+
+    Args:
+      names: the design parameters.
+      lo, hi: their lower and upper bounds, in the parameters' units.
+      rel_step: {name: relative difference step} (default :data:`DEFAULT_REL_STEP`).
+
+    Returns:
+      the 2^len(names) corners, each {name: value}.
+    """
     import itertools
 
     steps = [(rel_step or {}).get(n, DEFAULT_REL_STEP[n]) for n in names]
@@ -238,7 +300,17 @@ def widened_corners(names, lo, hi, rel_step=None) -> list:
 def check_corners(points, names, lo, hi, ensemble: Ensemble, rel_step=None) -> None:
     """Make every seed's scene at every widened corner (:func:`widened_corners`) at every drive
     point: a fill that cannot be placed there (or any other refusal) is refused before any
-    compute rather than iterations into the design."""
+    compute rather than iterations into the design.
+
+    Args:
+      points: the drive points' keyword arguments (:func:`band_of`).
+      names, lo, hi: the design parameters and their bounds.
+      ensemble: the seeds.
+      rel_step: {name: relative difference step} (default :data:`DEFAULT_REL_STEP`).
+
+    Raises:
+      SceneError: a scene that cannot be made, with the corner and seed.
+    """
     for p in points:
         for corner in widened_corners(names, lo, hi, rel_step):
             for seed in ensemble.seeds:
@@ -251,7 +323,16 @@ def check_corners(points, names, lo, hi, ensemble: Ensemble, rel_step=None) -> N
 
 
 def checked_bounds(names, bounds: dict, start: dict) -> tuple:
-    """(lower, upper) lists, the start inside them, else a SceneError before any compute."""
+    """(lower, upper) lists, the start inside them, else a SceneError before any compute.
+
+    Args:
+      names: the design parameters.
+      bounds: {name: (lo, hi)}, 0 < lo < hi, in the parameters' units.
+      start: {name: value}, the start design.
+
+    Returns:
+      (lower bounds, upper bounds) in ``names``' order.
+    """
     if set(bounds) != set(names):
         raise SceneError(f"give bounds (lo, hi) for each of {', '.join(names)}", field="bounds")
     lo, hi = [float(bounds[n][0]) for n in names], [float(bounds[n][1]) for n in names]
@@ -266,7 +347,19 @@ def checked_bounds(names, bounds: dict, start: dict) -> tuple:
 def confirm(base: dict, baseline: dict, optimum: dict, objective: str, ensemble: Ensemble) -> dict:
     """The optimum against the baseline by forward runs on the ensemble's (fresh) seeds, both
     designs of a seed in one batch: their means and standard errors, and the gain
-    optimum / baseline with its standard error (delta method, the seeds' paired covariance)."""
+    optimum / baseline with its standard error (delta method, the seeds' paired covariance).
+
+    Args:
+      base: :func:`granjax.cavity_scene`'s keyword arguments.
+      baseline, optimum: the two designs, {name: value}.
+      objective: one of :data:`OBJECTIVES`.
+      ensemble: the fresh seeds and the cycles.
+
+    Returns:
+      {"baseline", "optimum", "baseline_objective", "baseline_stderr", "optimum_objective",
+      "optimum_stderr", "gain", "gain_stderr", "seeds", "per_seed"}; fewer than 2 seeds that ran
+      through both designs: SceneError.
+    """
     scenes = [cavity_scene(**member_options(base, d), seed=s) for s in ensemble.seeds for d in (baseline, optimum)]
     f = Runner().values(scenes, objective, ensemble).reshape(len(ensemble.seeds), 2)
     f = f[np.all(np.isfinite(f), 1)]

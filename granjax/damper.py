@@ -104,7 +104,19 @@ def _axis(params) -> str:
 def response_of(amplitude, frequency, g, axis, grain_mass, f_s, f_c, mean_force, contact_power, max_overlap,
                 cycles) -> ContainerResponse:
     """The measures from the force's first harmonic (F_s, F_c) and mean, the contacts'
-    dissipated power and the run's deepest overlap (the formulas of this module's docstring)."""
+    dissipated power and the run's deepest overlap (the formulas of this module's docstring).
+
+    Args:
+      amplitude, frequency, g, axis: the drive's A (cm), f (Hz), gravity (cm/s^2) and axis.
+      grain_mass: M, the grains' total mass, g.
+      f_s, f_c, mean_force: the force's harmonics and its mean over the window, dyn.
+      contact_power: the contacts' mean dissipated power, erg/s.
+      max_overlap: the deepest xi / (R_i + R_j) of the run.
+      cycles: the window's length, cycles.
+
+    Returns:
+      the :class:`ContainerResponse`.
+    """
     omega = 2.0 * math.pi * frequency
     accel = amplitude * omega**2
     m_real, m_loss = -f_s / accel, f_c / accel

@@ -44,7 +44,15 @@ FRESH_SEED = 10_000  # the confirmation's seeds, given as a count: 10000, 10001,
 
 
 def at_design(starts, values: dict) -> list:
-    """The starts (spun-up beds) with the design parameters set to ``values``."""
+    """The starts (spun-up beds) with the design parameters set to ``values``.
+
+    Args:
+      starts: the beds' scenes.
+      values: {parameter: value} (:func:`granjax.build.with_parameter`'s names and units).
+
+    Returns:
+      the changed scenes, in ``starts``' order.
+    """
     out = []
     for s in starts:
         for name, v in values.items():
@@ -109,7 +117,16 @@ def objective_estimator(starts, names, objective: str = "damping", *, ensemble: 
 
 
 def default_bounds(starts, names, spread: float = 0.2) -> dict:
-    """(1 - spread, 1 + spread) times each parameter's baseline value."""
+    """(1 - spread, 1 + spread) times each parameter's baseline value.
+
+    Args:
+      starts: the beds' scenes (the first gives the baseline).
+      names: the design parameters.
+      spread: the relative half-width.
+
+    Returns:
+      {name: (lo, hi)}, in the parameters' units.
+    """
     return {n: ((1 - spread) * parameter_value(starts[0], n), (1 + spread) * parameter_value(starts[0], n))
             for n in names}
 
@@ -172,7 +189,15 @@ def design(frequency: float = 20.0, velocity: float = 300.0, params=("box_side",
 
 def fresh_ensemble(ensemble: Ensemble, confirm_seeds) -> Ensemble:
     """The confirmation's runs: ``confirm_seeds`` fresh seeds (a count: :data:`FRESH_SEED`,
-    FRESH_SEED + 1, ...; or the seeds themselves) with ``ensemble``'s cycles."""
+    FRESH_SEED + 1, ...; or the seeds themselves) with ``ensemble``'s cycles.
+
+    Args:
+      ensemble: the design's :class:`granjax.Ensemble`.
+      confirm_seeds: a count or the seeds.
+
+    Returns:
+      the :class:`granjax.Ensemble` (fewer than 2 distinct seeds: SceneError).
+    """
     seeds = [FRESH_SEED + k for k in range(confirm_seeds)] if isinstance(confirm_seeds, int) else confirm_seeds
     try:
         return dataclasses.replace(ensemble, seeds=seeds)
@@ -195,7 +220,15 @@ def _checked_bounds(names, baseline, bounds):
 
 def scene_options(scene, scene_kw) -> dict:
     """The scene options of a design as stored with it: the grains, the dtype and every other
-    option given (plain JSON values)."""
+    option given (plain JSON values).
+
+    Args:
+      scene: the base scene.
+      scene_kw: the scene options given.
+
+    Returns:
+      {option: value}, values that are not plain numbers, strings or None as their repr.
+    """
     options = {k: (v if isinstance(v, (int, float, str, bool)) or v is None else repr(v))
                for k, v in sorted(scene_kw.items())}
     options.update(n_grains=int(scene.n_grains), dtype=str(scene.config.dtype))
