@@ -149,7 +149,17 @@ def checked_table(table: dict) -> dict:
 def impact_scenes(speeds, angles, *, radius: float = 1.0, density: float = PAPER_DENSITY,
                   modulus: float = PAPER_MODULUS, friction: bool = True):
     """(config, stacked params, stacked states, n_steps): two disks of ``radius`` per impact,
-    as :func:`granjax.collide_pair` sets them up, dt = t_c / STEPS_PER_CONTACT at ``modulus``."""
+    as :func:`granjax.collide_pair` sets them up, dt = t_c / STEPS_PER_CONTACT at ``modulus``.
+
+    Args:
+      speeds, angles: the impacts' relative speeds (cm/s) and angles from head-on (degrees).
+      radius, density: the disks' radius (cm) and areal density (g/cm^2).
+      modulus: Y/(1-nu^2), dyn/cm^2, for the time steps.
+      friction: whether the shear force acts.
+
+    Returns:
+      (Config, Params and State stacked over the impacts, the steps of the rollout).
+    """
     require_x64("calibration")
     m = density * math.pi * radius**2
     m_eff, r_eff, contact = m / 2, radius / 2, 2 * radius
@@ -221,10 +231,17 @@ def collision_model(speeds, angles=None, *, radius: float = 1.0, density: float 
     """A pure jitted function ``model(material) -> outcome`` of the impacts at ``speeds``
     (cm/s) and ``angles`` (degrees, default head-on).
 
-    ``material``: a dict with gamma_n, modulus, gamma_s, mu (arrays or floats). The outcome:
-    arrays over impacts of ``e_n``, ``e_t`` (NaN head-on), ``contact_time`` and ``ended``.
     Differentiable (jax.grad, jax.jacfwd) in the material; the time steps are fixed from
-    ``modulus`` (the starting guess)."""
+    ``modulus`` (the starting guess).
+
+    Args:
+      speeds, angles: the impacts' relative speeds (cm/s) and angles (degrees, None: head-on).
+      radius, density, modulus, friction: the disks' (cm, g/cm^2, dyn/cm^2), as :func:`impact_scenes`.
+
+    Returns:
+      ``model``: a dict with gamma_n, modulus, gamma_s, mu (arrays or floats) -> arrays over
+      impacts of ``e_n``, ``e_t`` (NaN head-on), ``contact_time`` (s) and ``ended``.
+    """
     speeds = np.asarray(speeds, np.float64).reshape(-1)
     angles = np.zeros_like(speeds) if angles is None else np.asarray(angles, np.float64).reshape(-1)
     config, params_b, state_b, n_steps = impact_scenes(speeds, angles, radius=radius, density=density,
@@ -262,12 +279,18 @@ def calibrate(table, fit=("gamma_n", "modulus"), *, start: Optional[dict] = None
               density: float = PAPER_DENSITY, iterations: int = ITERATIONS) -> dict:
     """Fit the material to measured impacts; returns values, standard errors, covariance.
 
-    ``table``: a dict of arrays or a CSV path (:func:`read_table`): speed (cm/s), e_n,
-    optional contact_time (s), angle (degrees) and e_t. ``fit``: names among gamma_n, modulus,
-    gamma_s, mu; the rest stay at ``start`` (default: the paper's material). The disks are of
-    ``radius`` and areal ``density``. Returns ``values``, ``stderr``, ``covariance`` (in the
-    order of ``fit``), ``residual_rms``, ``iterations``, ``converged`` (the minimiser stopped by its
-    own criterion, every contact of the fit ended and the covariance is finite).
+    Args:
+      table: a dict of arrays or a CSV path (:func:`read_table`): speed (cm/s), e_n,
+        optional contact_time (s), angle (degrees) and e_t.
+      fit: names among gamma_n, modulus, gamma_s, mu; the rest stay at ``start``.
+      start: material constants to start from (default: the paper's material).
+      radius, density: the disks' radius (cm) and areal density (g/cm^2).
+      iterations: the minimiser's most iterations.
+
+    Returns:
+      ``values``, ``stderr``, ``covariance`` (in the order of ``fit``), ``residual_rms``,
+      ``iterations``, ``converged`` (the minimiser stopped by its own criterion, every contact of
+      the fit ended and the covariance is finite), and the fixed constants.
     """
     table = read_table(table) if isinstance(table, (str, bytes)) or hasattr(table, "__fspath__") else \
         checked_table(table)
@@ -330,7 +353,14 @@ def doubts(result: dict) -> list:
 
 def starting_material(start: Optional[dict], fit) -> dict:
     """The paper's material updated by ``start``, every value checked as a scene's material is
-    (:func:`granjax.build.finite`); a fitted value must be positive (the fit is in log theta)."""
+    (:func:`granjax.build.finite`); a fitted value must be positive (the fit is in log theta).
+
+    Args:
+      start, fit: {constant: value} (CGS) or None; the names fitted.
+
+    Returns:
+      {gamma_n, modulus, gamma_s, mu: value}.
+    """
     base = {"gamma_n": PAPER_GAMMA_N, "modulus": PAPER_MODULUS, "gamma_s": PAPER_GAMMA_S, "mu": PAPER_MU}
     unknown = sorted(set(start or {}) - set(base))
     if unknown:

@@ -281,7 +281,15 @@ def _record(record) -> "Record":
 def plan_by_cycles(scenes: Sequence[Scene], cycles, per_cycle: int = 1) -> tuple:
     """(chunks, record_every): ``per_cycle`` chunks a drive cycle of every member (a snapshot
     can follow each), ``records_per_cycle`` rows a cycle; chunks is a list of
-    (n_records, every (B,))."""
+    (n_records, every (B,)).
+
+    Args:
+      scenes: the batch's members (driven, the automatic dt, one ``records_per_cycle``).
+      cycles, per_cycle: whole drive cycles; chunks a cycle (dividing records_per_cycle).
+
+    Returns:
+      (chunks, (B,) int32 steps between records).
+    """
     cycles = _whole("cycles", cycles)
     per = _whole("per_cycle", per_cycle, field="per_cycle")
     rpc = {s.records_per_cycle for s in scenes}
@@ -302,7 +310,15 @@ def plan_by_cycles(scenes: Sequence[Scene], cycles, per_cycle: int = 1) -> tuple
 def plan_by_steps(scenes: Sequence[Scene], steps, record_every=None, chunk_steps=None) -> tuple:
     """(chunks, record_every): ``steps`` steps of every member, a row every ``record_every``
     (default: ``records_per_cycle`` rows a drive cycle where a cycle is whole, else every 50
-    steps), chunks of ``chunk_steps`` (default: one drive cycle, else 50 records)."""
+    steps), chunks of ``chunk_steps`` (default: one drive cycle, else 50 records).
+
+    Args:
+      scenes: the batch's members.
+      steps, record_every, chunk_steps: whole numbers of steps.
+
+    Returns:
+      (chunks, (B,) int32 steps between records).
+    """
     steps = _whole("steps", steps)
     spc = scenes[0].steps_per_cycle if all(s.steps_per_cycle == scenes[0].steps_per_cycle for s in scenes) else 0
     rpc = scenes[0].records_per_cycle
@@ -440,7 +456,14 @@ def run(scene: Scene, *, steps=None, cycles=None, state: Optional[State] = None,
 
 def raise_failure(scene: Scene, failure: MemberFailure):
     """Re-run from the failed chunk's start to the step before the fault; raise
-    :class:`granjax.SimulationError` with that state."""
+    :class:`granjax.SimulationError` with that state.
+
+    Args:
+      scene, failure: the member's scene and its :class:`MemberFailure`.
+
+    Raises:
+      SimulationError: always, the last good state attached.
+    """
     config, params = scene.config, scene.params
     good = failure.start
     n_good = failure.step - 1 - int(good.step)

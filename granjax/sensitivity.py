@@ -65,7 +65,13 @@ DEFAULT_ENSEMBLE = Ensemble(seeds=8, settle=DEFAULT_DISCARD, average=4, spinup=1
 
 
 def parameter_value(scene: Scene, name: str) -> float:
-    """The current value of parameter ``name`` in ``scene`` (radius_scale: 1)."""
+    """The current value of parameter ``name`` in ``scene`` (radius_scale: 1).
+
+    Args:
+      scene, name: the scene; a parameter of :data:`PARAMETERS`.
+
+    Returns:
+      its value, in its unit (CGS)."""
     check_names([name])
     if name == "radius_scale":
         return 1.0
@@ -88,7 +94,13 @@ def check_names(names) -> tuple:
 
 def at_state(scene: Scene, state) -> Scene:
     """``scene`` starting from ``state``'s disks (a spun-up bed). A run from it starts at t = 0,
-    which after whole drive cycles is the same drive phase."""
+    which after whole drive cycles is the same drive phase.
+
+    Args:
+      scene, state: the scene; the :class:`granjax.State` whose disks it takes.
+
+    Returns:
+      the :class:`granjax.Scene`."""
     return scene.replace(position=np.asarray(state.position, np.float64),
                          velocity=np.asarray(state.velocity, np.float64),
                          spin=np.asarray(state.spin, np.float64))
@@ -96,7 +108,13 @@ def at_state(scene: Scene, state) -> Scene:
 
 def members(start: Scene, names: Sequence[str], steps: dict) -> list:
     """The 2 P + 1 scenes of one seed: the base, then theta + h and theta - h of each parameter
-    (absolute steps ``steps[name]``), all from ``start``'s disks."""
+    (absolute steps ``steps[name]``), all from ``start``'s disks.
+
+    Args:
+      start, names, steps: the seed's bed; the P parameters; {name: h}, in their units.
+
+    Returns:
+      the list of scenes."""
     out = [start]
     for name in names:
         theta = parameter_value(start, name)
@@ -194,7 +212,13 @@ def central_estimates(b, steps: dict, names: Sequence[str], theta: dict) -> dict
     Per seed (b(+h) - b(-h)) / (2 h); the mean over seeds and its standard error
     std(ddof=1) / sqrt(K); the elasticity theta / <b_0> d b / d theta; the curvature
     (b(+h) + b(-h) - 2 b_0) / h^2 with its standard error.
-    """
+
+    Args:
+      b: the table of damping rates, 1/s.
+      steps, names, theta: {name: h}, the P parameters in the table's order, {name: base value}.
+
+    Returns:
+      {"damping", "damping_stderr", "sensitivity": {name: {"value", "stderr", "elasticity", ...}}}."""
     b = np.asarray(b, np.float64)
     k = b.shape[0]
     if b.ndim != 2 or b.shape[1] != 2 * len(names) + 1:
@@ -228,7 +252,15 @@ def central_estimates(b, steps: dict, names: Sequence[str], theta: dict) -> dict
 
 def spun_up(frequency: float, velocity: float, seeds: Sequence[int], spinup: int, **scene_kw) -> list:
     """One scene per seed whose disks are the bed after ``spinup`` cycles at the base
-    parameters from the standard fluidized start (``paper_scene(seed=s)``)."""
+    parameters from the standard fluidized start (``paper_scene(seed=s)``).
+
+    Args:
+      frequency, velocity: the drive, Hz and cm/s (A omega).
+      seeds, spinup: the seeds; the cycles each bed runs (0: the fresh start).
+      scene_kw: further :func:`granjax.paper_scene` options.
+
+    Returns:
+      the scenes, in ``seeds``' order."""
     starts = []
     for s in seeds:
         scene = paper_scene(frequency, velocity, seed=int(s), **scene_kw)
@@ -237,7 +269,13 @@ def spun_up(frequency: float, velocity: float, seeds: Sequence[int], spinup: int
 
 
 def steps_for(starts: Sequence[Scene], names, rel_step) -> dict:
-    """Absolute steps h per parameter from relative ones (a number for all, or a dict)."""
+    """Absolute steps h per parameter from relative ones (a number for all, or a dict).
+
+    Args:
+      starts, names, rel_step: the beds (the first gives theta); the parameters; h / theta (None: the defaults).
+
+    Returns:
+      {name: h}, in the parameters' units."""
     out = {}
     for name in names:
         rel = rel_step.get(name, DEFAULT_REL_STEP[name]) if isinstance(rel_step, dict) else (
@@ -335,11 +373,16 @@ def window_damping(config, params, state, n_steps: int, chunk: int = 150) -> dic
     """b over a window of ``n_steps`` steps from ``state`` (pure; jit, jvp and grad apply).
 
     The run is ``jax.checkpoint``ed chunks of ``chunk`` steps (reverse mode stores one state a
-    chunk, not one a step). Returns ``damping`` (dissipated power / (2 <sum m v^2>), container
-    frame), ``overflow`` (a neighbour list overflowed: contacts were dropped, the value is
-    wrong) and ``fault_code`` (the step's fault bits). Only short windows give a meaningful
-    derivative: see :func:`check_ad_window`.
-    """
+    chunk, not one a step). Only short windows give a meaningful derivative: see
+    :func:`check_ad_window`.
+
+    Args:
+      config, params, state: the scene's and the window's start state.
+      n_steps, chunk: the window's and a checkpointed chunk's steps.
+
+    Returns:
+      ``damping`` (dissipated power / (2 <sum m v^2>), container frame, 1/s), ``overflow`` (a neighbour
+      list overflowed: contacts were dropped, the value is wrong) and ``fault_code`` (the step's fault bits)."""
     n_chunks, rest = divmod(int(n_steps), int(chunk))
 
     def steps(s, n):
@@ -366,9 +409,16 @@ def lyapunov_growth(scene: Scene, state=None, *, param: str = "gamma_n", cycles:
 
     Forward mode (``jax.jvp``) through ``cycles`` drive cycles split into ``samples`` segments;
     the rate is the least-squares slope of log |tangent| against time over the second half of
-    the samples (after the initial transient). Returns ``rate`` (1/s), ``efolds_per_cycle``,
-    ``horizon_cycles`` (:data:`AD_HORIZON_EFOLDS` / e-folds a cycle), the times and norms.
-    """
+    the samples (after the initial transient).
+
+    Args:
+      scene, state: a driven scene with the automatic dt; the start (None: its own).
+      param: the scalar of Params theta (gamma_n, mu, amplitude, ...).
+      cycles, samples: the rollout's drive cycles and its segments (>= 4).
+
+    Returns:
+      ``rate`` (1/s), ``efolds_per_cycle``, ``horizon_cycles`` (:data:`AD_HORIZON_EFOLDS` / e-folds a cycle),
+      the times (s) and norms."""
     if param not in ("amplitude", "frequency", "gamma_n", "gamma_s", "mu", "modulus", "box_side", "wall_radius"):
         raise SceneError(f"lyapunov_growth: {param!r} is not a scalar of Params")
     if not scene.steps_per_cycle:
@@ -401,7 +451,14 @@ def lyapunov_growth(scene: Scene, state=None, *, param: str = "gamma_n", cycles:
 def check_ad_window(scene: Scene, n_steps: int, rate: float, *, horizon_efolds: float = AD_HORIZON_EFOLDS) -> float:
     """Refuse (SceneError) an AD window of ``n_steps`` whose tangent would grow more than
     ``horizon_efolds`` e-folds at the measured ``rate`` (1/s, :func:`lyapunov_growth`), past
-    which AD and finite differences part. Returns the window's e-folds."""
+    which AD and finite differences part.
+
+    Args:
+      scene, n_steps: the scene (its dt) and the window's steps.
+      rate, horizon_efolds: the tangent's growth (1/s) and the e-folds allowed.
+
+    Returns:
+      the window's e-folds."""
     efolds = float(n_steps) * float(scene.params.dt) * float(rate)
     if not math.isfinite(efolds) or efolds > horizon_efolds:
         cycles = n_steps / scene.steps_per_cycle if scene.steps_per_cycle else float("nan")
@@ -416,8 +473,15 @@ def ad_window_sensitivity(scene: Scene, state, n_steps: int, param: str = "gamma
     """d b / d theta over a short window by forward-mode AD, refused past the AD horizon.
 
     The frozen-state partial derivative: what b over these ``n_steps`` steps does when theta
-    changes and the bed's state at the start is held. ``rate``: the tangent growth (1/s),
-    measured by :func:`lyapunov_growth` when not given."""
+    changes and the bed's state at the start is held.
+
+    Args:
+      scene, state, n_steps: the scene, the window's start state and its steps.
+      param: the scalar of Params theta.
+      rate: the tangent growth (1/s), measured by :func:`lyapunov_growth` when not given.
+
+    Returns:
+      ``damping`` (1/s), ``value`` (d b / d theta), ``efolds``, ``rate``; an overflow or fault: SimulationError."""
     if rate is None:
         rate = lyapunov_growth(scene, state, param=param)["rate"]
     efolds = check_ad_window(scene, n_steps, rate)
