@@ -105,7 +105,16 @@ def _attr(f, name):
 def load_snapshots(path, *, which="snapshots") -> Snapshots:
     """The snapshots of a run file, or its ``"final"`` or ``"initial"`` state as one snapshot.
 
-    Raises :class:`granjax.SceneError` (one line) when the file has none.
+    Args:
+      path: the run file (granjax run --snapshots).
+      which: "snapshots", "final" or "initial".
+
+    Returns:
+      the :class:`Snapshots`.
+
+    Raises:
+      SceneError: no such file, or a file without what ``which`` asks (one line).
+      FileError: a damaged run file.
     """
     path = os.fspath(path)
     if not os.path.exists(path):
@@ -144,7 +153,14 @@ def _read_snapshots(f, path, which) -> Snapshots:
 
 
 def output_path(run_path, fmt: str, out=None) -> str:
-    """Where an export goes: ``out``, or the run file's name with the format's suffix."""
+    """Where an export goes: ``out``, or the run file's name with the format's suffix.
+
+    Args:
+      run_path, fmt, out: the run file; a key of :data:`FORMATS`; the path asked (None: beside it).
+
+    Returns:
+      the path, a str.
+    """
     if fmt not in FORMATS:
         raise SceneError(f"unknown export format {fmt!r}: choose one of {', '.join(FORMATS)}")
     if out is not None:
@@ -153,7 +169,15 @@ def output_path(run_path, fmt: str, out=None) -> str:
 
 
 def export(run_path, fmt: str = "xdmf", out=None, **kwargs) -> str:
-    """Write ``fmt`` ("xdmf" or "extxyz") for a run file; return the path written."""
+    """Write ``fmt`` ("xdmf" or "extxyz") for a run file; return the path written.
+
+    Args:
+      run_path, fmt, out: the run file; "xdmf" or "extxyz"; the output (None: beside the run file).
+      kwargs: the writer's options (:func:`write_extxyz`'s ``frame``, ``walls``).
+
+    Returns:
+      the path written.
+    """
     out = output_path(run_path, fmt, out)
     writer = {"xdmf": write_xdmf, "extxyz": write_extxyz}[fmt]
     return writer(run_path, out, **kwargs)
@@ -229,9 +253,16 @@ def xdmf_tree(snaps: "Snapshots") -> ET.ElementTree:
 def write_xdmf(run_path, out=None) -> str:
     """An XDMF file of a run file's snapshots, self-contained (the arrays as XML text); returns its path.
 
-    ``out`` defaults to the run file with the suffix ``.xdmf``. Every snapshot is a spatial
-    collection of two Polyvertex grids, ``grains`` and ``walls``, at its ``Time``; the values
-    are written as the shortest decimals that read back to the stored numbers.
+    Every snapshot is a spatial collection of two Polyvertex grids, ``grains`` and ``walls``, at
+    its ``Time``; the values are written as the shortest decimals that read back to the stored
+    numbers.
+
+    Args:
+      run_path: the run file.
+      out: where to write (None: the run file with the suffix ``.xdmf``).
+
+    Returns:
+      the path written.
     """
     run_path = os.fspath(run_path)
     out = output_path(run_path, "xdmf", out)
@@ -306,9 +337,15 @@ def write_extxyz(run_path, out=None, *, frame: str = "container", walls: bool = 
     """Every snapshot of a run file as an extended-XYZ frame, in one file that OVITO and ASE read
     as a trajectory; returns its path.
 
-    ``frame``: "container" (as stored; the box fixed at [0, L]^2) or "lab" (x shifted by
-    x(t) = A sin(omega t), x-velocities by x'(t), the box's ``Origin`` moving with it).
-    ``walls``: also write the wall disks (species ``SPECIES["wall"]``, ids after the grains').
+    Args:
+      run_path: the run file.
+      out: where to write (None: the run file with the suffix ``.xyz``).
+      frame: "container" (as stored; the box fixed at [0, L]^2) or "lab" (x shifted by
+        x(t) = A sin(omega t), x-velocities by x'(t), the box's ``Origin`` moving with it).
+      walls: also write the wall disks (species ``SPECIES["wall"]``, ids after the grains').
+
+    Returns:
+      the path written.
     """
     if frame not in ("container", "lab"):
         raise SceneError(f"frame must be 'container' or 'lab', got {frame!r}")
@@ -326,7 +363,17 @@ def write_extxyz(run_path, out=None, *, frame: str = "container", walls: bool = 
 def scene_snapshots(scene, time, step, position, velocity, spin, *, path="<memory>",
                     source="snapshots") -> Snapshots:
     """S states (``time`` (S,), ``step`` (S,), ``position`` (S, N, 2), ...) of ``scene``'s disks
-    as :class:`Snapshots`: radii, walls and drive from the scene."""
+    as :class:`Snapshots`: radii, walls and drive from the scene.
+
+    Args:
+      scene: the run's scene.
+      time, step: (S,) times (s) and step counts.
+      position, velocity, spin: (S, N, 2) cm, (S, N, 2) cm/s, (S, N) rad/s, container frame.
+      path, source: the names the snapshots carry (where from; which states).
+
+    Returns:
+      the :class:`Snapshots`.
+    """
     p = scene.params
     return Snapshots(path, np.asarray(time, np.float64).reshape(-1), np.asarray(step).reshape(-1),
                      np.asarray(position), np.asarray(velocity), np.asarray(spin),
@@ -344,7 +391,15 @@ def snapshots_of(result) -> Snapshots:
 
 
 def as_snapshots(source, which="snapshots") -> Snapshots:
-    """A :class:`Snapshots` from a run file's path, a :class:`granjax.RunResult` or a Snapshots."""
+    """A :class:`Snapshots` from a run file's path, a :class:`granjax.RunResult` or a Snapshots.
+
+    Args:
+      source: the path, the result or the snapshots.
+      which: for a path, :func:`load_snapshots`' ``which``.
+
+    Returns:
+      the :class:`Snapshots`.
+    """
     if isinstance(source, Snapshots):
         return source
     if hasattr(source, "snapshots") and hasattr(source, "scene"):

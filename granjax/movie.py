@@ -83,7 +83,16 @@ def _check_quantity(quantity):
 
 
 def quantity_values(snaps: Snapshots, quantity: str) -> np.ndarray:
-    """(S, N) values of ``quantity`` (a key of :data:`QUANTITIES`) per snapshot and grain."""
+    """(S, N) values of ``quantity`` (a key of :data:`QUANTITIES`) per snapshot and grain.
+
+    Args:
+      snaps: the run's :class:`granjax.export.Snapshots`.
+      quantity: speed, vx (cm/s, container frame; ``_lab``: lab frame), vy (cm/s), spin (rad/s)
+        or radius (cm).
+
+    Returns:
+      (S, N) float64 array, in the quantity's unit.
+    """
     _check_quantity(quantity)
     v = snaps.lab_velocity() if quantity.endswith("_lab") else snaps.velocity
     v = np.asarray(v, np.float64)
@@ -100,7 +109,16 @@ def quantity_values(snaps: Snapshots, quantity: str) -> np.ndarray:
 
 def colour_norm(values, quantity: str, vmin=None, vmax=None):
     """A fixed colour scale for every frame: [0, 99th percentile] for a magnitude, symmetric
-    about 0 for a signed quantity, unless ``vmin`` / ``vmax`` are given."""
+    about 0 for a signed quantity, unless ``vmin`` / ``vmax`` are given.
+
+    Args:
+      values: every frame's values (:func:`quantity_values`).
+      quantity: their key of :data:`QUANTITIES`.
+      vmin, vmax: the scale's ends, in the quantity's unit (None: from the values).
+
+    Returns:
+      a matplotlib ``Normalize``.
+    """
     from matplotlib.colors import Normalize
 
     signed = QUANTITIES[quantity][1]
@@ -247,7 +265,16 @@ def _gif_writer(fps):
 def movie_writer(out, fps: float):
     """(path, writer, name) for ``out``: FFMpegWriter for .mp4 where an ffmpeg is found (else a
     .gif beside it, with a warning), PillowWriter for .gif; any other suffix is refused. The
-    writers are told their format, so they may write to any name (:func:`granjax.files.atomic_file`)."""
+    writers are told their format, so they may write to any name (:func:`granjax.files.atomic_file`).
+
+    Args:
+      out: the movie's path (.mp4 or .gif).
+      fps: frames per second, > 0.
+
+    Returns:
+      (the path written, the matplotlib writer, "ffmpeg" or "pillow"); a bad suffix, fps or
+      folder: SceneError.
+    """
     path = movie_path(out)
     if not (fps > 0):
         raise SceneError(f"fps must be positive, got {fps!r}")

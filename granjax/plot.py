@@ -24,6 +24,14 @@ OTHER_MARKERS = "vphP*X8"
 
 
 def new_figure(width=6.0, height=4.5):
+    """A matplotlib Figure on the Agg canvas (no display, no pyplot state).
+
+    Args:
+      width, height: its size, inches.
+
+    Returns:
+      the Figure.
+    """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -34,7 +42,14 @@ def new_figure(width=6.0, height=4.5):
 
 def save_figure(fig, path):
     """Save as PNG under a temporary name and rename (:func:`granjax.files.atomic_binary`): an
-    existing figure is replaced only by a whole new one."""
+    existing figure is replaced only by a whole new one.
+
+    Args:
+      fig, path: the figure; the PNG's path (its folder is made).
+
+    Returns:
+      the figure.
+    """
     from .files import atomic_binary
 
     folder = os.path.dirname(os.path.abspath(os.fspath(path)))
@@ -44,6 +59,14 @@ def save_figure(fig, path):
 
 
 def add_legend(ax, **kwargs):
+    """A legend on ``ax`` where something drawn has a label.
+
+    Args:
+      ax, kwargs: the axes; matplotlib's legend options.
+
+    Returns:
+      None.
+    """
     if ax.get_legend_handles_labels()[0]:  # nothing drawn (every point failed): no legend
         ax.legend(**kwargs)
 
@@ -97,10 +120,17 @@ def _by_frequency(cols):
 def velocity_field(field: dict, path, *, title=None, ax=None):
     """Quiver plot of a cycle-averaged velocity field (Fig. 1), container frame.
 
-    ``field`` is the dict of :func:`granjax.observables.velocity_field` (``vx``, ``vy`` on a
-    cells x cells grid, row index y; ``x``, ``y`` cell centres in cm;
-    ``max_collective_velocity``). Arrows share one scale: the longest, V, spans 1.5 cells.
-    With ``ax`` the arrows go there and nothing is saved (``path`` may be None).
+    Arrows share one scale: the longest, V, spans 1.5 cells.
+
+    Args:
+      field: the dict of :func:`granjax.observables.velocity_field` (``vx``, ``vy`` in cm/s on a
+        cells x cells grid, row index y; ``x``, ``y`` cell centres in cm; ``max_collective_velocity``).
+      path: the PNG's path.
+      title: the panel's title (None: V in cm/s).
+      ax: axes to draw on; then nothing is saved (``path`` may be None).
+
+    Returns:
+      the Figure.
     """
     fig = None
     if ax is None:
@@ -129,7 +159,16 @@ def velocity_field(field: dict, path, *, title=None, ax=None):
 
 def velocity_fields(fields, titles, path, *, columns=None):
     """Panels of velocity fields side by side (Fig. 1 (a)-(e)); ``fields[k]`` may be None
-    (a failed point: the panel says so)."""
+    (a failed point: the panel says so).
+
+    Args:
+      fields, titles: :func:`velocity_field`'s fields (or None) and the panels' titles.
+      path: the PNG's path.
+      columns: panels a row (None: up to 5).
+
+    Returns:
+      the Figure.
+    """
     n = len(fields)
     if n == 0:
         raise ValueError("velocity_fields needs at least one field")
@@ -150,9 +189,17 @@ def velocity_fields(fields, titles, path, *, columns=None):
 
 def collective_velocity(points, path, *, critical=None, max_mismatch=0.1):
     """V (longest cycle-averaged arrow) over A omega per frequency, log-log (Fig. 2).
-    ``critical`` (cm/s), when given, is drawn as a dotted vertical line. Points whose two
-    dissipation estimates differ by more than ``max_mismatch`` (the bed not yet steady) are
-    drawn pale, joined by a dotted line."""
+    Points whose two dissipation estimates differ by more than ``max_mismatch`` (the bed not yet
+    steady) are drawn pale, joined by a dotted line.
+
+    Args:
+      points, path: the sweep's points (dicts, or a dict of columns); the PNG's path.
+      critical: the onset A omega (cm/s), when given drawn as a dotted vertical line.
+      max_mismatch: the relative mismatch above which a point is not steady.
+
+    Returns:
+      the Figure.
+    """
     cols = _columns(points)
     fig = new_figure()
     ax = fig.add_subplot()
@@ -181,9 +228,16 @@ def damping(points, path, *, x="velocity", fit=None, L=PAPER_BOX, g=GRAVITY):
     """b over A omega (``x="velocity"``, Fig. 3a) or over Gamma (``x="gamma"``, Fig. 3b),
     log-log, one symbol per frequency: open = fast cooling, filled = slow cooling.
 
-    ``fit`` (the dict of :func:`granjax.fit.fit_laws`) adds the fitted lines: over A omega the
-    gas law (+1 slope), the liquid law (-1 slope) and their sum (solid); over Gamma the sum for
-    each frequency, A omega = Gamma g / omega, in that frequency's colour.
+    Args:
+      points, path: the sweep's points (dicts, or a dict of columns); the PNG's path.
+      x: "velocity" or "gamma".
+      fit: the dict of :func:`granjax.fit.fit_laws`, adding the fitted lines: over A omega the
+        gas law (+1 slope), the liquid law (-1 slope) and their sum (solid); over Gamma the sum for
+        each frequency, A omega = Gamma g / omega, in that frequency's colour.
+      L, g: the box side (cm) and gravity (cm/s^2) of the laws.
+
+    Returns:
+      the Figure.
     """
     from .fit import combined_law, gas_law, liquid_law
 
@@ -240,7 +294,14 @@ def damper(points, path):
     """What the container feels against the drive (docs/damper.md): the loss factor eta =
     eta = M'' / M (left) and |M*| / M (right) over Gamma, log-log, one series per frequency, ok
     points whose value is positive and finite only, with the standard error of a seed
-    ensemble's mean (``loss_factor_stderr``, ``mass_ratio_stderr``) where there is one."""
+    ensemble's mean (``loss_factor_stderr``, ``mass_ratio_stderr``) where there is one.
+
+    Args:
+      points, path: the points (dicts, or a dict of columns); the PNG's path.
+
+    Returns:
+      the Figure.
+    """
     cols = _columns(points)
     fig = new_figure(10.0, 4.2)
     panels = ((fig.add_subplot(1, 2, 1), "loss_factor", r"loss factor $\eta = M''/M$"),
@@ -275,7 +336,16 @@ def phase_diagram(points, path, *, L=PAPER_BOX, g=GRAVITY, grain_radius=1.0, max
     (R the mean grain radius), A omega = sqrt(L g) and A = L. Lighter = more damping (white
     highest, as in the paper's Fig. 4a). Points
     whose two dissipation estimates differ by more than ``max_mismatch`` (not steady) carry a
-    dot; failed points are red crosses."""
+    dot; failed points are red crosses.
+
+    Args:
+      points, path: the sweep's points, failed ones included; the PNG's path.
+      L, g, grain_radius: the box side (cm), gravity (cm/s^2) and mean grain radius R (cm).
+      max_mismatch: the relative mismatch above which a point is not steady.
+
+    Returns:
+      the Figure.
+    """
     from matplotlib.colors import LogNorm
 
     cols = _columns(points, ok_only=False)
@@ -319,7 +389,14 @@ def phase_diagram(points, path, *, L=PAPER_BOX, g=GRAVITY, grain_radius=1.0, max
 
 def batch_throughput(bench: dict, path):
     """Total particle-steps per second against batch size (``granjax bench --batch``), with the
-    single-scene figure of the same run as a line."""
+    single-scene figure of the same run as a line.
+
+    Args:
+      bench, path: :func:`granjax.bench.benchmark_batch`'s result; the PNG's path.
+
+    Returns:
+      the Figure.
+    """
     rows = bench["batches"]
     fig = new_figure(5.0, 3.8)
     ax = fig.add_subplot()
@@ -336,7 +413,16 @@ def batch_throughput(bench: dict, path):
 
 def variants(points, path, *, C_g=0.1, C_l=0.45, L=PAPER_BOX, g=GRAVITY):
     """b against A omega, one colour per scene variant (``variant`` key), log-log, with the
-    paper's lines b = C_g A omega / L and b = C_l g / (A omega) (C_g = 0.1, C_l = 0.45)."""
+    paper's lines b = C_g A omega / L and b = C_l g / (A omega) (C_g = 0.1, C_l = 0.45).
+
+    Args:
+      points, path: the points (dicts, or a dict of columns); the PNG's path.
+      C_g, C_l: the lines' constants.
+      L, g: the box side (cm) and gravity (cm/s^2).
+
+    Returns:
+      the Figure.
+    """
     cols = _columns(points)
     fig = new_figure()
     ax = fig.add_subplot()
@@ -355,7 +441,14 @@ def variants(points, path, *, C_g=0.1, C_l=0.45, L=PAPER_BOX, g=GRAVITY):
 def design_path(result: dict, path):
     """A damper design (:func:`granjax.design.design`'s result): the objective with its
     standard error at each iterate, the confirmation's baseline and optimum on fresh seeds
-    beside them; and each parameter's path within its bounds (scaled to [0, 1])."""
+    beside them; and each parameter's path within its bounds (scaled to [0, 1]).
+
+    Args:
+      result, path: the design's result dict; the PNG's path.
+
+    Returns:
+      the Figure.
+    """
     fig = new_figure(10.0, 4.0)
     ax, bx = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
     steps = result["path"]
