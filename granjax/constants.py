@@ -111,28 +111,64 @@ def mean_disk_area(radius_range) -> float:
 
 
 def fill_fraction(n, radius_range, side) -> float:
-    """The area fraction ``n`` disks of radii uniform in ``radius_range`` take of a square of ``side``."""
+    """The area fraction ``n`` disks of radii uniform in ``radius_range`` take of a square of ``side``.
+
+    Args:
+      n, radius_range, side: the count; (R_min, R_max), cm; the square's side, cm.
+
+    Returns:
+      the fraction, N pi <R^2> / side^2.
+    """
     return n * mean_disk_area(radius_range) / side**2
 
 
 def most_grains(radius_range, side) -> int:
     """The most disks of radii uniform in ``radius_range`` random sequential addition places
-    in a square of ``side`` (a :data:`MAX_FILL` fill)."""
+    in a square of ``side`` (a :data:`MAX_FILL` fill).
+
+    Args:
+      radius_range, side: (R_min, R_max) and the square's side, cm.
+
+    Returns:
+      the count, an int.
+    """
     return int(MAX_FILL * side**2 / mean_disk_area(radius_range))
 
 
 def paper_box_inside(box_side=PAPER_BOX, wall_radius=PAPER_WALL_RADIUS) -> float:
-    """The side of the square a rough-walled box leaves its grains: within the wall disks and the gap."""
+    """The side of the square a rough-walled box leaves its grains: within the wall disks and the gap.
+
+    Args:
+      box_side, wall_radius: L and the wall disks' radius, cm.
+
+    Returns:
+      the side, cm.
+    """
     return box_side - 2 * (wall_radius + PLACEMENT_GAP)
 
 
 def gamma(amplitude, omega, g=GRAVITY):
-    """Gamma = A omega^2 / g, the peak drive acceleration in units of g (floats or arrays)."""
+    """Gamma = A omega^2 / g, the peak drive acceleration in units of g (floats or arrays).
+
+    Args:
+      amplitude, omega, g: A (cm), omega (rad/s), gravity (cm/s^2).
+
+    Returns:
+      Gamma, dimensionless.
+    """
     return amplitude * omega**2 / g
 
 
 def scaled_units(amplitude, omega, box_side, g=GRAVITY):
-    """The paper's note [10]: A / L, omega / sqrt(g / L), A omega / sqrt(L g)."""
+    """The paper's note [10]: A / L, omega / sqrt(g / L), A omega / sqrt(L g).
+
+    Args:
+      amplitude, omega: A (cm) and omega (rad/s), floats or arrays.
+      box_side, g: L (cm) and gravity (cm/s^2).
+
+    Returns:
+      {"amplitude": A / L, "frequency": omega / sqrt(g / L), "velocity": A omega / sqrt(L g)}.
+    """
     return {
         "amplitude": amplitude / box_side,
         "frequency": omega / math.sqrt(g / box_side),

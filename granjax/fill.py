@@ -54,7 +54,14 @@ def mean_cube_radius(radius_range) -> float:
 
 
 def mean_sphere_mass(radius_range, density) -> float:
-    """<m> = (4/3) pi rho <R^3> of spheres of density rho (g/cm^3), radii uniform in the range; g."""
+    """<m> = (4/3) pi rho <R^3> of spheres of density rho (g/cm^3), radii uniform in the range; g.
+
+    Args:
+      radius_range, density: (R_min, R_max) in cm; rho, g/cm^3.
+
+    Returns:
+      <m>, g.
+    """
     return (4.0 / 3.0) * math.pi * _positive("density", density) * mean_cube_radius(radius_range)
 
 
@@ -83,17 +90,26 @@ def _nearest_count(mode, value, exact) -> int:
 def grains_for_fill(radius_range, length, height, *, n_grains=None, fill_fraction=None, mass_ratio=None,
                     structure_mass=None, density=None) -> int:
     """The number of grains of radii uniform in ``radius_range`` (cm) for a cavity of inner
-    ``length`` x ``height`` (cm), from exactly one of:
+    ``length`` x ``height`` (cm), from exactly one of ``n_grains``, ``fill_fraction`` and
+    ``mass_ratio``.
 
-    - ``n_grains``: the count itself (checked against the densest fill);
-    - ``fill_fraction``: the area fraction N pi <R^2> / (length height);
-    - ``mass_ratio``: N <m> / ``structure_mass`` (g), <m> = (4/3) pi ``density`` <R^3>
-      (``density`` rho of the grains, g/cm^3).
+    Args:
+      radius_range: (R_min, R_max), cm.
+      length, height: the cavity's inner extent, cm.
+      n_grains: the count itself (checked against the densest fill).
+      fill_fraction: the area fraction N pi <R^2> / (length height).
+      mass_ratio: N <m> / ``structure_mass`` (g), <m> = (4/3) pi ``density`` <R^3>.
+      structure_mass, density: the structure's mass (g) and the grains' density rho (g/cm^3),
+        for ``mass_ratio``.
 
-    Raises :class:`granjax.SceneError` (one line, ``field`` the option) for two or none of the
-    three, a mass ratio without a structure mass or density, a number not positive and finite,
-    or a fill above :data:`granjax.constants.MAX_FILL` of the area (the message gives the
-    largest that can be placed, in the same terms).
+    Returns:
+      the count N, an int.
+
+    Raises:
+      SceneError: (one line, ``field`` the option) for two or none of the three, a mass ratio
+        without a structure mass or density, a number not positive and finite, or a fill above
+        :data:`granjax.constants.MAX_FILL` of the area (the message gives the largest that can be
+        placed, in the same terms).
     """
     mode = _one_mode({"n_grains": n_grains, "fill_fraction": fill_fraction, "mass_ratio": mass_ratio})
     radius_range = _radius_range(radius_range)

@@ -139,7 +139,15 @@ MATERIALS = {
 
 def sphere_masses(radius, density) -> np.ndarray:
     """m = (4/3) pi rho R^3 for each radius (cm), ``density`` rho in g/cm^3: pass as
-    ``granjax.make_scene(..., mass=sphere_masses(radius, rho))``."""
+    ``granjax.make_scene(..., mass=sphere_masses(radius, rho))``.
+
+    Args:
+      radius: the radii, cm (positive, finite).
+      density: rho, g/cm^3.
+
+    Returns:
+      the masses, g, a float64 array of the radii's shape.
+    """
     density = _positive("density", density)
     radius = np.asarray(radius, dtype=np.float64)
     if not (radius.size and np.all(np.isfinite(radius)) and np.all(radius > 0)):
@@ -171,7 +179,14 @@ def damping_for_restitution(restitution: float) -> float:
 
 def pair_constants(material: GrainMaterial, radius: float) -> tuple:
     """(m_eff, R_eff, k) of two spheres of ``material`` and radius ``radius``:
-    m_eff = m / 2, R_eff = R / 2, k = (2/3) Y* sqrt(R_eff)."""
+    m_eff = m / 2, R_eff = R / 2, k = (2/3) Y* sqrt(R_eff).
+
+    Args:
+      material, radius: the :class:`GrainMaterial`; R, cm.
+
+    Returns:
+      (m_eff in g, R_eff in cm, k in dyn/cm^{3/2}).
+    """
     radius = _positive("radius", radius)
     m = float(sphere_masses(radius, material.density))
     r_eff = 0.5 * radius
@@ -180,20 +195,41 @@ def pair_constants(material: GrainMaterial, radius: float) -> tuple:
 
 def max_compression(material: GrainMaterial, radius: float, speed: float) -> float:
     """The deepest compression xi_max = (5 m_eff v^2 / (4 k))^{2/5} of two such spheres meeting
-    head-on at ``speed`` (undamped Hertz: an upper bound on the damped one), cm."""
+    head-on at ``speed`` (undamped Hertz: an upper bound on the damped one), cm.
+
+    Args:
+      material, radius, speed: the :class:`GrainMaterial`; R, cm; v, cm/s.
+
+    Returns:
+      xi_max, cm.
+    """
     m_eff, _, k = pair_constants(material, radius)
     return (5.0 * m_eff * _positive("speed", speed) ** 2 / (4.0 * k)) ** 0.4
 
 
 def contact_time(material: GrainMaterial, radius: float, speed: float) -> float:
-    """The undamped Hertz contact time 3.218065 (m_eff^2 / (k^2 v))^{1/5}, s."""
+    """The undamped Hertz contact time 3.218065 (m_eff^2 / (k^2 v))^{1/5}, s.
+
+    Args:
+      material, radius, speed: the :class:`GrainMaterial`; R, cm; v, cm/s.
+
+    Returns:
+      t_c, s.
+    """
     m_eff, _, k = pair_constants(material, radius)
     return HERTZ_TC * (m_eff**2 / (k**2 * _positive("speed", speed))) ** 0.2
 
 
 def normal_damping(material: GrainMaterial, radius: float, speed: float) -> float:
     """gamma_n with which two spheres of ``radius`` meeting head-on at ``speed`` rebound with
-    the material's e: D = c (k / m_eff)^{2/5} v^{1/5}, c = (3/2) gamma_n / Y*, solved for gamma_n."""
+    the material's e: D = c (k / m_eff)^{2/5} v^{1/5}, c = (3/2) gamma_n / Y*, solved for gamma_n.
+
+    Args:
+      material, radius, speed: the :class:`GrainMaterial`; R, cm; v, cm/s.
+
+    Returns:
+      gamma_n, in the units of :class:`granjax.Material`'s.
+    """
     m_eff, _, k = pair_constants(material, radius)
     damping = damping_for_restitution(material.restitution)
     c = damping / ((k / m_eff) ** 0.4 * _positive("speed", speed) ** 0.2)
@@ -216,9 +252,17 @@ def material_options(name, radius: float, *, soften: float = 1.0, v_ref=None) ->
     ``{"modulus", "gamma_n", "gamma_s", "mu"}``, keyword arguments of
     :func:`granjax.make_scene` and :func:`granjax.paper_scene`.
 
-    ``soften``: E divided by this factor, gamma_n and gamma_S recomputed (e at ``v_ref``
-    kept). ``v_ref``: the impact speed (cm/s) at which e is matched; default the material's
-    ``restitution_speed``. The masses are :func:`sphere_masses` (``mass=``).
+    The masses are :func:`sphere_masses` (``mass=``).
+
+    Args:
+      name: a key of :data:`MATERIALS` or a :class:`GrainMaterial`.
+      radius: the reference radius, cm.
+      soften: E divided by this factor, gamma_n and gamma_S recomputed (e at ``v_ref`` kept).
+      v_ref: the impact speed (cm/s) at which e is matched; default the material's
+        ``restitution_speed``.
+
+    Returns:
+      {"modulus" (dyn/cm^2), "gamma_n" (as :class:`granjax.Material`'s), "gamma_s" (1/s), "mu"}.
     """
     material = material_by_name(name).softened(soften)
     speed = material.restitution_speed if v_ref is None else _positive("v_ref", v_ref)

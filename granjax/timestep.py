@@ -21,12 +21,29 @@ HERTZ_TC = 3.218065
 
 
 def hertz_contact_time(m_eff, r_eff, speed, modulus):
-    """Duration of an undamped Hertz collision at normal speed ``speed``."""
+    """Duration of an undamped Hertz collision at normal speed ``speed``.
+
+    Args:
+      m_eff, r_eff: the pair's effective mass (g) and radius (cm).
+      speed, modulus: the normal impact speed (cm/s); Y/(1-nu^2) (dyn/cm^2).
+
+    Returns:
+      t_c, s.
+    """
     k = (2.0 / 3.0) * modulus * np.sqrt(r_eff)
     return HERTZ_TC * (m_eff**2 / (k**2 * speed)) ** 0.2
 
 
 def hertz_max_compression(m_eff, r_eff, speed, modulus):
+    """The deepest compression of an undamped Hertz collision, (5 m_eff v^2 / (4 k))^{2/5}.
+
+    Args:
+      m_eff, r_eff: the pair's effective mass (g) and radius (cm).
+      speed, modulus: the normal impact speed (cm/s); Y/(1-nu^2) (dyn/cm^2).
+
+    Returns:
+      xi_max, cm.
+    """
     k = (2.0 / 3.0) * modulus * np.sqrt(r_eff)
     return (5.0 * m_eff * speed**2 / (4.0 * k)) ** 0.4
 
@@ -34,8 +51,14 @@ def hertz_max_compression(m_eff, r_eff, speed, modulus):
 def critical_pairs(radius, mass, wall_radius, walls):
     """(m_eff, r_eff) of the pairs with the shortest contact time.
 
-    ``walls``: a bool (rough walls or none), one of :data:`WALL_KINDS`, or
-    ("smooth", s) for smooth walls s times stiffer than the grains.
+    Args:
+      radius, mass: the grains' radii (cm) and masses (g).
+      wall_radius: the wall disks' radius, cm.
+      walls: a bool (rough walls or none), one of :data:`WALL_KINDS`, or
+        ("smooth", s) for smooth walls s times stiffer than the grains.
+
+    Returns:
+      a list of (m_eff in g, r_eff in cm): the lightest grain against itself and against the wall.
     """
     stiffness = 1.0
     if isinstance(walls, tuple):
@@ -60,6 +83,15 @@ def expected_impact_speed(amplitude, omega, gravity_on, g, box_side, velocity):
     2 A omega (a grain moving with the wall, met by the opposite wall) plus the
     free-fall speed over the box sqrt(2 g L), or twice the fastest initial
     disk, whichever is larger; at least 1 cm/s.
+
+    Args:
+      amplitude, omega: the drive's A (cm) and omega (rad/s).
+      gravity_on, g: whether gravity acts; g (cm/s^2).
+      box_side: the height of the free fall L, cm.
+      velocity: (N, 2) initial velocities, cm/s.
+
+    Returns:
+      the speed, cm/s.
     """
     drive = 2.0 * amplitude * omega + (math.sqrt(2.0 * g * box_side) if gravity_on else 0.0)
     initial = 2.0 * float(np.max(np.linalg.norm(velocity, axis=-1))) if len(velocity) else 0.0
@@ -76,6 +108,16 @@ def time_step_rule(radius, mass, modulus, wall_radius, walls, impact_speed, step
     of that collision, omega_max = sqrt(dF/dxi / m_eff), with h =
     :data:`granjax.integrators.STABILITY_LIMIT` (2 for velocity Verlet and
     symplectic Euler, dt_max about t_c / 2; 0.75 for Gear, about t_c / 5.7).
+
+    Args:
+      radius, mass: the grains' radii (cm) and masses (g).
+      modulus: Y* = Y/(1-nu^2), dyn/cm^2.
+      wall_radius, walls: the wall disks' radius (cm); the walls (:func:`critical_pairs`).
+      impact_speed: the normal impact speed planned for, cm/s.
+      steps_per_contact, integrator: steps a contact lasts; a key of STABILITY_LIMIT.
+
+    Returns:
+      (dt, dt_max, t_c), s.
     """
     if integrator not in STABILITY_LIMIT:
         raise SceneError(f"integrator must be one of {tuple(STABILITY_LIMIT)}, got {integrator!r}")
@@ -93,7 +135,15 @@ def time_step_rule(radius, mass, modulus, wall_radius, walls, impact_speed, step
 def shear_step_bound(mat, prt, mass) -> float:
     """The longest dt at which the shear force's viscous branch, dv_t/dt = -3 gamma_S v_t (with
     m_eff; without it the rate is 3 gamma_S / m_eff), integrates accurately: 3 gamma_S dt at
-    most :data:`SHEAR_STEP`. Infinite without friction or shear damping."""
+    most :data:`SHEAR_STEP`. Infinite without friction or shear damping.
+
+    Args:
+      mat, prt: the scene's :class:`granjax.build.Material` and :class:`granjax.build.Parts`.
+      mass: the grains' masses, g.
+
+    Returns:
+      the bound, s (math.inf where none).
+    """
     if not prt.friction or mat.gamma_s <= 0:
         return math.inf
     rate = 3.0 * mat.gamma_s if prt.shear_mass else 3.0 * mat.gamma_s / (0.5 * float(np.min(mass)))
@@ -102,9 +152,18 @@ def shear_step_bound(mat, prt, mass) -> float:
 
 def time_step(disks, box, drv, prt, num, mat) -> tuple:
     """(dt, steps per drive cycle; 0 when a cycle is not a whole number of steps), checked
-    against the integrator's stability bound and float32's resolution of the drive. ``mat``:
-    the grains' :class:`granjax.build.Material`. The automatic dt is t_c / steps_per_contact,
-    shortened where the shear force's viscous branch needs it (:func:`shear_step_bound`)."""
+    against the integrator's stability bound and float32's resolution of the drive. The
+    automatic dt is t_c / steps_per_contact, shortened where the shear force's viscous branch
+    needs it (:func:`shear_step_bound`).
+
+    Args:
+      disks: (position, radius, mass, velocity, spin), :func:`granjax.build.checked_disks`'.
+      box, drv, prt, num: the checked Container, Drive, Parts and Numerics.
+      mat: the grains' :class:`granjax.build.Material`.
+
+    Returns:
+      (dt in s, steps per cycle); a dt past the bound or below float32's resolution: SceneError.
+    """
     modulus = mat.modulus
     position, radius, mass, velocity, _ = disks
     omega = 2.0 * math.pi * drv.frequency
@@ -140,7 +199,15 @@ SHEAR_STEP = 0.5
 def check_float32_resolution(drive_speed: float, dt: float, box_side: float, num):
     """float32 positions are spaced 7.6e-6 cm near the far side of the paper's box: a float32
     scene whose container moves fewer than FLOAT32_MIN_SPACINGS of them a step at its peak
-    speed A omega loses the dissipation of collisions at that speed (experiments/stability.py)."""
+    speed A omega loses the dissipation of collisions at that speed (experiments/stability.py).
+
+    Args:
+      drive_speed, dt, box_side: A omega (cm/s), the step (s) and L (cm).
+      num: the scene's :class:`granjax.build.Numerics` (dtype, allow_coarse_float32).
+
+    Raises:
+      SceneError: such a float32 scene, unless ``allow_coarse_float32``.
+    """
     if num.dtype != "float32" or drive_speed <= 0 or num.allow_coarse_float32:
         return
     spacing = float(np.spacing(np.float32(box_side)))
