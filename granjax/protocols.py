@@ -38,7 +38,15 @@ DAMPER_SOURCES = {"damper_power": "power", "damper_power_mismatch": "power_misma
 def damper_measures(result, *, discard: float = 0.0, average=None) -> Optional[ContainerResponse]:
     """What the container feels (:func:`granjax.container_response`) over the whole cycles
     after ``discard`` (``average`` of them; None: the rest), or None where a run has none to
-    give: no whole cycle in the window (or records off the cycle boundaries), or no drive."""
+    give: no whole cycle in the window (or records off the cycle boundaries), or no drive.
+
+    Args:
+      result: the member's :class:`granjax.RunResult`.
+      discard, average: drive cycles dropped, then averaged over (None: the rest).
+
+    Returns:
+      the :class:`granjax.ContainerResponse`, or None.
+    """
     if not result.scene.steps_per_cycle or not float(result.scene.amplitude) > 0:
         return None
     try:
@@ -181,7 +189,16 @@ def fast_cooling(frequency: float, velocity: Optional[float] = None, amplitude: 
 
 def continue_scene(scene: Scene, state, amplitude: float, **scene_kwargs) -> Scene:
     """The next slow-cooling scene: same disks and time step rule, new amplitude, started
-    from ``state`` (which must sit on a cycle boundary) with lab velocities kept."""
+    from ``state`` (which must sit on a cycle boundary) with lab velocities kept.
+
+    Args:
+      scene, state: the running rung's scene and its end state.
+      amplitude: the new rung's A, cm.
+      scene_kwargs: further :func:`granjax.paper_scene` options.
+
+    Returns:
+      the next rung's :class:`granjax.Scene`.
+    """
     old_u = scene.amplitude * 2 * math.pi * scene.frequency
     kwargs = dict(n_grains=scene.n_grains, dtype=scene.config.dtype, box_side=float(scene.params.box_side),
                   seed=scene.seed if scene.seed is not None else 0)
@@ -204,10 +221,17 @@ def slow_cooling_amplitudes(start_velocity: float, stop_velocity: float, frequen
     """Amplitudes A of a slow-cooling ladder from A omega = ``start_velocity`` down to
     ``stop_velocity`` (cm/s) at ``frequency`` (Hz), largest first.
 
-    ``end_on_stop`` (default): the last rung is ``stop_velocity`` itself, the rungs evenly
-    spaced in log, ceil(log(start / stop) / log(factor)) steps, so each divides A omega by at
-    most ``factor``. ``end_on_stop=False``: A omega divided by exactly ``factor`` each time, down
-    to the last rung at or above ``stop_velocity`` (the paper's grid, 2000 cm/s / 1.2^k).
+    Args:
+      start_velocity, stop_velocity: the ladder's first and last A omega, cm/s.
+      frequency: f, Hz.
+      factor: the most A omega is divided by from one rung to the next (> 1).
+      end_on_stop: True (default): the last rung is ``stop_velocity`` itself, the rungs evenly
+        spaced in log, ceil(log(start / stop) / log(factor)) steps, so each divides A omega by at
+        most ``factor``. False: A omega divided by exactly ``factor`` each time, down to the last
+        rung at or above ``stop_velocity`` (the paper's grid, 2000 cm/s / 1.2^k).
+
+    Returns:
+      the amplitudes A, cm, largest first (start < stop or factor <= 1: SceneError).
     """
     if not (start_velocity > 0 and stop_velocity > 0 and start_velocity >= stop_velocity and factor > 1):
         raise SceneError("slow cooling needs start >= stop > 0 and factor > 1")
@@ -264,7 +288,16 @@ class RungResult(NamedTuple):
 
 def chain_scene(chain: Chain, make_scene: Callable, **scene_kwargs):
     """The scene of a chain's next rung and whether it starts afresh: from the previous rung's
-    end state, or (the first rung, or the previous rung failed) the standard fluidized start."""
+    end state, or (the first rung, or the previous rung failed) the standard fluidized start.
+
+    Args:
+      chain: the :class:`Chain`.
+      make_scene: ``make_scene(frequency, velocity)`` builds a fresh point (Hz, cm/s).
+      scene_kwargs: the options :func:`continue_scene` passes on.
+
+    Returns:
+      (scene, fresh): the :class:`granjax.Scene` and whether it starts afresh.
+    """
     velocity = chain.velocities[chain.rung]
     if chain.rung == 0 or chain.state is None:
         return make_scene(chain.frequency, velocity), True
@@ -290,6 +323,9 @@ def run_chains(chains: Sequence[Chain], make_scene: Callable, *, cycles: int, ba
         known: ``known(scenes)``: neighbour capacities the batch may reuse.
         scene_kwargs: the options :func:`continue_scene` passes on to a continued rung's scene.
         run_kw: passed on to :func:`granjax.run_scenes` (``progress``, ``devices``).
+
+    Returns:
+        None: the results go to ``on_batch``, the chains advance in place.
     """
     top = max((len(c.velocities) for c in chains), default=0)
     for rung in range(top):

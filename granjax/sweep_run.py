@@ -89,7 +89,16 @@ class TaskDone(NamedTuple):
 
 def point_scene(spec: SweepSpec, frequency, velocity, seed=None):
     """A point's scene: the paper's box, or the spec's cavity (:func:`granjax.cavity_scene`, its
-    fill in the cavity's options) from its seeded start."""
+    fill in the cavity's options) from its seeded start.
+
+    Args:
+      spec: the :class:`granjax.sweep_spec.SweepSpec`.
+      frequency, velocity: the point's drive, Hz and cm/s (A omega).
+      seed: its seed (None: the spec's).
+
+    Returns:
+      the :class:`granjax.Scene`.
+    """
     from .build import paper_scene
 
     seed = spec.seed if seed is None else int(seed)
@@ -105,7 +114,14 @@ def point_scene(spec: SweepSpec, frequency, velocity, seed=None):
 def check_scene(spec: SweepSpec, frequency, velocity):
     """Build one point's scene, so that options its rules refuse (a dt above the integrator's
     stability bound, float32 at a drive it cannot resolve) fail with their message before a
-    sweep starts. Raises :class:`granjax.SceneError`."""
+    sweep starts.
+
+    Args:
+      spec, frequency, velocity: as :func:`point_scene`'s (Hz, cm/s).
+
+    Raises:
+      SceneError: the scene's rules refuse the point.
+    """
     point_scene(spec, frequency, velocity)
 
 
@@ -154,6 +170,12 @@ def batches_fast(store: SweepStore, batch_size: int):
     The order depends only on the spec and on which points are pending, and whole
     batches are stored at once, so a resumed sweep forms the same batches as an
     uninterrupted one would have (and gets the same numbers).
+
+    Args:
+      store, batch_size: the :class:`granjax.sweep_store.SweepStore`; points a batch.
+
+    Returns:
+      a list of (point indices, scenes).
     """
     pend = store.pending()
     recs = store.records
@@ -216,12 +238,27 @@ def chain_task(payload: ChainRun, emit) -> TaskDone:
 
 
 def point_cost(spec: SweepSpec, scene) -> float:
-    """The cost model of the schedule and the progress bar: steps per cycle x cycles x grains."""
+    """The cost model of the schedule and the progress bar: steps per cycle x cycles x grains.
+
+    Args:
+      spec, scene: the sweep's spec (its cycles) and the point's scene.
+
+    Returns:
+      the cost, in particle-steps.
+    """
     return scene.steps_per_cycle * (spec.discard + spec.average) * scene.n_grains
 
 
 def fast_tasks(store: SweepStore, batch_size: int, devices=None) -> list:
-    """The pending fast-cooling batches as tasks; cost: :func:`point_cost` summed over the batch."""
+    """The pending fast-cooling batches as tasks; cost: :func:`point_cost` summed over the batch.
+
+    Args:
+      store, batch_size: the sweep's store; points a batch.
+      devices: the devices a batch is sharded over (None: the default).
+
+    Returns:
+      a list of :class:`granjax.schedule.Task`.
+    """
     from .schedule import Task
 
     spec = store.spec
@@ -237,7 +274,16 @@ def fast_tasks(store: SweepStore, batch_size: int, devices=None) -> list:
 def chain_tasks(store: SweepStore, devices=None, only=None) -> list:
     """The pending slow-cooling chains as tasks, each resumed at its first pending rung from
     the stored end state of the rung before (which must have ended ok); cost: the pending
-    rungs' :func:`point_cost`. ``only``: the chain index to make (a rebuild)."""
+    rungs' :func:`point_cost`.
+
+    Args:
+      store: the sweep's store.
+      devices: the devices a batch is sharded over (None: the default).
+      only: the chain index to make (a rebuild); None: every chain.
+
+    Returns:
+      a list of :class:`granjax.schedule.Task`.
+    """
     from .schedule import Task
 
     spec = store.spec
@@ -272,11 +318,21 @@ def run_sweep(store: SweepStore, *, batch_size: int = 1, progress: bool = True, 
               on_batch=None, workers: int = 1, dask: Optional[str] = None) -> SweepStore:
     """Run every pending point of ``store`` as tasks (:mod:`granjax.schedule`): fast-cooling
     batches of ``batch_size`` points, one task per slow-cooling chain (per seed), longest
-    first. ``workers``: processes (1: in this process, ``devices`` sharding its batches);
-    ``dask``: a Dask scheduler address or ``local:N``. This process is the one writer: a
-    finished point is stored (the store flushed) as soon as it is back; ``on_batch(store)``
-    after every task. ``store.schedule`` then holds the counts of done, resubmitted and lost
-    tasks."""
+    first. This process is the one writer: a finished point is stored (the store flushed) as
+    soon as it is back. ``store.schedule`` then holds the counts of done, resubmitted and lost
+    tasks.
+
+    Args:
+      store: the sweep's :class:`granjax.sweep_store.SweepStore`, open for writing.
+      batch_size, progress: points a fast-cooling batch; whether to show a progress bar.
+      devices: the devices a batch is sharded over (with ``workers`` 1).
+      on_batch: ``on_batch(store)`` after every task.
+      workers: processes (1: in this process, ``devices`` sharding its batches).
+      dask: a Dask scheduler address or ``local:N``.
+
+    Returns:
+      the store.
+    """
     return run_sweeps([store], batch_size=batch_size, progress=progress, devices=devices, on_batch=on_batch,
                       workers=workers, dask=dask)[0]
 
@@ -286,7 +342,15 @@ def run_sweeps(stores: Sequence[SweepStore], *, batch_size: int = 1, progress: b
     """:func:`run_sweep` over several stores at once (a figure's two protocols): their tasks
     in one longest-first order on the same workers, so that the points of one keep a core busy
     while a long chain of another runs; each point goes to its own store. A point's numbers are
-    those of its store's sweep alone (a task depends on its payload only)."""
+    those of its store's sweep alone (a task depends on its payload only).
+
+    Args:
+      stores: the sweeps' stores, open for writing.
+      batch_size, progress, devices, on_batch, workers, dask: as :func:`run_sweep`'s.
+
+    Returns:
+      the stores, as a list.
+    """
     from .schedule import Handlers, run_tasks
 
     local = dask is None and workers <= 1

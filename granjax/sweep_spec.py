@@ -108,7 +108,15 @@ def cavity_json(options: dict) -> str:
 
 
 def grid_spec(frequencies: Sequence[float], velocities: Sequence[float], **kw) -> SweepSpec:
-    """Every frequency with every velocity (fast) or a ladder per frequency (slow)."""
+    """Every frequency with every velocity (fast) or a ladder per frequency (slow).
+
+    Args:
+      frequencies, velocities: Hz; A omega, cm/s (slow: the ladder's rungs).
+      kw: further :class:`SweepSpec` fields (``protocol``: "fast" or "slow").
+
+    Returns:
+      the :class:`SweepSpec`.
+    """
     frequencies = [float(f) for f in frequencies]
     velocities = [float(v) for v in velocities]
     protocol = kw.get("protocol", "fast")
@@ -122,8 +130,15 @@ def scaled_grid(amplitudes: Sequence[float], frequencies: Sequence[float], *, bo
                 g=GRAVITY, max_velocity: Optional[float] = None, **kw) -> SweepSpec:
     """A grid in the paper's scaled units: A / L and omega / sqrt(g / L) (note [10]).
 
-    ``max_velocity`` (cm/s) drops the grid points with A omega above it (the paper's
-    drives reach 2000 cm/s; a rectangular grid in A/L and omega reaches far beyond).
+    Args:
+      amplitudes, frequencies: A / L and omega / sqrt(g / L), dimensionless.
+      box_side, g: L (cm) and gravity (cm/s^2).
+      max_velocity: (cm/s) drops the grid points with A omega above it (the paper's drives
+        reach 2000 cm/s; a rectangular grid in A/L and omega reaches far beyond).
+      kw: further :class:`SweepSpec` fields (fast cooling only).
+
+    Returns:
+      the :class:`SweepSpec` (no point left, or slow cooling: SceneError).
     """
     pts = []
     for w in frequencies:

@@ -160,8 +160,15 @@ def columns(store: SweepStore, *, per_seed: bool = False) -> dict:
     seeds whose run succeeded (``n_seeds`` of them; the status is ok when one did), and
     ``damping_stderr`` is the standard error of that mean b (NaN below two seeds; likewise
     ``loss_factor_stderr`` and ``mass_ratio_stderr``, :data:`STDERR_FIELDS`). Text
-    columns and the chain indices are the first seed's. ``per_seed``: one row per record
-    instead. Values a point does not have (a failed point's observables and field) are NaN.
+    columns and the chain indices are the first seed's. Values a point does not have (a failed
+    point's observables and field) are NaN.
+
+    Args:
+      store: the :class:`SweepStore`.
+      per_seed: one row per record instead.
+
+    Returns:
+      {column name: numpy array}.
     """
     records = store.records if per_seed else mean_over_seeds(store.records)
     return record_columns(records)
