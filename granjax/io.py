@@ -89,7 +89,16 @@ def _write_h5(path, schema, overwrite, write) -> None:
 def write_run(path, result, *, summary=None, extra_attrs=None, overwrite=False) -> None:
     """Write a :class:`granjax.engine.RunResult` to ``path`` (schema ``granjax.run/1``); an
     existing file is replaced only with ``overwrite`` and only if it is a run file.
-    ``summary``: the run's :func:`granjax.observables.run_summary` (computed here if not given)."""
+
+    Args:
+      path, result: the file to write; the :class:`granjax.RunResult`.
+      summary: the run's :func:`granjax.observables.run_summary` (computed here if not given).
+      extra_attrs: further file attributes, {name: value}.
+      overwrite: replace an existing run file.
+
+    Returns:
+      None (a refused path: FileError, nothing written).
+    """
     if summary is None:
         from .observables import run_summary
 
@@ -159,7 +168,17 @@ def read_run(path) -> dict:
 
 def write_sweep(path, *, spec_json, records, chain_states, capacities, field_cells, overwrite=False) -> None:
     """The whole sweep store (schema ``granjax.sweep/1``), atomically; an existing file is
-    replaced only with ``overwrite`` and only if it is a sweep store."""
+    replaced only with ``overwrite`` and only if it is a sweep store.
+
+    Args:
+      path, spec_json: the store's path; the sweep's spec as JSON text.
+      records, chain_states: the point records; {chain: its stored end state and rung}.
+      capacities, field_cells: the neighbour capacities, (K, 3); the velocity fields' cells a side.
+      overwrite: replace an existing sweep store.
+
+    Returns:
+      None (a refused path: FileError, nothing written).
+    """
     n = len(records)
 
     def write(f):
@@ -194,7 +213,14 @@ def write_sweep(path, *, spec_json, records, chain_states, capacities, field_cel
 
 def write_final_states(group, records) -> None:
     """``points/final_*`` (:data:`FINAL_KEYS`) from the records that hold an end state; NaN rows
-    for the others. Nothing is written when no record holds one."""
+    for the others. Nothing is written when no record holds one.
+
+    Args:
+      group, records: the open HDF5 ``points`` group; the point records.
+
+    Returns:
+      None.
+    """
     kept = [np.asarray(r["final_position"]) for r in records if np.ndim(r.get("final_position")) == 2]
     if not kept:
         return
@@ -304,8 +330,15 @@ def write_experiment(path, *, attrs, columns, text_columns, fields, overwrite=Fa
     """A figure script's points (schema ``granjax.experiment/1``), atomically (an existing file
     only with ``overwrite``, and only an experiment file).
 
-    ``columns``: name -> list of values per point (``text_columns`` as strings, the rest as
-    float64); ``fields``: point index -> dict of velocity-field arrays and scalars.
+    Args:
+      path, attrs: the file; its attributes, {name: value}.
+      columns: name -> list of values per point (``text_columns`` as strings, the rest as float64).
+      text_columns: the names of the text columns.
+      fields: point index -> dict of velocity-field arrays and scalars.
+      overwrite: replace an existing experiment file.
+
+    Returns:
+      None (a refused path: FileError, nothing written).
     """
     def write(f):
         f.attrs["schema"] = EXPERIMENT_SCHEMA
@@ -339,7 +372,17 @@ def write_design(path, *, names, lower, upper, rows, optimiser, attrs, overwrite
     """A design's path so far (schema ``granjax.design/1``), atomically: ``rows`` (one dict of
     :data:`DESIGN_PATH_KEYS`, and of :data:`DESIGN_LOOP_KEYS` where every row has them, per
     iteration), the optimiser's state leaves (none for :mod:`granjax.optimise`), the bounds. An
-    existing file is replaced only with ``overwrite`` and only if it is a design store."""
+    existing file is replaced only with ``overwrite`` and only if it is a design store.
+
+    Args:
+      path, names: the store; the design parameters.
+      lower, upper: their bounds, in the parameters' units.
+      rows, optimiser: the path's rows; the optimiser's state leaves (arrays).
+      attrs, overwrite: the file attributes; replace an existing design store.
+
+    Returns:
+      None (a refused path: FileError, nothing written).
+    """
     def write(f):
         f.attrs["schema"] = DESIGN_SCHEMA
         f.attrs["granjax_version"] = __version__
@@ -358,7 +401,14 @@ def write_design(path, *, names, lower, upper, rows, optimiser, attrs, overwrite
 
 
 def annotate_design(path, **attrs) -> None:
-    """Add attributes (JSON-able values, stored as JSON text) to a design store, atomically."""
+    """Add attributes (JSON-able values, stored as JSON text) to a design store, atomically.
+
+    Args:
+      path, attrs: the design store; {name: value}.
+
+    Returns:
+      None.
+    """
     def write(f):
         with open_checked(path, DESIGN_SCHEMA) as src:
             for k, v in src.attrs.items():

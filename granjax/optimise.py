@@ -65,7 +65,15 @@ AT_BOUND = 1e-12  # u within this of 0 or 1 is at the bound (the projection puts
 def problem_of(names, lower, upper, *, meta, **options) -> dict:
     """Everything that defines a design's path, as plain JSON values: what a resumed store must
     match (the loop's ``options``; ``meta``: the operating point, seeds, cycles, objective,
-    scene options, a band: whatever the caller's estimator depends on)."""
+    scene options, a band: whatever the caller's estimator depends on).
+
+    Args:
+      names, lower, upper: the parameters and their bounds, in their units.
+      meta, options: as above, {name: value}.
+
+    Returns:
+      the problem, a dict of JSON values (tuples as lists).
+    """
     problem = {"params": list(names), "lower": [float(x) for x in lower], "upper": [float(x) for x in upper],
                **{k: (float(v) if isinstance(v, float) else v) for k, v in options.items()}, **meta}
     return json.loads(json.dumps(problem))  # tuples as lists, as the store gives them back
@@ -73,7 +81,14 @@ def problem_of(names, lower, upper, *, meta, **options) -> dict:
 
 def stored_rows(path, problem: dict) -> list:
     """The rows of an existing store of the same problem, else []. A store of another problem
-    is refused naming every field that differs."""
+    is refused naming every field that differs.
+
+    Args:
+      path, problem: the design store (None: none); :func:`problem_of`'s problem.
+
+    Returns:
+      the stored rows, a list of dicts (another problem: SceneError).
+    """
     if path is None or not os.path.exists(path):
         return []
     d = read_design(path)
@@ -97,7 +112,14 @@ def _show(value) -> str:
 
 
 def check_options(max_iterations, learning_rate, z_hold, u_tol) -> None:
-    """Refuse (SceneError, one line) loop options out of their range."""
+    """Refuse (SceneError, one line) loop options out of their range.
+
+    Args:
+      max_iterations, learning_rate, z_hold, u_tol: :class:`LoopOptions`' fields.
+
+    Raises:
+      SceneError: one out of its range, naming it.
+    """
     if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) or max_iterations < 1:
         raise SceneError(f"max_iterations must be a whole number >= 1, got {max_iterations!r}", field="max_iterations")
     for name, value, top in (("learning_rate", learning_rate, 1.0), ("u_tol", u_tol, 1.0),
@@ -137,7 +159,14 @@ class LoopOptions:
 
 def refuse_loose_options(options: dict, where: str) -> None:
     """Refuse (SceneError naming the keyword) a loose loop option among ``options`` (and
-    ``iterations``): ``where`` takes ``loop=LoopOptions(...)`` instead."""
+    ``iterations``): ``where`` takes ``loop=LoopOptions(...)`` instead.
+
+    Args:
+      options, where: the keyword arguments given; the function's name, for the message.
+
+    Raises:
+      SceneError: a loose loop option.
+    """
     for name in options:
         if name in LOOP_KEYWORDS:
             raise SceneError(f"{where} takes the loop's options as loop=LoopOptions(...): give "
@@ -150,7 +179,14 @@ LOOP_KEYWORDS = {**{f.name: f.name for f in dataclasses.fields(LoopOptions)}, "i
 
 
 def significance(gradient, stderr) -> np.ndarray:
-    """z = g / s per parameter; an exact gradient (s = 0) is infinitely significant unless 0."""
+    """z = g / s per parameter; an exact gradient (s = 0) is infinitely significant unless 0.
+
+    Args:
+      gradient, stderr: g and its standard error s per parameter, in one unit.
+
+    Returns:
+      z, a float64 array.
+    """
     g, s = np.asarray(gradient, np.float64), np.asarray(stderr, np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(s > 0, g / np.where(s > 0, s, 1.0), np.where(g == 0, 0.0, np.sign(g) * np.inf))
@@ -158,7 +194,14 @@ def significance(gradient, stderr) -> np.ndarray:
 
 def hold_codes(u, z, z_hold) -> np.ndarray:
     """Per parameter: MOVING, or held for NOISE (|z| < z_hold), or at its LOWER / UPPER bound
-    with a significant gradient pointing out of the box."""
+    with a significant gradient pointing out of the box.
+
+    Args:
+      u, z, z_hold: the scaled parameters in [0, 1]; their significances; the threshold.
+
+    Returns:
+      the codes, an int array.
+    """
     codes = np.full(len(z), MOVING)
     codes[(u <= AT_BOUND) & (z < 0)] = LOWER
     codes[(u >= 1 - AT_BOUND) & (z > 0)] = UPPER
@@ -167,7 +210,15 @@ def hold_codes(u, z, z_hold) -> np.ndarray:
 
 
 def step_of(step_size, z, z_hold, codes) -> np.ndarray:
-    """The move in u: sign(z) * step size * min(1, (|z| - z_hold) / z_hold) where moving."""
+    """The move in u: sign(z) * step size * min(1, (|z| - z_hold) / z_hold) where moving.
+
+    Args:
+      step_size, z, z_hold, codes: per parameter the step size (in u), the significance; the
+        threshold; :func:`hold_codes`.
+
+    Returns:
+      the move per parameter, in u (0 where held).
+    """
     with np.errstate(invalid="ignore"):
         ramp = np.minimum(1.0, (np.abs(z) - z_hold) / z_hold)
     return np.where(codes == MOVING, np.sign(z) * step_size * ramp, 0.0)
@@ -269,14 +320,29 @@ def _write(store, names, lo, hi, rows, problem, meta, z_hold, u_tol) -> None:
 
 
 def reasons(codes, z_hold) -> dict:
-    """{index: why held} for one row's hold codes."""
+    """{index: why held} for one row's hold codes.
+
+    Args:
+      codes, z_hold: the row's hold codes; the threshold.
+
+    Returns:
+      {parameter index: a phrase}, the moving parameters left out.
+    """
     words = {NOISE: f"gradient within {z_hold:g} standard errors of zero",
              LOWER: "at its lower bound, gradient pointing out", UPPER: "at its upper bound, gradient pointing out"}
     return {k: words[int(c)] for k, c in enumerate(codes) if int(c) != MOVING}
 
 
 def stopped_because(row, names, z_hold, u_tol, n_rows) -> str:
-    """One sentence: why the loop stopped at ``row`` (its last)."""
+    """One sentence: why the loop stopped at ``row`` (its last).
+
+    Args:
+      row, names: the last row; the parameters.
+      z_hold, u_tol, n_rows: the threshold, the step tolerance (in u) and the rows run.
+
+    Returns:
+      the sentence.
+    """
     stop, codes = int(row["stop"]), [int(c) for c in row["hold"]]
     if stop == SMALL_STEP:
         return f"step below {u_tol:g} of the range"
@@ -290,7 +356,17 @@ def stopped_because(row, names, z_hold, u_tol, n_rows) -> str:
 
 
 def result(rows, names, lo, hi, *, z_hold, u_tol) -> dict:
-    """The loop's result from its rows (see :func:`optimise`)."""
+    """The loop's result from its rows (see :func:`optimise`).
+
+    Args:
+      rows, names: the path's rows; the parameters.
+      lo, hi: their bounds.
+      z_hold, u_tol: the threshold and the step tolerance (in u).
+
+    Returns:
+      {"path", "converged", "stopped_because", "optimum", "optimum_iteration",
+      "optimum_objective", "optimum_stderr"} and, for a 1-D optimum, "optimum_location_stderr".
+    """
     for r in rows:
         r["held"] = {names[k]: why for k, why in reasons(r["hold"], z_hold).items()}
     last = rows[-1]
@@ -310,7 +386,14 @@ def location_stderr(rows, z_hold) -> Optional[float]:
     (the distance |g| / |slope| from the iterate to the gradient's zero and that zero's standard
     error s_g / |slope|, in quadrature), the slope fitted to the gradient over the whole path
     (weighted least squares: exact for a quadratic objective); None where that slope is not
-    negative beyond ``z_hold`` of its standard error."""
+    negative beyond ``z_hold`` of its standard error.
+
+    Args:
+      rows, z_hold: the path's rows; the threshold.
+
+    Returns:
+      the standard error, in the parameter's unit, or None.
+    """
     last = rows[-1]
     if int(last["hold"][0]) in (LOWER, UPPER):
         return None
