@@ -71,6 +71,18 @@ class ChunkTimer:
 
 def benchmark(dtype: str = "float32", *, steps: int = 2000, repeats: int = 3, n_grains: int = 500,
               seed: int = 0, **scene_kwargs) -> dict:
+    """Particle-steps per second of one paper scene, the median of ``repeats`` timed chunks.
+
+    Args:
+      dtype: "float32" or "float64".
+      steps, repeats: the steps of a timed chunk and the timed chunks (after the compiling call).
+      n_grains, seed: the paper scene's grains and seed.
+      scene_kwargs: further :func:`granjax.paper_scene` options.
+
+    Returns:
+      {"dtype", "particle_steps_per_second", "seconds_per_step", "steps", "repeats",
+      "first_call_seconds", "n_grains"}, times in s.
+    """
     scene = paper_scene(dtype=dtype, n_grains=n_grains, seed=seed, **scene_kwargs)
     driver = Driver([scene], devices=jax.local_devices()[:1])
     first, med, n = _timed(driver, steps, repeats)
@@ -89,11 +101,19 @@ def benchmark_batch(sizes=(1, 4, 16, 64, 256), dtype: str = "float32", *, steps:
                     n_grains: int = 500, velocities=None, devices=None, progress=None) -> dict:
     """Total particle-steps per second of batches of B paper scenes, against B.
 
-    Member b of a batch is the paper scene at f = 20 Hz with seed b (by default
-    A omega = 600 cm/s for all; ``velocities`` (cm/s, cycled) mixes drives).
-    The batch is sharded over ``devices`` (default: all local devices; on a CPU
-    the command line makes one host device per core). The single-scene figure of
+    Member b of a batch is the paper scene at f = 20 Hz with seed b. The single-scene figure of
     :func:`benchmark` is measured in the same call, for the ratio.
+
+    Args:
+      sizes, dtype: the batch sizes B; "float32" or "float64".
+      steps, repeats, n_grains: :func:`benchmark`'s.
+      velocities: A omega (cm/s, cycled over the members) mixes drives (None: 600 cm/s for all).
+      devices: the devices the batch is sharded over (default: all local devices; on a CPU the
+        command line makes one host device per core).
+      progress: ``progress(row)`` after every batch size.
+
+    Returns:
+      {"dtype", "single" (particle-steps/s), "batches": a row per size, "n_grains", "steps", "repeats"}.
     """
     single = benchmark(dtype, steps=steps, repeats=repeats, n_grains=n_grains)
     rows = []

@@ -57,27 +57,63 @@ class FitError(ValueError):
 
 
 def gas_law(velocity, C_g, L=BOX_SIDE):
-    """Eq. (6): b = C_g (A omega) / L (1/s)."""
+    """Eq. (6): b = C_g (A omega) / L (1/s).
+
+    Args:
+      velocity, C_g, L: A omega (cm/s, float or array); the prefactor; the box side (cm).
+
+    Returns:
+      b, 1/s.
+    """
     return C_g * velocity / L
 
 
 def liquid_law(velocity, C_l, g=GRAVITY):
-    """Eq. (7): b = C_l g / (A omega) (1/s)."""
+    """Eq. (7): b = C_l g / (A omega) (1/s).
+
+    Args:
+      velocity, C_l, g: A omega (cm/s, float or array); the prefactor; gravity (cm/s^2).
+
+    Returns:
+      b, 1/s.
+    """
     return C_l * g / velocity
 
 
 def combined_law(velocity, C_g, C_l, L=BOX_SIDE, g=GRAVITY):
-    """The paper's solid line in Fig. 3(a): b = C_l g / (A omega) + C_g (A omega) / L."""
+    """The paper's solid line in Fig. 3(a): b = C_l g / (A omega) + C_g (A omega) / L.
+
+    Args:
+      velocity, C_g, C_l: A omega (cm/s, float or array); the prefactors.
+      L, g: the box side (cm) and gravity (cm/s^2).
+
+    Returns:
+      b, 1/s.
+    """
     return liquid_law(velocity, C_l, g) + gas_law(velocity, C_g, L)
 
 
 def minimum_velocity(C_g, C_l, L=BOX_SIDE, g=GRAVITY):
-    """(A omega)_G = sqrt(C_l g L / C_g): where the combined law has its minimum (cm/s)."""
+    """(A omega)_G = sqrt(C_l g L / C_g): where the combined law has its minimum (cm/s).
+
+    Args:
+      C_g, C_l, L, g: the prefactors; the box side (cm) and gravity (cm/s^2).
+
+    Returns:
+      (A omega)_G, cm/s.
+    """
     return math.sqrt(C_l * g * L / C_g)
 
 
 def minimum_damping(C_g, C_l, L=BOX_SIDE, g=GRAVITY):
-    """The combined law at its minimum: b_min = 2 sqrt(C_l C_g g / L) (1/s)."""
+    """The combined law at its minimum: b_min = 2 sqrt(C_l C_g g / L) (1/s).
+
+    Args:
+      C_g, C_l, L, g: the prefactors; the box side (cm) and gravity (cm/s^2).
+
+    Returns:
+      b_min, 1/s.
+    """
     return 2.0 * math.sqrt(C_l * C_g * g / L)
 
 
@@ -105,7 +141,17 @@ class BranchRule:
 
 def branch_rule(L=BOX_SIDE, g=GRAVITY, *, gas_min=None, liquid_max=None, liquid_min=None,
                 grain_radius=GRAIN_RADIUS, gamma_min=1.0) -> BranchRule:
-    """The default split, sqrt(L g) between the branches and sqrt(R g) below the liquid."""
+    """The default split, sqrt(L g) between the branches and sqrt(R g) below the liquid.
+
+    Args:
+      L, g: the box side (cm) and gravity (cm/s^2).
+      gas_min, liquid_max, liquid_min: the branches' A omega bounds, cm/s (None: the default).
+      grain_radius: R, cm.
+      gamma_min: the liquid branch's points have Gamma above it.
+
+    Returns:
+      the :class:`BranchRule` (an empty liquid branch: FitError).
+    """
     rule = BranchRule(
         gas_min=math.sqrt(L * g) if gas_min is None else float(gas_min),
         liquid_min=math.sqrt(grain_radius * g) if liquid_min is None else float(liquid_min),
@@ -193,10 +239,20 @@ def _bootstrap_weights(n, n_boot, seed):
 def fit_law(law: str, velocity, damping, *, L=BOX_SIDE, g=GRAVITY, n_boot=200, seed=0) -> dict:
     """Fit one law ("gas", "liquid" or "combined") to points (A omega, b) in log space.
 
-    Returns dict with ``params`` (C_g, or C_l, or (C_g, C_l) for "combined"), ``loss`` (mean
-    squared log residual), ``boot`` ((n_boot, k) fitted prefactors of the resamples) and
-    ``err`` (their standard deviation). Raises :class:`FitError` when there are no points,
-    when a value is not positive, or when Adam has not converged.
+    Args:
+      law: "gas", "liquid" or "combined".
+      velocity, damping: per point A omega (cm/s) and b (1/s).
+      L, g: the box side (cm) and gravity (cm/s^2).
+      n_boot, seed: the bootstrap resamples and their seed.
+
+    Returns:
+      dict with ``params`` (C_g, or C_l, or (C_g, C_l) for "combined"), ``loss`` (mean
+      squared log residual), ``boot`` ((n_boot, k) fitted prefactors of the resamples) and
+      ``err`` (their standard deviation).
+
+    Raises:
+      FitError: when there are no points, when a value is not positive, or when Adam has not
+        converged.
     """
     if law not in _LAWS:
         raise FitError(f"law must be one of {sorted(_LAWS)}, got {law!r}")
@@ -223,21 +279,25 @@ def fit_laws(velocity, damping, *, gamma=None, L=BOX_SIDE, g=GRAVITY, gas_min=No
              liquid_min=None, gamma_min=1.0, n_boot=200, seed=0, joint=True) -> dict:
     """Fit C_g on the gas branch and C_l on the liquid branch; the minimum of their sum.
 
-    ``velocity`` (A omega, cm/s) and ``damping`` (b, 1/s) are per point; ``gamma`` (Gamma =
-    A omega^2 / g), when given, keeps points with Gamma <= ``gamma_min`` out of the liquid
-    branch. The branch bounds default to :func:`branch_rule`. Returns dict with
-
-    - ``C_g``, ``C_l``, ``minimum_velocity`` = sqrt(C_l g L / C_g) (cm/s), ``minimum_damping``;
-    - ``C_g_err``, ``C_l_err``, ``minimum_velocity_err``: standard deviations over ``n_boot``
-      bootstrap resamples (each branch resampled with replacement, seeded by ``seed``);
-    - ``n_gas``, ``n_liquid``, ``gas``, ``liquid`` (boolean masks), ``rule`` (the bounds),
-      ``loss_gas``, ``loss_liquid``;
-    - with ``joint``, ``joint``: the combined law fitted to the points of both branches at once
-      (C_g, C_l, minimum_velocity; NaN and an ``error`` message when that fit does not converge,
-      as on data with no minimum). Near the crossover both terms matter, so on data that follow
-      the sum the branch-by-branch fits are biased high and the joint fit is the unbiased one.
-
     A branch without points gives NaN for its prefactor (and the minimum); the counts say why.
+
+    Args:
+      velocity, damping: per point A omega (cm/s) and b (1/s).
+      gamma: per point Gamma = A omega^2 / g; when given, Gamma <= ``gamma_min`` keeps a point out of the liquid.
+      L, g: the box side (cm) and gravity (cm/s^2).
+      gas_min, liquid_max, liquid_min, gamma_min: the branch bounds (cm/s), default :func:`branch_rule`'s.
+      n_boot, seed: bootstrap resamples (each branch resampled with replacement) and their seed.
+      joint: also fit the combined law to both branches at once.
+
+    Returns:
+      - ``C_g``, ``C_l``, ``minimum_velocity`` = sqrt(C_l g L / C_g) (cm/s), ``minimum_damping``;
+      - ``C_g_err``, ``C_l_err``, ``minimum_velocity_err``: standard deviations over the resamples;
+      - ``n_gas``, ``n_liquid``, ``gas``, ``liquid`` (boolean masks), ``rule`` (the bounds),
+        ``loss_gas``, ``loss_liquid``;
+      - with ``joint``, ``joint``: the combined law fitted to the points of both branches at once
+        (C_g, C_l, minimum_velocity; NaN and an ``error`` message when that fit does not converge,
+        as on data with no minimum). Near the crossover both terms matter, so on data that follow
+        the sum the branch-by-branch fits are biased high and the joint fit is the unbiased one.
     """
     v, b = _check_points(velocity, damping)
     if gamma is not None and np.shape(gamma) != v.shape:
@@ -296,6 +356,13 @@ def critical_velocity(velocity, collective_velocity, *, threshold=ONSET_THRESHOL
     40, 80 Hz (slow cooling, 30 + 30 cycles, steady), V / A omega is 0.1-0.45 on the slow
     side and 0.6-1.5 past the jump, so 0.1 (the first default) lay under the slow motion and
     never bracketed the onset.
+
+    Args:
+      velocity, collective_velocity: per point A omega and V, cm/s.
+      threshold: V / A omega at the onset.
+
+    Returns:
+      the onset (A omega)_cr, cm/s, or None.
     """
     v = np.asarray(velocity, np.float64).reshape(-1)
     V = np.asarray(collective_velocity, np.float64).reshape(-1)
