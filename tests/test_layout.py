@@ -1,6 +1,7 @@
 """The house's one-way imports: every granjax module sits on a floor, and imports (at the top or
 inside a function) only reach floors below it. A new module must be given its floor here."""
 import ast
+import inspect
 import pathlib
 
 import pytest
@@ -153,6 +154,83 @@ def test_a_long_function_is_caught():
     body = "\n".join(f"    x{k} = {k}" for k in range(MAX_FUNCTION_LINES))
     (node,) = ast.parse(f"def f():\n{body}\n").body
     assert node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES
+
+
+# Every public function of granjax (the names of granjax._EXPORTS, and the public methods of the
+# classes among them) that takes two or more parameters besides self says what they are in an
+# Args: section, and what it gives back in a Returns: section (or Raises: / Yields:).
+GIVES_BACK = ("Returns:", "Raises:", "Yields:")
+
+
+def _lacks_args_and_returns(fn) -> bool:
+    """Whether ``fn`` takes two or more parameters (self and cls aside) and its docstring lacks
+    Args: or all of :data:`GIVES_BACK`."""
+    params = [p for p in inspect.signature(fn).parameters if p not in ("self", "cls")]
+    doc = inspect.getdoc(fn) or ""
+    return len(params) >= 2 and not ("Args:" in doc and any(section in doc for section in GIVES_BACK))
+
+
+def _public_functions() -> dict:
+    """{qualified name: function} of granjax's exported functions and its exported classes'
+    public methods."""
+    import granjax
+
+    out = {}
+    for name in granjax._EXPORTS:
+        obj = getattr(granjax, name)
+        if inspect.isfunction(obj):
+            out[name] = obj
+        elif inspect.isclass(obj):
+            for attr, value in vars(obj).items():
+                value = value.__func__ if isinstance(value, (classmethod, staticmethod)) else value
+                if not attr.startswith("_") and inspect.isfunction(value):
+                    out[f"{name}.{attr}"] = value
+    return out
+
+
+def test_the_public_functions_document_their_arguments():
+    functions = _public_functions()
+    assert {"run", "paper_scene", "make_scene", "damping", "calibrate_material"} <= set(functions)
+    missing = sorted(name for name, fn in functions.items() if _lacks_args_and_returns(fn))
+    assert not missing, f"give these an Args: and a Returns: (or Raises:/Yields:) section: {missing}"
+
+
+def test_a_function_without_args_or_returns_is_caught():
+    def summary_only(a, b):
+        """The sum."""
+
+    def no_returns(a, b):
+        """The sum.
+
+        Args:
+          a, b: two numbers.
+        """
+
+    def documented(a, b):
+        """The sum.
+
+        Args:
+          a, b: two numbers.
+
+        Returns:
+          a + b.
+        """
+
+    def refuses(a, *, b):
+        """Refuse.
+
+        Args:
+          a, b: anything.
+
+        Raises:
+          ValueError: always.
+        """
+
+    def one_parameter(a):
+        """The double."""
+
+    assert _lacks_args_and_returns(summary_only) and _lacks_args_and_returns(no_returns)
+    assert not any(map(_lacks_args_and_returns, (documented, refuses, one_parameter)))
 
 
 # The argparse types load without the granjax package (whose __init__ imports JAX): a package
