@@ -144,7 +144,14 @@ OPTION_CLASSES = (Material, Container, Drive, Parts, Numerics)
 
 def options(material=None, container=None, drive=None, parts=None, numerics=None, **fields) -> tuple:
     """(Material, Container, Drive, Parts, Numerics): the objects given (or the defaults),
-    with ``fields`` set by name; an unknown name is a SceneError."""
+    with ``fields`` set by name; an unknown name is a SceneError.
+
+    Args:
+      material, container, drive, parts, numerics, fields: the objects (None: a default); fields by name.
+
+    Returns:
+      the five option objects, in that order.
+    """
     objects = [given if given is not None else cls() for given, cls in
                zip((material, container, drive, parts, numerics), OPTION_CLASSES)]
     for k, obj in enumerate(objects):
@@ -198,6 +205,12 @@ def with_parameter(scene: Scene, name: str, value: float) -> Scene:
     across it (smooth walls only; positions along that direction scaled). The contact cutoff
     (:func:`contact_cutoff`) grows where radii do, and never shrinks (the scene keeps its
     neighbour list's shape).
+
+    Args:
+      scene, name, value: the scene; one of the names above; its new value (CGS: cm, Hz, ...).
+
+    Returns:
+      the changed :class:`granjax.Scene` (an unknown name or a bad value: SceneError).
     """
     p = scene.params
     value = check_value(name, value)

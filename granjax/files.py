@@ -334,8 +334,13 @@ def check_output(path, *, schema, overwrite=False) -> str:
 
     :func:`check_target`; then an existing file is refused unless ``overwrite``, and even
     then unless it is granjax's own file of the same ``schema``; then the ``.partial``
-    files of killed writers are removed. Raises :class:`FileError`.
-    """
+    files of killed writers are removed.
+
+    Args:
+      path, schema, overwrite: the target; its schema; whether granjax's own file may be replaced.
+
+    Returns:
+      the path, a str (a refused target: :class:`FileError`, one line)."""
     path = check_target(path)
     if os.path.exists(path):
         if not overwrite:
@@ -457,7 +462,13 @@ def verify(f, path) -> None:
 
 def open_checked(path, schema):
     """``h5py.File(path, "r")`` of a file that must be granjax's ``schema``, its checksum
-    verified (:func:`verify`); :class:`FileError` (one line) if not."""
+    verified (:func:`verify`); :class:`FileError` (one line) if not.
+
+    Args:
+      path, schema: the file; its schema (``granjax.run/1``, ...).
+
+    Returns:
+      the open ``h5py.File``, for the caller to close."""
     path = os.fspath(path)
     if os.path.isdir(path):
         raise FileError(f"{path} is a folder, not {SCHEMA_NAMES[schema]}", kind="isdir", path=path)
