@@ -174,6 +174,7 @@ def test_batch_refuses_scenes_that_cannot_share_a_step():
         gb.batch_config([a, b])
 
 
+@pytest.mark.slow  # an end-to-end form of what the fast lane checks in smaller tests
 def test_a_batch_grows_its_spare_room_with_the_retries_of_one_chunk_only(monkeypatch):
     """As run(): overflows in chunks 2, 4 and twice in chunk 6 grow with attempts 1, 1, 1, 2."""
     scenes = _scenes()[:2]

@@ -39,6 +39,7 @@ def no_compute(monkeypatch):
     monkeypatch.setattr(cavity_design, "run_scenes", forbidden)
 
 
+@pytest.mark.slow  # an end-to-end form of what the fast lane checks in smaller tests
 def test_a_tiny_cavity_design_end_to_end_and_its_store(tmp_path, capsys):
     out = tmp_path / "d.h5"
     assert cli.main(TINY + ["--out", str(out), "--json"]) == 0

@@ -97,7 +97,7 @@ def test_against_independent_ode(r1, r2, v, angle):
         assert abs(out.tangential_restitution - ref["tangential_restitution"]) < tol["tangential"]
 
 
-@pytest.mark.parametrize("r1,r2", [(1.0, 1.0), (0.6, 1.4)])
+@pytest.mark.parametrize("r1,r2", [pytest.param(1.0, 1.0, marks=pytest.mark.slow), (0.6, 1.4)])
 def test_full_sliding_limit(r1, r2):
     """Coulomb cap binding throughout: Delta v_t = -3 mu (1 + e) v_n.
 

@@ -26,6 +26,7 @@ def test_a_single_run_is_the_batch_of_one():
     assert one.steps == member.steps == scene.steps_per_cycle
 
 
+@pytest.mark.slow  # an end-to-end form of what the fast lane checks in smaller tests
 def test_a_member_of_a_batch_follows_its_own_run():
     """A batch of two differing drives against each run alone (vmapped kernels: equal to
     round-off over one cycle)."""

@@ -50,6 +50,7 @@ def test_a_script_uses_the_public_api_only(script):
     assert not found, f"{script}: {found}"
 
 
+@pytest.mark.slow  # an end-to-end form of what the fast lane checks in smaller tests
 def test_the_scaling_script_measures_tiny_scenes(tmp_path):
     """experiments/scaling.py --quick: a CSV row a size, positive rates and memory, and a chart."""
     import csv

@@ -148,6 +148,7 @@ def test_velocity_field_removes_the_drive_oscillation():
     assert np.nanmax(np.hypot(f["vx"], f["vy"])) < TOL["float64"]["drive_removed"] * A * omega
 
 
+@pytest.mark.slow  # an end-to-end form of what the fast lane checks in smaller tests
 def test_velocity_field_in_float32_long_times():
     """float32 times drift from whole multiples of the period; the cycle check uses steps."""
     scene = gj.paper_scene(n_grains=60, frequency=40.0, velocity=300.0, dtype="float32")

@@ -153,6 +153,7 @@ def test_quick_mode_writes_every_reading_and_feature(tmp_path):
     assert (tmp_path / "readings-quick" / "fill_20-slow-sweep.h5").exists()
 
 
+@pytest.mark.slow  # an end-to-end form of what the fast lane checks in smaller tests
 def test_no_run_draws_fig3_under_each_relabelling_as_a_png(tmp_path):
     from PIL import Image
 

@@ -45,7 +45,7 @@ def test_vmap_over_amplitudes_equals_separate_runs():
     assert abs(float(batched.work.wall_work[3]) - float(batched.work.wall_work[1])) > 0
 
 
-@pytest.mark.parametrize("name", ["amplitude", "gamma_n"])
+@pytest.mark.parametrize("name", [pytest.param("amplitude", marks=pytest.mark.slow), "gamma_n"])
 def test_grad_matches_central_differences(name):
     """d/dp of (dissipated work + final kinetic energy) over ~4 contact times."""
     scene = small_scene(amplitude=2.0)
