@@ -160,6 +160,7 @@ SWEEP = ["sweep", "--cavity", "1.5,1", "--grains", "8", "--soften", "1000", "--s
          "--workers", "1", "--no-progress"]
 
 
+@pytest.mark.slow  # an end-to-end form of what the fast lane checks in smaller tests
 def test_a_cavity_sweep_stores_ok_points_with_the_damper_columns_plots_and_resumes_only_itself(tmp_path, capsys):
     import math
 

@@ -23,6 +23,7 @@ def _files(root):
     return sorted(os.path.relpath(os.path.join(d, n), root) for d, _, names in os.walk(root) for n in names)
 
 
+@pytest.mark.slow  # an end-to-end form of what the fast lane checks in smaller tests
 def test_the_run_json_damper_block_is_container_response_of_the_same_run(tmp_path, capsys):
     out = tmp_path / "r.h5"
     assert cli.main(CAVITY_RUN + ["--out", str(out)]) == 0
