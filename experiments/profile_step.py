@@ -190,6 +190,9 @@ def main(argv=None):
     ap.add_argument("--dtype", default="float32", choices=("float32", "float64"))
     ap.add_argument("--json", help="write the rows to this file")
     args = ap.parse_args(argv)
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # float64 accumulators, as the command line runs
     n_grains, steps, warm = (60, 20, 0.2) if args.quick else (500, args.steps, args.warm_cycles)
     rows = [profile(*s, n_grains=n_grains, warm_cycles=warm, steps=steps, repeats=1 if args.quick else args.repeats,
                     dtype=args.dtype) for s in (SETTINGS[:1] if args.quick else SETTINGS)]
