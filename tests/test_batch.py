@@ -72,6 +72,7 @@ def test_a_batch_of_one_runs_the_single_scene_step(batch_and_singles):
     np.testing.assert_array_equal(np.asarray(frozen.position), np.asarray(state_b.position))
 
 
+@pytest.mark.slow  # an end-to-end form of what the fast lane checks in smaller tests
 def test_list_batch_equals_all_pairs_batch(batch_and_singles):
     scenes, br, _ = batch_and_singles
     ref = gj.run_scenes(_scenes("all_pairs"), cycles=1)

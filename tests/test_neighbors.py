@@ -366,6 +366,7 @@ def test_the_force_kernel_stops_at_the_shortest_prefix_that_holds_every_pair():
     assert nb.pair_prefixes(dataclasses.replace(cfg, neighbors="all_pairs"), 4096) == (4096,)
 
 
+@pytest.mark.slow  # an end-to-end form of what the fast lane checks in smaller tests
 def test_the_spare_room_after_an_overflow_grows_with_the_retries_of_that_chunk_only(monkeypatch):
     """Overflows in chunks 2, 4 and twice in a row in chunk 6: run() grows with attempts 1, 1,
     1, 2 (not 1, 2, 3, 4: room that grew with every overflow of a run reached cells of 256 and
