@@ -23,6 +23,9 @@ under a microsecond). The phases:
   positions of the last build);
 - ``pair build``: one compaction of the pair list from the jax-md list and the wall windows
   (``neighbors.pairs.build_pairs``);
+- ``pair candidates``: the part of a pair build before its compaction: each grain's candidate
+  partners (its jax-md row and its wall window) and which of them are within reach
+  (``neighbors.pairs.kept_candidates``);
 - ``coarse rebuild``: one rebuild of the jax-md list (``neighbors.jaxmd.rebuilt``).
 
 The rebuild counts come from the same stretch as ``step`` (a pair build moves the list's
@@ -40,7 +43,7 @@ SETTINGS = (  # name, f (Hz), A omega (cm/s), steps per contact
     ("20 Hz, t_c/20", 20.0, 600.0, 20.0),
     ("2.5 Hz gas, t_c/50", 2.5, 465.0, 50.0),
 )
-PARTS = ("predict", "check", "forces", "advance", "pair build", "coarse rebuild")
+PARTS = ("predict", "check", "forces", "advance", "pair build", "pair candidates", "coarse rebuild")
 
 
 def _timer(fn, carry, steps: int, repeats: int):
@@ -104,10 +107,18 @@ def _parts(scene, state):
         return _feedback(s, pairs.build_pairs(config, s.nbrs.coarse.idx, x, radii, capacity, params.box_side,
                                               window)[:2])
 
+    def pair_candidates(s):
+        import jax.numpy as jnp
+
+        radii = pairs.radii_all(config, params.radius, params.wall_radius)
+        x = simulate.all_particles(config, params, s.position)
+        found = pairs.candidates(config, s.nbrs.coarse.idx, s.position, params.box_side, window)
+        return _feedback(s, pairs.kept_candidates(config, found, x, radii)[1].astype(jnp.int32))
+
     def coarse_rebuild(s):
         return _feedback(s, jaxmd.rebuilt(config, s.nbrs.coarse, jaxmd.shift(config, s.position)).idx)
 
-    return dict(zip(PARTS, (predict, check, forces, advance, pair_build, coarse_rebuild)))
+    return dict(zip(PARTS, (predict, check, forces, advance, pair_build, pair_candidates, coarse_rebuild)))
 
 
 def _rebuild_counts(scene, state, steps: int):
@@ -174,6 +185,8 @@ def table(rows) -> str:
     lines.append("| **step (us)** | " + " | ".join(f"**{r['us']['step']:.1f}**" for r in rows) + " |")
     lines.append("| pair build (us each, per 1000 steps) | "
                  + " | ".join(f"{r['us']['pair build']:.0f}, {r['pair_builds_per_1000']:.0f}" for r in rows) + " |")
+    lines.append("| of a pair build, its candidates' mask (us) | "
+                 + " | ".join(f"{r['us']['pair candidates']:.0f}" for r in rows) + " |")
     lines.append("| coarse rebuild (us each, per 1000 steps) | "
                  + " | ".join(f"{r['us']['coarse rebuild']:.0f}, {r['coarse_rebuilds_per_1000']:.0f}" for r in rows)
                  + " |")

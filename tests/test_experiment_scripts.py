@@ -83,7 +83,7 @@ def test_the_step_profile_splits_a_step_into_its_phases():
     from experiments.profile_step import per_step, table
 
     row = dict(setting="s", steps_per_cycle=100.0, pair_builds_per_1000=100.0, coarse_rebuilds_per_1000=10.0,
-               us={"predict": 1.0, "check": 2.0, "forces": 10.0, "advance": 15.0, "pair build": 50.0,
+               us={"predict": 1.0, "check": 2.0, "forces": 10.0, "advance": 15.0, "pair build": 50.0, "pair candidates": 40.0,
                    "coarse rebuild": 400.0, "step": 40.0})
     split = per_step(row)
     assert split["pair builds"] == 5.0 and split["coarse rebuilds"] == 4.0
