@@ -167,7 +167,7 @@ def _server(reply: bytes):
                                           (b"HTTP/1.1 400 Bad Request\r\n\r\n" * 4, "not a Dask scheduler")])
 def test_a_dask_address_where_no_scheduler_answers_is_one_line_in_bounded_time(tmp_path, capsys, monkeypatch,
                                                                                reply, needle):
-    pytest.importorskip("dask.distributed")
+    import dask.distributed  # noqa: F401  ([dev] brings it: missing is a failure, not a skip)
     monkeypatch.setattr(schedule, "DASK_CONNECT_TIMEOUT", 1.0)
     srv, held = _server(reply)
     try:

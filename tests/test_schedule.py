@@ -243,7 +243,7 @@ def test_resume_after_killing_the_client_of_two_workers(tmp_path):
 
 @slow
 def test_a_dask_local_cluster_gives_the_records_of_one_worker(tmp_path):
-    pytest.importorskip("dask.distributed")
+    import dask.distributed  # noqa: F401  ([dev] brings it: missing is a failure, not a skip)
     spec = sw.grid_spec([40.0, 80.0], [400.0, 800.0], discard=1, average=1, n_grains=30, dtype="float64",
                         field_cells=0)
     ref = sw.run_sweep(sw.SweepStore.open(tmp_path / "ref.h5", spec, resume=False), progress=False)

@@ -2,8 +2,9 @@
 XDMF reader (the one behind ParaView's "XDMF Reader"). ParaView itself (not on PyPI) is checked
 by hand where it is installed: ``python experiments/paraview_check.py``.
 
-Each reader is a real install (``pip install "granjax[viewers]"``: ase, vtk, ovito); a test
-whose reader is missing fails in CI (which installs them) and elsewhere is skipped saying which. Every test compares what the reader shows with the run
+Each reader is a real install (``pip install "granjax[viewers]"``: ase, vtk, ovito; the test
+environment of the README, ``[dev]``, brings all three): a test whose reader is missing fails,
+saying which to install, never skips. Every test compares what the reader shows with the run
 file's HDF5 arrays: frame counts, particle counts, positions, velocities, spins, radii, times.
 """
 import importlib
@@ -22,26 +23,25 @@ SNAPSHOTS_PER_CYCLE = 4
 
 
 def _require(module: str, what: str):
-    """``module`` imported, or the test skipped naming ``what`` to install."""
+    """``module`` imported, or the test failed naming ``what`` to install ([dev] brings every
+    reader, so a missing one is an environment the suite was not installed into)."""
     try:
         return importlib.import_module(module)
     except (ImportError, OSError) as e:  # OSError: a wheel whose system libraries are missing
-        if os.environ.get("CI"):  # CI installs [dev], which brings every reader: missing is a failure
-            pytest.fail(f"{what} does not import in CI ({type(e).__name__}: {e})")
-        pytest.skip(f"{what} is not installed here ({type(e).__name__}: {e}); pip install \"granjax[viewers]\"")
+        pytest.fail(f"{what} does not import ({type(e).__name__}: {e}); pip install -e \".[dev]\"")
 
 
-@pytest.fixture(scope="module")  # before the run: a missing reader skips at once
+@pytest.fixture(scope="module")  # before the run: a missing reader fails at once
 def ase_io():
     return _require("ase.io", "ASE")
 
 
-@pytest.fixture(scope="module")  # before the run: a missing reader skips at once
+@pytest.fixture(scope="module")  # before the run: a missing reader fails at once
 def ovito_io():
     return _require("ovito.io", "OVITO (the ovito package)")
 
 
-@pytest.fixture(scope="module")  # before the run: a missing reader skips at once
+@pytest.fixture(scope="module")  # before the run: a missing reader fails at once
 def vtk_xdmf():
     return _require("vtkmodules.vtkIOXdmf2", "VTK (the vtk package)")
 

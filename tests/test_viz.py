@@ -83,7 +83,7 @@ def test_mp4_without_ffmpeg_falls_back_to_gif(run_file, tmp_path, monkeypatch):
 def test_mp4_without_a_system_ffmpeg_uses_imageio_ffmpeg(run_file, tmp_path, monkeypatch):
     """With no ffmpeg on PATH, the binary of the optional imageio-ffmpeg package writes the MP4:
     H.264, one frame per snapshot, at the asked rate and size."""
-    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg", reason="the [video] extra (imageio-ffmpeg) is not installed")
+    import imageio_ffmpeg  # [dev] brings it (the [video] extra): missing is a failure, not a skip
     monkeypatch.setenv("PATH", os.fspath(tmp_path))  # no ffmpeg here
     monkeypatch.delenv("IMAGEIO_FFMPEG_EXE", raising=False)
     assert shutil.which("ffmpeg") is None
