@@ -82,6 +82,7 @@ def _parts(scene, state):
     config, params = scene.config, scene.params
     window = state.nbrs.wall_window
     capacity = state.nbrs.i.shape[-1]
+    radii = pairs.radii_all(config, params.radius, params.wall_radius)  # fixed: the same for every part
 
     def predict(s):
         ev = simulate.evaluation_point(config, params, s)
@@ -102,7 +103,6 @@ def _parts(scene, state):
         return _feedback(s, new.position, new.work.values, new.fault_code)
 
     def pair_build(s):
-        radii = pairs.radii_all(config, params.radius, params.wall_radius)
         x = simulate.all_particles(config, params, s.position)
         return _feedback(s, pairs.build_pairs(config, s.nbrs.coarse.idx, x, radii, capacity, params.box_side,
                                               window)[:2])
@@ -110,7 +110,6 @@ def _parts(scene, state):
     def pair_candidates(s):
         import jax.numpy as jnp
 
-        radii = pairs.radii_all(config, params.radius, params.wall_radius)
         x = simulate.all_particles(config, params, s.position)
         found = pairs.candidates(config, s.nbrs.coarse.idx, s.position, params.box_side, window)
         return _feedback(s, pairs.kept_candidates(config, found, x, radii)[1].astype(jnp.int32))
